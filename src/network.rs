@@ -1,0 +1,135 @@
+//! The `Network` hub type (schema `selfwire.network/1`): the result of
+//! simulating a culture, one entry per replicate, with the culture and the
+//! parameters it ran with. Compare, plan, synthesis and rendering read it.
+
+use crate::culture::Culture;
+use serde::{Deserialize, Serialize};
+
+/// Schema name of network files.
+pub const NETWORK_SCHEMA: &str = "selfwire.network/1";
+
+/// A simulated network: every replicate of one culture under one parameter set.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Network {
+    /// Always `selfwire.network/1`.
+    pub schema: String,
+    /// Tool version.
+    pub version: String,
+    /// Base seed; replicate `k` runs on RNG stream `k` of this seed.
+    pub seed: u64,
+    /// The parameters, exactly as the simulator used them (micrometres, seconds).
+    pub params: serde_json::Value,
+    /// How the culture was mapped onto the lattice.
+    pub lattice: LatticeInfo,
+    /// The culture simulated.
+    pub culture: Culture,
+    /// One entry per replicate, in replicate order.
+    pub replicates: Vec<Replicate>,
+}
+
+/// How a culture's field was mapped onto the simulation lattice.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LatticeInfo {
+    /// Lattice constant a0, um.
+    pub a0_um: f64,
+    /// Lattice sites `[nx, ny]`; site (i, j) has its centre at ((i+0.5) a0, (j+0.5) a0).
+    pub sites: [usize; 2],
+    /// Largest distance between a soma's position and its lattice cell centre, um.
+    pub max_soma_shift_um: f64,
+    /// Somata that share a lattice cell with another soma and were merged (ids).
+    #[serde(default)]
+    pub merged_somata: Vec<u32>,
+}
+
+/// One replicate's outcome.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Replicate {
+    /// Replicate index (RNG stream).
+    pub replicate: u64,
+    /// The seed (same as `Network::seed`).
+    pub seed: u64,
+    /// Synapses formed, in time order.
+    pub connections: Vec<Connection>,
+    /// Every walker (neurite) that was sent, in emission order.
+    pub walkers: Vec<WalkerRecord>,
+    /// Length-weighted <cos 2(theta - stripe axis)> over neurite segments of
+    /// the neurites present at the end (null without stripes).
+    pub alignment: Option<f64>,
+    /// Simulated time at the end, s.
+    pub t_end_s: f64,
+    /// Why the run stopped: `quiescent` (no walker left and no soma can send
+    /// one) or `time-limit`.
+    pub stop: String,
+}
+
+/// A synapse: the walker of soma `from` reached soma `to` or one of its neurites.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Connection {
+    pub from: u32,
+    pub to: u32,
+    pub contact: Contact,
+    /// Time of contact, s.
+    pub t: f64,
+    /// Straight-line distance between the two somata, um.
+    pub length_um: f64,
+    /// Index of the walker (in `walkers`) that made it.
+    pub walker: usize,
+}
+
+/// What a walker touched.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Contact {
+    Soma,
+    Neurite,
+}
+
+/// A walker's fate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Fate {
+    Connected,
+    Degenerated,
+    Growing,
+}
+
+/// One walker (growth cone) and its neurite.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WalkerRecord {
+    /// Id of the soma that sent it.
+    pub soma: u32,
+    pub fate: Fate,
+    /// Time it was sent, s.
+    pub t_start: f64,
+    /// Time it connected or degenerated (or the end time if still growing), s.
+    pub t_end: f64,
+    /// Neurite length, um.
+    pub path_length_um: f64,
+    /// Triggering-agent quanta it emitted.
+    pub t_quanta: u32,
+    /// Quanta emitted while its dE/dt was positive (the model forbids it; kept
+    /// as a checked invariant).
+    pub t_quanta_rising: u32,
+    /// Unit heading of each move, as `[cos, sin]` sums over the moves made
+    /// before and after the switch length L_c (for the pipette experiment).
+    pub heading_before_lc: [f64; 2],
+    pub heading_after_lc: [f64; 2],
+    /// Path of the neurite `[x, y]` in um, from the soma to the tip. Degenerated
+    /// neurites keep their path here but are removed from the culture.
+    pub path_um: Vec<[f64; 2]>,
+}
+
+impl Network {
+    /// All connection lengths of all replicates, um.
+    pub fn connection_lengths(&self) -> Vec<f64> {
+        self.replicates
+            .iter()
+            .flat_map(|r| r.connections.iter().map(|c| c.length_um))
+            .collect()
+    }
+}
