@@ -36,6 +36,11 @@ pub mod error;
 pub mod io;
 pub mod network;
 pub mod sim;
+pub mod segment;
+pub mod synth;
+pub mod compare;
+pub mod plan;
+pub mod report;
 
 /// The tool's version, written into every output.
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");

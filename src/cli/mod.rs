@@ -4,11 +4,23 @@
 
 use clap::{Parser, Subcommand};
 
+mod bench;
+mod calibrate;
+mod compare;
+mod plan;
+mod run;
 mod scenario;
+mod segment;
 mod simulate;
+mod synth;
+mod validate;
 
 #[derive(Parser)]
-#[command(name = "selfwire", version, about = "Segment neuron cultures, simulate chemotactic self-wiring, compare and plan")]
+#[command(
+    name = "selfwire",
+    version,
+    about = "Segment neuron cultures, simulate chemotactic self-wiring, compare and plan stripe patterns"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -16,17 +28,41 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Segment a micrograph into a culture (somata, neurites, stripes, connections).
+    Segment(segment::Args),
+    /// Render a culture or simulated network as a synthetic micrograph with truth.
+    Synth(synth::Args),
     /// Simulate a culture (replicates in parallel, deterministic per seed).
     Simulate(simulate::Args),
     /// List or run the paper's numerical experiments.
     Scenario(scenario::Args),
+    /// Compare observed and simulated networks.
+    Compare(compare::Args),
+    /// Sweep stripe spacings and widths and recommend one.
+    Plan(plan::Args),
+    /// Validate the model against cultures grown on several spacings.
+    Validate(validate::Args),
+    /// Fit L_c (and stripe anisotropy) to an observed culture.
+    Calibrate(calibrate::Args),
+    /// The whole job: segment, simulate, compare, report.
+    Run(run::Args),
+    /// Benchmarks with side-by-side ratios.
+    Bench(bench::Args),
 }
 
 /// Parse the command line and run; returns the process exit code.
 pub fn run() -> anyhow::Result<i32> {
     let cli = Cli::parse();
     match cli.command {
+        Command::Segment(a) => segment::run(a),
+        Command::Synth(a) => synth::run(a),
         Command::Simulate(a) => simulate::run(a),
         Command::Scenario(a) => scenario::run(a),
+        Command::Compare(a) => compare::run(a),
+        Command::Plan(a) => plan::run(a),
+        Command::Validate(a) => validate::run(a),
+        Command::Calibrate(a) => calibrate::run(a),
+        Command::Run(a) => run::run(a),
+        Command::Bench(a) => bench::run(a),
     }
 }

@@ -1,0 +1,6 @@
+//! `selfwire calibrate` (placeholder until its issue lands).
+#[derive(clap::Args)]
+pub struct Args {}
+pub fn run(_a: Args) -> anyhow::Result<i32> {
+    anyhow::bail!("selfwire calibrate: not available in this build")
+}

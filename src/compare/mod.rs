@@ -1,0 +1,1 @@
+//! (placeholder: owned by the compare work; replaced when it lands)

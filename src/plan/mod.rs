@@ -1,0 +1,1 @@
+//! (placeholder: owned by the plan work; replaced when it lands)

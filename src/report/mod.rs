@@ -1,0 +1,1 @@
+//! (placeholder: owned by the report work; replaced when it lands)

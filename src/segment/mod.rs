@@ -1,0 +1,1 @@
+//! (placeholder: owned by the segment work; replaced when it lands)

@@ -1,0 +1,1 @@
+//! (placeholder: owned by the synth work; replaced when it lands)

@@ -1,0 +1,39 @@
+//! Helpers shared by the integration tests.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// Path of the built `selfwire` binary.
+pub fn bin() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_selfwire"))
+}
+
+/// Run `selfwire` with `args` in `dir`.
+pub fn selfwire(dir: &Path, args: &[&str]) -> Output {
+    Command::new(bin())
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .expect("failed to start selfwire")
+}
+
+/// Repository root (for `samples/`, `calibration/`).
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// `../shared/data/real` if present (validation data that is not in the repo).
+pub fn real_data() -> Option<PathBuf> {
+    let p = root().join("../shared/data/real");
+    p.is_dir().then_some(p)
+}
+
+/// Assert a failed run: exit code 2, one error line naming `needle`, no panic.
+pub fn assert_bad_input(out: &Output, needle: &str) {
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "stderr: {err}");
+    assert!(!err.contains("panicked"), "panic: {err}");
+    assert!(err.contains(needle), "expected {needle:?} in: {err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "not one line: {err}");
+}

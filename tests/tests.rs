@@ -1,0 +1,10 @@
+//! All integration tests build into this one binary; one module per area.
+//! They run the real `selfwire` binary in temporary directories.
+
+mod common;
+mod compare;
+mod pipeline;
+mod reliability;
+mod scenario;
+mod segment;
+mod simulate;
