@@ -331,7 +331,7 @@ pub fn bootstrap_diff_ci(a: &[f64], b: &[f64], level: f64, resamples: usize, see
         return None;
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut draw = |v: &[f64], rng: &mut ChaCha8Rng| {
+    let draw = |v: &[f64], rng: &mut ChaCha8Rng| {
         let n = v.len();
         (0..n).map(|_| v[rng.random_range(0..n)]).sum::<f64>() / n as f64
     };
