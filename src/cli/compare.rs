@@ -1,6 +1,54 @@
-//! `selfwire compare` (placeholder until its issue lands).
+//! `selfwire compare OBSERVED SIMULATED -o comparison.json [--plot hist.png]`.
+
+use anyhow::Result;
+use selfwire::compare::{self, Options};
+use std::path::PathBuf;
+
 #[derive(clap::Args)]
-pub struct Args {}
-pub fn run(_a: Args) -> anyhow::Result<i32> {
-    anyhow::bail!("selfwire compare: not available in this build")
+pub struct Args {
+    /// Observed network: a segmented culture.json (with `observed`) or a net.json.
+    pub observed: PathBuf,
+    /// Simulated network: a net.json from `selfwire simulate`.
+    pub simulated: PathBuf,
+    /// Output comparison file (selfwire.comparison/1).
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Also draw the observed vs simulated histograms as a PNG.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+    /// Common histogram bin width in um (default: the observation's, else 20).
+    #[arg(long)]
+    pub bin_um: Option<f64>,
+    /// Seed of the bootstrap.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Bootstrap resamples.
+    #[arg(long, default_value_t = 2000)]
+    pub resamples: usize,
+}
+
+pub fn run(a: Args) -> Result<i32> {
+    if let Some(b) = a.bin_um {
+        if !(b.is_finite() && b > 0.0) {
+            anyhow::bail!("--bin-um = {b}: must be > 0");
+        }
+    }
+    if a.resamples == 0 {
+        anyhow::bail!("--resamples = 0: must be >= 1");
+    }
+    let opts = Options { bin_um: a.bin_um, resamples: a.resamples, seed: a.seed };
+    let c = compare::compare_files(&a.observed, &a.simulated, &opts)?;
+    // Everything is computed before anything is written.
+    let png = match &a.plot {
+        Some(_) => Some(selfwire::report::histogram_png(&c)?),
+        None => None,
+    };
+    if let (Some(p), Some(png)) = (&a.plot, &png) {
+        selfwire::io::write_atomic(p, png)?;
+    }
+    selfwire::io::write_json(&a.output, &c)?;
+    for line in &c.reading {
+        eprintln!("{line}");
+    }
+    Ok(0)
 }

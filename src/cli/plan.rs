@@ -1,6 +1,93 @@
-//! `selfwire plan` (placeholder until its issue lands).
+//! `selfwire plan CULTURE --spacings 5,10,20,30,60 [--widths ...] -o plan.json`.
+
+use anyhow::Result;
+use selfwire::plan::{self, knobs, Objective, PlanSpec};
+use selfwire::sim::Params;
+use std::io::IsTerminal;
+use std::path::PathBuf;
+
 #[derive(clap::Args)]
-pub struct Args {}
-pub fn run(_a: Args) -> anyhow::Result<i32> {
-    anyhow::bail!("selfwire plan: not available in this build")
+pub struct Args {
+    /// The culture to plan for (culture.json).
+    pub culture: PathBuf,
+    /// Stripe spacings (centre to centre), in a0 or with a unit suffix: 5,10,50um.
+    #[arg(long)]
+    pub spacings: String,
+    /// Stripe widths, in a0 or with a unit suffix (default: the culture's, else 2 a0).
+    #[arg(long)]
+    pub widths: Option<String>,
+    /// Replicates per spacing and width.
+    #[arg(long, default_value_t = 10)]
+    pub replicates: u64,
+    /// max-alignment, or target-length=UM.
+    #[arg(long, default_value = "max-alignment")]
+    pub objective: String,
+    /// Base seed; unit k runs on RNG stream k.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Model parameter overrides (TOML).
+    #[arg(long)]
+    pub params: Option<PathBuf>,
+    /// Output plan file (selfwire.plan/1).
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Also plot alignment against spacing as a PNG.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// A progress bar on stderr, hidden with `--quiet` or when stderr is not a terminal.
+pub fn progress_bar(len: u64, quiet: bool, what: &str) -> indicatif::ProgressBar {
+    if quiet || !std::io::stderr().is_terminal() {
+        return indicatif::ProgressBar::hidden();
+    }
+    let pb = indicatif::ProgressBar::new(len);
+    if let Ok(style) = indicatif::ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} units, {elapsed} (eta {eta})") {
+        pb.set_style(style.progress_chars("=> "));
+    }
+    pb.set_message(what.to_string());
+    pb
+}
+
+/// Default parameters, or the defaults overridden by a TOML file.
+pub fn load_params(p: &Option<PathBuf>) -> Result<Params> {
+    Ok(match p {
+        Some(p) => knobs::load_params(p)?,
+        None => Params::default(),
+    })
+}
+
+pub fn run(a: Args) -> Result<i32> {
+    let params = load_params(&a.params)?;
+    let objective = Objective::parse(&a.objective)?;
+    let culture = selfwire::Culture::load(&a.culture)?;
+    let a0 = knobs::a0_um(&params);
+    let spacings = plan::parse_lengths(&a.spacings, a0, "--spacings")?;
+    let widths = match &a.widths {
+        Some(w) => plan::parse_lengths(w, a0, "--widths")?,
+        None => vec![culture.stripes.map(|s| s.width_um).unwrap_or(2.0 * a0)],
+    };
+    if a.replicates == 0 {
+        anyhow::bail!("--replicates = 0: must be >= 1");
+    }
+    let spec = PlanSpec { spacings_um: spacings, widths_um: widths, replicates: a.replicates, seed: a.seed, objective, params };
+    let n = (spec.spacings_um.len() * spec.widths_um.len()) as u64 * spec.replicates;
+    let pb = progress_bar(n, a.quiet, "plan");
+    let p = plan::plan(&culture, &a.culture, &spec, &|| pb.inc(1))?;
+    pb.finish_and_clear();
+    let png = match &a.plot {
+        Some(_) => Some(selfwire::report::plan_png(&p)?),
+        None => None,
+    };
+    if let (Some(path), Some(png)) = (&a.plot, &png) {
+        selfwire::io::write_atomic(path, png)?;
+    }
+    selfwire::io::write_json(&a.output, &p)?;
+    if let Some(r) = &p.recommendation {
+        eprintln!("recommended: spacing {:.0} um, width {:.0} um: {}", r.spacing_um, r.width_um, r.reason);
+    }
+    Ok(0)
 }
