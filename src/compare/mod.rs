@@ -296,6 +296,9 @@ pub struct AlignmentStats {
     pub difference: f64,
     /// 95 % bootstrap interval of the difference (resampling replicates).
     pub ci95: [f64; 2],
+    /// Standard deviation of the simulated replicates' alignments (the
+    /// spread one culture shows from growth to growth).
+    pub simulated_sd: f64,
     /// Simulated replicates with an alignment.
     pub simulated_replicates: usize,
 }
@@ -450,8 +453,8 @@ pub fn compare(
         let verdict = if h.ks_p_value >= 0.05 { "are consistent with each other" } else { "differ" };
         let longer = if h.simulated_mean_um > h.observed_mean_um { "longer" } else { "shorter" };
         reading.push(format!(
-            "Connection lengths {verdict} (KS p = {}; Wasserstein distance {:.0} um). Simulated connections are on average {:.0} um {longer} than observed ({:.0} um vs {:.0} um).",
-            fmt_p(h.ks_p_value),
+            "Connection lengths {verdict} (KS {}; Wasserstein distance {:.0} um). Simulated connections are on average {:.0} um {longer} than observed ({:.0} um vs {:.0} um).",
+            p_text(h.ks_p_value),
             h.wasserstein_um,
             (h.simulated_mean_um - h.observed_mean_um).abs(),
             h.simulated_mean_um,
@@ -476,10 +479,28 @@ pub fn compare(
     } else {
         let (o, s) = (stats::mean(&ao).unwrap_or(0.0), stats::mean(&asim).unwrap_or(0.0));
         let ci = stats::bootstrap_diff_ci(&ao, &asim, 0.95, opts.resamples, opts.seed).unwrap_or([o - s; 2]);
-        let a = AlignmentStats { observed: o, simulated_mean: s, difference: o - s, ci95: ci, simulated_replicates: asim.len() };
-        let agree = if ci[0] <= 0.0 && 0.0 <= ci[1] { "includes 0: the alignments agree" } else { "excludes 0: the alignments differ" };
+        let sd = if asim.len() > 1 {
+            (asim.iter().map(|x| (x - s).powi(2)).sum::<f64>() / (asim.len() - 1) as f64).sqrt()
+        } else {
+            0.0
+        };
+        let a = AlignmentStats {
+            observed: o,
+            simulated_mean: s,
+            difference: o - s,
+            ci95: ci,
+            simulated_sd: sd,
+            simulated_replicates: asim.len(),
+        };
+        let agree = if ci[0] <= 0.0 && 0.0 <= ci[1] {
+            "includes 0: the alignments agree".to_string()
+        } else if sd > 0.0 && (o - s).abs() <= 2.0 * sd {
+            format!("excludes 0, but the observation lies within two replicate standard deviations ({sd:.2}) of the model")
+        } else {
+            "excludes 0: the alignments differ".to_string()
+        };
         reading.push(format!(
-            "Neurite alignment with the stripes: observed {:.2}, simulated {:.2} (difference {:+.2}, 95% interval [{:+.2}, {:+.2}] {agree}; 1 = along the stripes, 0 = no preference, -1 = across).",
+            "Neurite alignment with the stripes (1 = along, 0 = no preference, -1 = across): observed {:.2}, simulated {:.2}; difference {:+.2}, 95% interval [{:+.2}, {:+.2}] {agree}.",
             a.observed, a.simulated_mean, a.difference, ci[0], ci[1]
         ));
         Stat::Value(a)
@@ -499,10 +520,10 @@ pub fn compare(
                 ks_p_value: ks.p_value,
             };
             reading.push(format!(
-                "Connections per soma: observed {:.2}, simulated {:.2} on average (KS p = {}).",
+                "Connections per soma: observed {:.2}, simulated {:.2} on average (KS {}).",
                 d.observed_mean,
                 d.simulated_mean,
-                fmt_p(d.ks_p_value)
+                p_text(d.ks_p_value)
             ));
             Stat::Value(d)
         }
@@ -588,7 +609,16 @@ fn spectrum_stats(obs: &Sample, sim: &Sample) -> Stat<SpectrumStats> {
     })
 }
 
-/// A p-value for people: three significant digits, or "< 0.001".
+/// `p = 0.123` or `p < 0.001`.
+pub fn p_text(p: f64) -> String {
+    if p < 0.001 {
+        "p < 0.001".into()
+    } else {
+        format!("p = {p:.3}")
+    }
+}
+
+/// A p-value for people: three decimals, or "< 0.001".
 pub fn fmt_p(p: f64) -> String {
     if p < 0.001 {
         "< 0.001".into()

@@ -65,8 +65,8 @@ pub fn histogram_png(c: &Comparison) -> Result<Vec<u8>> {
         root.fill(&WHITE).map_err(plot_err("histogram"))?;
         let title = match &c.histogram {
             Stat::Value(h) => format!(
-                "Connection lengths (KS p = {}, W1 = {:.0} um)",
-                crate::compare::fmt_p(h.ks_p_value),
+                "Connection lengths (KS {}, W1 = {:.0} um)",
+                crate::compare::p_text(h.ks_p_value),
                 h.wasserstein_um
             ),
             Stat::Unavailable { unavailable } => format!("Connection lengths ({unavailable})"),
