@@ -16,6 +16,9 @@ pub struct Args {
     /// Also draw the observed vs simulated histograms as a PNG.
     #[arg(long)]
     pub plot: Option<PathBuf>,
+    /// Also write a self-contained report.html (images embedded).
+    #[arg(long)]
+    pub report: Option<PathBuf>,
     /// Common histogram bin width in um (default: the observation's, else 20).
     #[arg(long)]
     pub bin_um: Option<f64>,
@@ -39,12 +42,28 @@ pub fn run(a: Args) -> Result<i32> {
     let opts = Options { bin_um: a.bin_um, resamples: a.resamples, seed: a.seed };
     let c = compare::compare_files(&a.observed, &a.simulated, &opts)?;
     // Everything is computed before anything is written.
-    let png = match &a.plot {
-        Some(_) => Some(selfwire::report::histogram_png(&c)?),
+    let hist = selfwire::report::histogram_png(&c)?;
+    let html = match &a.report {
+        Some(_) => {
+            let net: selfwire::Network = selfwire::io::read_json(&a.simulated)?;
+            let net_png = selfwire::report::network_png(&net, 0)?;
+            Some(selfwire::report::report_html(&selfwire::report::ReportInput {
+                title: format!("selfwire: {} against {}", a.observed.display(), a.simulated.display()),
+                image: None,
+                overlay_png: None,
+                network: &net,
+                network_png: &net_png,
+                comparison: &c,
+                histogram_png: &hist,
+            }))
+        }
         None => None,
     };
-    if let (Some(p), Some(png)) = (&a.plot, &png) {
-        selfwire::io::write_atomic(p, png)?;
+    if let Some(p) = &a.plot {
+        selfwire::io::write_atomic(p, &hist)?;
+    }
+    if let (Some(p), Some(h)) = (&a.report, &html) {
+        selfwire::io::write_atomic(p, h.as_bytes())?;
     }
     selfwire::io::write_json(&a.output, &c)?;
     for line in &c.reading {
