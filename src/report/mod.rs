@@ -7,6 +7,8 @@
 //! nothing depends on fontconfig or system fonts on a headless machine.
 //! Rendering is deterministic: same input, same PNG bytes.
 
+pub mod job;
+
 use crate::compare::{Comparison, Stat};
 use crate::culture::Culture;
 use crate::error::{Error, Result};
