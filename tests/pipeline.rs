@@ -69,3 +69,161 @@ fn plan_and_calibrate_reject_bad_arguments() {
         assert!(!d.path().join("p.json").exists(), "{args:?} wrote output");
     }
 }
+
+// ---- Tests on the real simulator ----
+
+use selfwire::plan::knobs;
+use selfwire::sim::Params;
+
+/// `n` random somata on a `side` x `side` um field (the paper's stripes
+/// figure: 80 cells on 200 x 200 a0), optionally with stripes.
+fn random_culture(n: u32, side: f64, seed: u64) -> selfwire::Culture {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut c = selfwire::Culture::new(side, side);
+    for id in 0..n {
+        c.somata.push(selfwire::culture::Soma {
+            id,
+            x_um: rng.random_range(0.05 * side..0.95 * side),
+            y_um: rng.random_range(0.05 * side..0.95 * side),
+            radius_um: 6.0,
+            kind: selfwire::culture::SomaKind::Normal,
+        });
+    }
+    c
+}
+
+fn params_lc(lc_um: f64) -> Params {
+    let mut p = Params::default();
+    knobs::set_lc_um(&mut p, lc_um);
+    p
+}
+
+fn simulate(c: &selfwire::Culture, p: &Params, seed: u64, reps: u64) -> selfwire::Network {
+    selfwire::sim::simulate(c, p, seed, reps).expect("simulate")
+}
+
+fn json(d: &Path, name: &str) -> serde_json::Value {
+    selfwire::io::read_json(&d.join(name)).unwrap()
+}
+
+/// Self-consistency: one culture, two seeds, alike (KS p > 0.05); L_c = 5 a0
+/// against 50 a0, different (p < 0.01). 6 replicates per side pool a few
+/// hundred connections, enough for the second and far from flaky for the first.
+#[test]
+#[ignore = "needs the simulator from main"]
+fn simulations_compare_alike_across_seeds_and_apart_across_lc() {
+    let d = tempfile::tempdir().unwrap();
+    let c = random_culture(80, 2000.0, 1);
+    let a0 = knobs::a0_um(&Params::default());
+    let p = Params::default();
+    write(d.path(), "s1.json", &simulate(&c, &p, 1, 6));
+    write(d.path(), "s2.json", &simulate(&c, &p, 2, 6));
+    write(d.path(), "lc5.json", &simulate(&c, &params_lc(5.0 * a0), 3, 6));
+    write(d.path(), "lc50.json", &simulate(&c, &params_lc(50.0 * a0), 4, 6));
+    let out = selfwire(d.path(), &["compare", "s1.json", "s2.json", "-o", "same.json"]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = selfwire(d.path(), &["compare", "lc5.json", "lc50.json", "-o", "diff.json"]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let same = json(d.path(), "same.json")["histogram"]["ks_p_value"].as_f64().unwrap();
+    let diff = json(d.path(), "diff.json")["histogram"]["ks_p_value"].as_f64().unwrap();
+    assert!(same > 0.05, "same model, two seeds: KS p = {same}");
+    assert!(diff < 0.01, "L_c 5 a0 vs 50 a0: KS p = {diff}");
+}
+
+/// The paper's stripes figure: 5 a0 spacing aligns neurites more than 30 a0.
+#[test]
+#[ignore = "needs the simulator from main"]
+fn plan_aligns_more_on_dense_stripes_and_is_thread_count_independent() {
+    let d = tempfile::tempdir().unwrap();
+    let c = random_culture(80, 2000.0, 2);
+    write(d.path(), "c.json", &c);
+    let args = ["plan", "c.json", "--spacings", "5,30", "--replicates", "6", "--seed", "4", "--quiet"];
+    let run = |threads: &str, out: &str| {
+        let mut a: Vec<&str> = args.to_vec();
+        a.extend(["-o", out]);
+        let o = std::process::Command::new(crate::common::bin())
+            .args(&a)
+            .current_dir(d.path())
+            .env("RAYON_NUM_THREADS", threads)
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    run("1", "p1.json");
+    run("2", "p2.json");
+    assert_eq!(std::fs::read(d.path().join("p1.json")).unwrap(), std::fs::read(d.path().join("p2.json")).unwrap());
+    let v = json(d.path(), "p1.json");
+    assert_eq!(v["schema"], "selfwire.plan/1");
+    let rows = v["rows"].as_array().unwrap();
+    let a5 = rows[0]["alignment_mean"].as_f64().unwrap();
+    let a30 = rows[1]["alignment_mean"].as_f64().unwrap();
+    assert!(a5 > a30, "alignment at 5 a0 {a5} vs 30 a0 {a30}");
+    assert_eq!(v["recommendation"]["spacing_um"], rows[0]["spacing_um"]);
+}
+
+/// Recovery on a simulated observation: calibrate finds L_c within 25 %.
+#[test]
+#[ignore = "needs the simulator from main"]
+fn calibrate_recovers_lc_of_a_simulated_culture() {
+    let d = tempfile::tempdir().unwrap();
+    let c = random_culture(80, 2000.0, 3);
+    let truth = 150.0;
+    let net = simulate(&c, &params_lc(truth), 10, 1);
+    write(d.path(), "obs.json", &observed_from(&net, 0));
+    let out = selfwire(
+        d.path(),
+        &["calibrate", "obs.json", "--fit", "lc", "--lc-grid", "40:600:9", "--replicates", "4", "-o", "fit.json", "--plot", "fit.png", "--quiet"],
+    );
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let v = json(d.path(), "fit.json");
+    let lc = v["estimate"]["lc_um"].as_f64().unwrap();
+    assert!((lc - truth).abs() <= 0.25 * truth, "L_c {lc} vs truth {truth}: {}", v["grid"]);
+    assert!(image::open(d.path().join("fit.png")).is_ok());
+}
+
+/// Validation over three spacings of simulated "observations".
+#[test]
+#[ignore = "needs the simulator from main"]
+fn validate_reports_per_spacing_rows_and_the_trend() {
+    let d = tempfile::tempdir().unwrap();
+    let base = random_culture(60, 1500.0, 5);
+    let mut manifest = String::from("seed = 3\nreplicates = 3\n");
+    for (i, s) in [50.0, 150.0, 400.0].iter().enumerate() {
+        let c = selfwire::plan::with_stripes(&base, *s, 20.0);
+        let net = simulate(&c, &Params::default(), 20 + i as u64, 1);
+        write(d.path(), &format!("c{i}.json"), &observed_from(&net, 0));
+        manifest.push_str(&format!("[[culture]]\npath = \"c{i}.json\"\n"));
+    }
+    std::fs::write(d.path().join("m.toml"), manifest).unwrap();
+    let out = selfwire(d.path(), &["validate", "m.toml", "-o", "v.json", "--quiet"]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let v = json(d.path(), "v.json");
+    assert_eq!(v["schema"], "selfwire.validation/1");
+    assert_eq!(v["rows"].as_array().unwrap().len(), 3);
+    assert!(v["rows"][0]["ks_p_value"].is_number());
+    assert!(v["trend"]["spearman_rho"].is_number(), "{}", v["trend"]);
+}
+
+/// `run --culture`: a whole DIR, or none at all.
+#[test]
+#[ignore = "needs the simulator from main"]
+fn run_writes_a_whole_directory_or_nothing() {
+    let d = tempfile::tempdir().unwrap();
+    let c = random_culture(40, 1000.0, 6);
+    let net = simulate(&c, &Params::default(), 1, 1);
+    write(d.path(), "obs.json", &observed_from(&net, 0));
+    let out = selfwire(d.path(), &["run", "--culture", "obs.json", "-o", "out", "--replicates", "3", "--quiet"]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    for f in ["culture.json", "net.json", "comparison.json", "network.png", "histogram.png", "report.html"] {
+        assert!(d.path().join("out").join(f).is_file(), "{f} missing");
+    }
+    write(d.path(), "empty.json", &selfwire::Culture::new(100.0, 100.0));
+    let out = selfwire(d.path(), &["run", "--culture", "empty.json", "-o", "out2"]);
+    assert_bad_input(&out, "no somata");
+    assert!(!d.path().join("out2").exists());
+    let out = selfwire(d.path(), &["run", "--culture", "obs.json", "-o", "out"]);
+    assert_bad_input(&out, "not empty");
+    let left: Vec<_> = std::fs::read_dir(d.path()).unwrap().filter_map(|e| e.ok()).filter(|e| e.file_name().to_string_lossy().contains(".tmp")).collect();
+    assert!(left.is_empty(), "temporary directories left behind");
+}
