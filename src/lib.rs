@@ -40,6 +40,7 @@ pub mod segment;
 pub mod synth;
 pub mod compare;
 pub mod plan;
+pub mod render;
 pub mod report;
 
 /// The tool's version, written into every output.

@@ -1,4 +1,76 @@
-//! `selfwire scenario`.
+//! `selfwire scenario list|run`: the paper's experiments.
+
+use selfwire::sim::{self, scenario, Params};
+use selfwire::io;
+use std::path::PathBuf;
+
 #[derive(clap::Args)]
-pub struct Args {}
-pub fn run(_a: Args) -> anyhow::Result<i32> { anyhow::bail!("not yet") }
+pub struct Args {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(clap::Subcommand)]
+enum Cmd {
+    /// List scenarios and their variants.
+    List,
+    /// Run every variant of a scenario.
+    Run {
+        /// Scenario name (see `selfwire scenario list`).
+        name: String,
+        /// Replicates (seeds) per variant.
+        #[arg(long, default_value_t = 4)]
+        seeds: u64,
+        /// Base seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Parameter overrides applied before the scenario's own settings.
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// Output directory: VARIANT.net.json per variant and summary.json.
+        #[arg(short = 'o', long)]
+        output: PathBuf,
+    },
+}
+
+pub fn run(a: Args) -> anyhow::Result<i32> {
+    match a.cmd {
+        Cmd::List => {
+            for s in scenario::SCENARIOS {
+                println!("{:<20} {:<45} {}", s.name, s.variants.join(","), s.figure);
+            }
+            Ok(0)
+        }
+        Cmd::Run { name, seeds, seed, params, output } => {
+            if seeds == 0 || seeds > 10_000 {
+                anyhow::bail!("--seeds = {seeds}: must be between 1 and 10000");
+            }
+            let sc = scenario::find(&name)?;
+            let base = match &params {
+                Some(p) => Params::load(p)?,
+                None => Params::default(),
+            };
+            io::create_dir(&output)?;
+            let mut variants = serde_json::Map::new();
+            for v in sc.variants {
+                let (culture, p) = scenario::setup(&name, v, seed, &base)?;
+                let net = sim::simulate(&culture, &p, seed, seeds)?;
+                io::write_json(&output.join(format!("{v}.net.json")), &net)?;
+                variants.insert(v.to_string(), scenario::summarize(&name, &net));
+            }
+            let summary = serde_json::json!({
+                "schema": "selfwire.scenario-summary/1",
+                "version": selfwire::VERSION,
+                "scenario": name,
+                "figure": sc.figure,
+                "seed": seed,
+                "seeds": seeds,
+                "params": base.to_json(),
+                "variants": variants,
+            });
+            io::write_json(&output.join("summary.json"), &summary)?;
+            println!("{}", serde_json::to_string_pretty(&summary["variants"])?);
+            Ok(0)
+        }
+    }
+}

@@ -1,0 +1,556 @@
+//! One replicate of the model: somata, walkers and fields stepped together.
+//!
+//! Units: positions in um (off-lattice), fields in lattice units inside
+//! [`crate::sim::field`]. Each field step lasts `dt_s`; every `tick_s` the
+//! somata and walkers act in a fixed order (somata by index, then walkers by
+//! emission order), so a replicate depends only on its seed and stream.
+
+use super::contact::{NeuriteGrid, SomaIndex};
+use super::field::{self, Domain, Field};
+use super::params::Params;
+use crate::culture::{Culture, SomaKind};
+use crate::error::{Error, Result};
+use crate::network::{Connection, Contact, Fate, LatticeInfo, Replicate, WalkerRecord};
+use rand::Rng;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::f64::consts::PI;
+
+/// A culture mapped onto the lattice, shared (read-only) by all replicates.
+pub struct Prepared {
+    pub p: Params,
+    pub culture: Culture,
+    pub dom: Domain,
+    /// Steady chemo-repellent from all somata.
+    pub r_static: Vec<f32>,
+    /// Steady chemo-attractant from fixed sources, plus the uniform background.
+    pub a_static: Vec<f32>,
+    pub somata: Vec<SomaSite>,
+    pub index: SomaIndex,
+    pub lattice: LatticeInfo,
+    /// Burst unit of each soma: firing groups share one unit; others have their own.
+    pub burst_unit: Vec<usize>,
+    pub n_burst_units: usize,
+}
+
+/// A soma with its lattice cell.
+#[derive(Debug, Clone)]
+pub struct SomaSite {
+    pub id: u32,
+    pub pos: [f64; 2],
+    pub radius: f64,
+    pub cell: (usize, usize),
+    pub normal: bool,
+}
+
+/// Estimated bytes a run of `culture` would need (fields, masks, solver).
+pub fn memory_estimate(culture: &Culture, p: &Params) -> (u64, u64) {
+    let nx = (culture.size_um[0] / p.a0_um).ceil() as u64;
+    let ny = (culture.size_um[1] / p.a0_um).ceil() as u64;
+    let sites = (nx + 2) * (ny + 2);
+    // Domain (2 f32), two transient fields (4 f32 each), two static (1 f32),
+    // and the CG solver's five f64 vectors while the static fields are solved.
+    (sites, sites * (2 * 4 + 2 * 4 * 4 + 2 * 4 + 5 * 8))
+}
+
+impl Prepared {
+    pub fn new(culture: &Culture, p: &Params) -> Result<Self> {
+        let a0 = p.a0_um;
+        let nx = (culture.size_um[0] / a0).ceil().max(1.0) as usize;
+        let ny = (culture.size_um[1] / a0).ceil().max(1.0) as usize;
+        let (sites, bytes) = memory_estimate(culture, p);
+        if sites as f64 > p.max_sites {
+            return Err(Error::Resource {
+                what: format!("lattice of {nx} x {ny} sites for a {} x {} um field", culture.size_um[0], culture.size_um[1]),
+                needed: format!("{sites} sites (~{:.1} MB)", bytes as f64 / 1e6),
+                limit: format!("{} sites", p.max_sites),
+                hint: "raise lattice.max_sites in a --params file or simulate a smaller field".into(),
+            });
+        }
+        let blocked = |i: usize, j: usize| {
+            let (x, y) = ((i as f64 + 0.5) * a0, (j as f64 + 0.5) * a0);
+            culture.barriers.iter().any(|b| {
+                // A cell is blocked if its centre or any corner is inside, so
+                // thin or diagonal walls leave no gaps between cells.
+                b.contains(x, y)
+                    || [(-0.5, -0.5), (0.5, -0.5), (-0.5, 0.5), (0.5, 0.5)]
+                        .iter()
+                        .any(|(dx, dy)| b.contains(x + dx * a0 * 0.999, y + dy * a0 * 0.999))
+            })
+        };
+        let dom = Domain::new(nx, ny, blocked);
+        let mut somata = Vec::with_capacity(culture.somata.len());
+        let mut max_shift: f64 = 0.0;
+        let mut merged = Vec::new();
+        let mut occupied = std::collections::BTreeMap::new();
+        for s in &culture.somata {
+            let i = ((s.x_um / a0).floor() as usize).min(nx - 1);
+            let j = ((s.y_um / a0).floor() as usize).min(ny - 1);
+            let (cx, cy) = ((i as f64 + 0.5) * a0, (j as f64 + 0.5) * a0);
+            max_shift = max_shift.max((s.x_um - cx).hypot(s.y_um - cy));
+            if occupied.insert((i, j), s.id).is_some() {
+                // Two somata in one cell emit into the same site; both stay
+                // separate targets, but the lattice cannot tell them apart.
+                merged.push(s.id);
+            }
+            if !dom.is_open(i, j) {
+                return Err(Error::invalid("", format!("somata[id={}]", s.id), format!("({}, {})", s.x_um, s.y_um), "lies inside a barrier"));
+            }
+            somata.push(SomaSite {
+                id: s.id,
+                pos: [s.x_um, s.y_um],
+                radius: s.radius_um,
+                cell: (i, j),
+                normal: s.kind == SomaKind::Normal,
+            });
+        }
+        let a2 = a0 * a0;
+        let r_sources: Vec<(usize, usize, f64)> = somata.iter().map(|s| (s.cell.0, s.cell.1, p.gamma_r / a2)).collect();
+        let r_static = field::steady_state(&dom, p.d_r / a2, p.lambda_r, &r_sources);
+        let a_sources: Vec<(usize, usize, f64)> = culture
+            .sources
+            .iter()
+            .map(|s| {
+                let i = ((s.x_um / a0).floor() as usize).min(nx - 1);
+                let j = ((s.y_um / a0).floor() as usize).min(ny - 1);
+                (i, j, s.rate / a2)
+            })
+            .collect();
+        let mut a_static = field::steady_state(&dom, p.d_a / a2, p.lambda_a, &a_sources);
+        if culture.background.a > 0.0 {
+            for (v, o) in a_static.iter_mut().zip(&dom.open) {
+                if *o != 0.0 {
+                    *v += culture.background.a as f32;
+                }
+            }
+        }
+        let index = SomaIndex::new(somata.iter().map(|s| s.pos).collect(), somata.iter().map(|s| s.radius).collect());
+        let mut burst_unit = vec![usize::MAX; somata.len()];
+        let mut units = 0;
+        if let Some(act) = &culture.activity {
+            for g in &act.groups {
+                for id in g {
+                    if let Some(k) = somata.iter().position(|s| s.id == *id) {
+                        burst_unit[k] = units;
+                    }
+                }
+                units += 1;
+            }
+            for u in burst_unit.iter_mut() {
+                if *u == usize::MAX {
+                    *u = units;
+                    units += 1;
+                }
+            }
+        }
+        Ok(Prepared {
+            p: *p,
+            culture: culture.clone(),
+            lattice: LatticeInfo { a0_um: a0, sites: [nx, ny], max_soma_shift_um: max_shift, merged_somata: merged },
+            dom,
+            r_static,
+            a_static,
+            somata,
+            index,
+            burst_unit,
+            n_burst_units: units,
+        })
+    }
+}
+
+/// A growth cone and its neurite.
+struct Walker {
+    soma: usize,
+    /// Neurites the soma had sent before this one (N_j for the feeding rate).
+    ordinal: u32,
+    pos: [f64; 2],
+    heading: f64,
+    counters: [u16; 12],
+    energy: f64,
+    length: f64,
+    fate: Fate,
+    t_start: f64,
+    t_end: f64,
+    triggered: bool,
+    last_t: f64,
+    t_quanta: u32,
+    rising: u32,
+    head_before: [f64; 2],
+    head_after: [f64; 2],
+    path: Vec<[f64; 2]>,
+}
+
+struct SomaState {
+    sent: u32,
+    connections: u32,
+    walker: Option<usize>,
+    next_start: f64,
+    refractory_until: f64,
+    /// Recent T quanta of this soma's own walkers: (time, position).
+    own_quanta: Vec<(f64, [f64; 2])>,
+    /// Recent A quanta this soma emitted: (time, amount, position), so its own
+    /// walkers can discount them.
+    a_quanta: Vec<(f64, f64, [f64; 2])>,
+}
+
+/// Free-space concentration at distance^2 `r2` (um^2), time `tau` (s) after a
+/// quantum `q`, with diffusion `d` and decay `lambda`.
+fn green(q: f64, d: f64, lambda: f64, r2: f64, tau: f64) -> f64 {
+    if tau <= 0.0 {
+        return 0.0;
+    }
+    q / (4.0 * PI * d * tau) * (-r2 / (4.0 * d * tau) - lambda * tau).exp()
+}
+
+fn cell_centre(cell: (usize, usize), a0: f64) -> [f64; 2] {
+    [(cell.0 as f64 + 0.5) * a0, (cell.1 as f64 + 0.5) * a0]
+}
+
+fn sigmoid(x: f64) -> f64 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// Whether axial direction `theta` (rad) lies within 15 degrees of `axis` (rad).
+fn along_axis(theta: f64, axis: f64) -> bool {
+    let d = (theta - axis).rem_euclid(PI);
+    d <= PI / 12.0 + 1e-9 || d >= PI - PI / 12.0 - 1e-9
+}
+
+/// Run one replicate on RNG stream `replicate` of `seed`.
+pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
+    let p = &prep.p;
+    let dom = &prep.dom;
+    let a0 = p.a0_um;
+    let a2 = a0 * a0;
+    let [w_um, h_um] = prep.culture.size_um;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(replicate);
+
+    let mut t_field = Field::new(dom, (p.d_t * p.dt_s / a2) as f32, (p.lambda_t * p.dt_s) as f32, p.cutoff as f32);
+    let mut a_field = Field::new(dom, (p.d_a * p.dt_s / a2) as f32, (p.lambda_a * p.dt_s) as f32, p.cutoff as f32);
+    let p0 = p.p0();
+    let chemo = p.chemotaxis != 0.0;
+    let stripes = prep.culture.stripes;
+    let axis = stripes.map(|s| s.angle_deg.to_radians());
+
+    let mut somata: Vec<SomaState> = prep
+        .somata
+        .iter()
+        .map(|_| SomaState {
+            sent: 0,
+            connections: 0,
+            walker: None,
+            next_start: rng.random_range(0.0..=p.start_jitter_s),
+            refractory_until: 0.0,
+            own_quanta: Vec::new(),
+            a_quanta: Vec::new(),
+        })
+        .collect();
+    // Bursting: each unit bursts in [start, start + duration), then waits an
+    // exponential interval; drawn from the same stream, in unit order.
+    let mut burst_next: Vec<f64> = (0..prep.n_burst_units).map(|_| rng.random_range(0.0..p.burst_period_s)).collect();
+    let mut burst_end: Vec<f64> = vec![f64::NEG_INFINITY; prep.n_burst_units];
+
+    let mut walkers: Vec<Walker> = Vec::new();
+    let mut grid = NeuriteGrid::new(w_um, h_um, a0);
+    let mut connections: Vec<Connection> = Vec::new();
+    let steps_per_tick = (p.tick_s / p.dt_s).round().max(1.0) as u64;
+    let tick = steps_per_tick as f64 * p.dt_s;
+    let max_steps = (p.t_max_s / p.dt_s).ceil() as u64;
+    let quantum_life = 8.0 / p.lambda_t;
+    let a_life = 8.0 / p.lambda_a;
+
+    let mut step: u64 = 0;
+    let mut stop = "time-limit";
+    while step < max_steps {
+        let t = step as f64 * p.dt_s;
+        if step % steps_per_tick == 0 {
+            // --- Bursting units.
+            for u in 0..prep.n_burst_units {
+                if t >= burst_next[u] {
+                    burst_end[u] = burst_next[u] + p.burst_duration_s;
+                    let gap: f64 = -p.burst_period_s * (1.0 - rng.random::<f64>()).ln();
+                    burst_next[u] = burst_end[u] + gap;
+                }
+            }
+            let bursting = |k: usize| prep.n_burst_units > 0 && t < burst_end[prep.burst_unit[k]];
+
+            // --- Somata: answer triggers, burst, sprout.
+            for (k, site) in prep.somata.iter().enumerate() {
+                let st = &mut somata[k];
+                if chemo {
+                    let (i, j) = site.cell;
+                    let sensed = t_field.at(dom, i, j) as f64;
+                    if sensed > p.t_threshold && t >= st.refractory_until {
+                        // A soma is blind to its own growth cones' trigger (self-
+                        // avoidance): their share is estimated with the free-space
+                        // Green's function and discounted.
+                        st.own_quanta.retain(|(tq, _)| t - tq < quantum_life);
+                        let own: f64 = st
+                            .own_quanta
+                            .iter()
+                            .map(|(tq, x)| {
+                                let r2 = (x[0] - site.pos[0]).powi(2) + (x[1] - site.pos[1]).powi(2);
+                                green(p.q_t, p.d_t, p.lambda_t, r2, t - tq)
+                            })
+                            .sum();
+                        if std::env::var_os("SW_TRACE").is_some() { eprintln!("t={t} soma {k} sensed {sensed:.3} own {own:.3}"); }
+                        if sensed - own > p.t_threshold && sensed - own > 0.2 * sensed {
+                            a_field.add(dom, i, j, (p.q_as / a2) as f32);
+                            st.a_quanta.push((t, p.q_as, cell_centre(site.cell, a0)));
+                            st.refractory_until = t + p.tau_a_s;
+                        }
+                    }
+                }
+                if bursting(k) && p.burst_a_rate > 0.0 {
+                    a_field.add(dom, site.cell.0, site.cell.1, (p.burst_a_rate * tick / a2) as f32);
+                    st.a_quanta.push((t, p.burst_a_rate * tick, cell_centre(site.cell, a0)));
+                }
+                st.a_quanta.retain(|(tq, _, _)| t - tq < a_life);
+                if site.normal && st.walker.is_none() && (st.sent as f64) < p.max_neurites && t >= st.next_start {
+                    let th: f64 = rng.random_range(0.0..2.0 * PI);
+                    let start = [
+                        (site.pos[0] + site.radius * th.cos()).clamp(0.0, w_um),
+                        (site.pos[1] + site.radius * th.sin()).clamp(0.0, h_um),
+                    ];
+                    st.walker = Some(walkers.len());
+                    walkers.push(Walker {
+                        soma: k,
+                        ordinal: st.sent,
+                        pos: start,
+                        heading: th,
+                        counters: [0; 12],
+                        energy: p.e0,
+                        length: 0.0,
+                        fate: Fate::Growing,
+                        t_start: t,
+                        t_end: t,
+                        triggered: false,
+                        last_t: f64::NEG_INFINITY,
+                        t_quanta: 0,
+                        rising: 0,
+                        head_before: [0.0; 2],
+                        head_after: [0.0; 2],
+                        path: vec![site.pos, start],
+                    });
+                    st.sent += 1;
+                }
+            }
+
+            // --- Walkers, in emission order.
+            for wi in 0..walkers.len() {
+                if walkers[wi].fate != Fate::Growing {
+                    continue;
+                }
+                let k = walkers[wi].soma;
+                let w = &walkers[wi];
+                let (lx, ly) = (w.pos[0] / a0, w.pos[1] / a0);
+                let (a_stat, ga_stat) = field::sample(dom, &prep.a_static, lx, ly);
+                let (a_dyn, ga_dyn) = field::sample(dom, &a_field.c, lx, ly);
+                // Growth cones ignore their own soma's attractant (self-avoidance,
+                // as for the trigger): its share, estimated with the free-space
+                // Green's function, is taken off the sensed value and gradient.
+                let (mut own_a, mut own_g) = (0.0, [0.0, 0.0]);
+                for &(tq, q, x) in &somata[k].a_quanta {
+                    let (dx, dy) = (w.pos[0] - x[0], w.pos[1] - x[1]);
+                    let tau = t - tq;
+                    let c = green(q, p.d_a, p.lambda_a, dx * dx + dy * dy, tau);
+                    if tau > 0.0 {
+                        own_a += c;
+                        own_g[0] -= c * dx / (2.0 * p.d_a * tau);
+                        own_g[1] -= c * dy / (2.0 * p.d_a * tau);
+                    }
+                }
+                let a_here = (a_stat + a_dyn - own_a).max(0.0);
+                let ga = [(ga_stat[0] + ga_dyn[0]) / a0 - own_g[0], (ga_stat[1] + ga_dyn[1]) / a0 - own_g[1]];
+                let gamma = p.feeding(w.ordinal, somata[k].connections);
+                let dedt = gamma - p.omega - p.lambda_e * w.length + p.k_abs * a_here;
+                let w = &mut walkers[wi];
+                w.energy += dedt * tick;
+                if w.energy <= 0.0 {
+                    w.fate = Fate::Degenerated;
+                    w.t_end = t;
+                    somata[k].walker = None;
+                    somata[k].next_start = t;
+                    continue;
+                }
+                // Triggering agent: first when dE/dt turns negative, then every
+                // tau_T while it stays negative and too little A is sensed.
+                if chemo && dedt < 0.0 && (!w.triggered || (t - w.last_t >= p.tau_t_s && a_here < p.a_threshold)) {
+                    let (i, j) = (((w.pos[0] / a0) as usize).min(dom.nx - 1), ((w.pos[1] / a0) as usize).min(dom.ny - 1));
+                    t_field.add(dom, i, j, (p.q_t / a2) as f32);
+                    if p.q_agc > 0.0 {
+                        a_field.add(dom, i, j, (p.q_agc / a2) as f32);
+                    }
+                    w.triggered = true;
+                    w.last_t = t;
+                    w.t_quanta += 1;
+                    if dedt >= 0.0 {
+                        w.rising += 1;
+                    }
+                    somata[k].own_quanta.push((t, w.pos));
+                }
+                // Direction probabilities.
+                let x = (dedt / (p.lambda_e * p.gain_width_um)).clamp(-50.0, 50.0);
+                let mut gain_a = p.g_a * sigmoid(-x);
+                if prep.n_burst_units > 0 && t < burst_end[prep.burst_unit[k]] {
+                    gain_a *= p.burst_gain;
+                }
+                let gain_r = p.g_r * sigmoid(x);
+                let (r_val, gr) = field::sample(dom, &prep.r_static, lx, ly);
+                let gr = [gr[0] / a0, gr[1] / a0];
+                let s_r = p.k_r / (p.k_r + r_val).powi(2);
+                let s_a = p.k_a / (p.k_a + a_here).powi(2);
+                if std::env::var_os("SW_TRACE2").is_some() { eprintln!("W{wi} p={:.0},{:.0} t={t} L={:.0} dedt={:.5} A={:.4} att={:.4} rep={:.4} E={:.1}", w.pos[0], w.pos[1], w.length, dedt, a_here, gain_a*s_a*ga[0].hypot(ga[1]), gain_r*s_r*gr[0].hypot(gr[1]), w.energy); }
+                let on_stripe = stripes.map(|s| s.contains(w.pos[0], w.pos[1])).unwrap_or(false);
+                let mut prob = [0.0f64; 12];
+                let mut total = 0.0;
+                for n in 0..12 {
+                    let th = w.heading + n as f64 * PI / 6.0;
+                    let (c, s) = (th.cos(), th.sin());
+                    let end = [w.pos[0] + p.step_um * c, w.pos[1] + p.step_um * s];
+                    if end[0] < 0.0 || end[1] < 0.0 || end[0] > w_um || end[1] > h_um {
+                        continue;
+                    }
+                    let (ei, ej) = (((end[0] / a0) as usize).min(dom.nx - 1), ((end[1] / a0) as usize).min(dom.ny - 1));
+                    if !dom.is_open(ei, ej) {
+                        continue;
+                    }
+                    let mut base = p0[n];
+                    if let (Some(st), Some(ax)) = (stripes, axis) {
+                        if on_stripe && along_axis(th, ax) {
+                            base *= p.stripe_factor;
+                        }
+                        if p.off_stripe_factor < 1.0 && !st.contains(end[0], end[1]) {
+                            base *= p.off_stripe_factor;
+                        }
+                    }
+                    let mut v = base;
+                    if chemo {
+                        v += gain_a * s_a * (ga[0] * c + ga[1] * s) - gain_r * s_r * (gr[0] * c + gr[1] * s);
+                    }
+                    let v = v.max(0.0);
+                    prob[n] = v;
+                    total += v;
+                }
+                if total <= 0.0 {
+                    continue; // boxed in: wait
+                }
+                let mut u: f64 = rng.random::<f64>() * total;
+                let mut n = 11;
+                for (m, &v) in prob.iter().enumerate() {
+                    if u < v {
+                        n = m;
+                        break;
+                    }
+                    u -= v;
+                }
+                while prob[n] == 0.0 {
+                    n -= 1; // rounding fell past the last non-zero entry
+                }
+                w.counters[n] += 1;
+                if (w.counters[n] as f64) < p.n_c {
+                    continue;
+                }
+                // Move.
+                let th = w.heading + n as f64 * PI / 6.0;
+                let from = w.pos;
+                let to = [from[0] + p.step_um * th.cos(), from[1] + p.step_um * th.sin()];
+                w.counters = [0; 12];
+                w.heading = th.rem_euclid(2.0 * PI);
+                w.pos = to;
+                w.length += p.step_um;
+                w.path.push(to);
+                let lc_w = (p.feeding(w.ordinal, somata[k].connections) - p.omega) / p.lambda_e;
+                let hd = if w.length <= lc_w {
+                    &mut w.head_before
+                } else {
+                    &mut w.head_after
+                };
+                hd[0] += th.cos();
+                hd[1] += th.sin();
+                let seg = (w.path.len() - 2) as u32;
+                // Contacts: another cell's soma first, then another cell's neurite.
+                let soma_hit = prep.index.touched(from, to, k, p.soma_contact_um);
+                let neurite_hit = if soma_hit.is_none() {
+                    let ws = &walkers;
+                    grid.touched(
+                        from,
+                        to,
+                        p.contact_um,
+                        |o| ws[o as usize].soma != k && ws[o as usize].fate != Fate::Degenerated,
+                        |o, s| (ws[o as usize].path[s as usize], ws[o as usize].path[s as usize + 1]),
+                    )
+                } else {
+                    None
+                };
+                let target = soma_hit.map(|s| (s, Contact::Soma)).or(neurite_hit.map(|(o, _)| (walkers[o as usize].soma, Contact::Neurite)));
+                grid.insert(wi as u32, seg, from, to);
+                if let Some((target, contact)) = target {
+                    let w = &mut walkers[wi];
+                    w.fate = Fate::Connected;
+                    w.t_end = t;
+                    let (a, b) = (prep.somata[k].pos, prep.somata[target].pos);
+                    connections.push(Connection {
+                        from: prep.somata[k].id,
+                        to: prep.somata[target].id,
+                        contact,
+                        t,
+                        length_um: (a[0] - b[0]).hypot(a[1] - b[1]),
+                        walker: wi,
+                    });
+                    somata[k].connections += 1;
+                    somata[k].walker = None;
+                    somata[k].next_start = t;
+                }
+            }
+
+            let growing = walkers.iter().any(|w| w.fate == Fate::Growing);
+            let can_sprout = prep
+                .somata
+                .iter()
+                .zip(&somata)
+                .any(|(s, st)| s.normal && (st.sent as f64) < p.max_neurites);
+            if !growing && !can_sprout {
+                stop = "quiescent";
+                break;
+            }
+        }
+        t_field.step(dom);
+        a_field.step(dom);
+        step += 1;
+    }
+    let t_end = step as f64 * p.dt_s;
+    let records: Vec<WalkerRecord> = walkers
+        .into_iter()
+        .map(|w| WalkerRecord {
+            soma: prep.somata[w.soma].id,
+            fate: w.fate,
+            t_start: w.t_start,
+            t_end: if w.fate == Fate::Growing { t_end } else { w.t_end },
+            path_length_um: w.length,
+            t_quanta: w.t_quanta,
+            t_quanta_rising: w.rising,
+            heading_before_lc: w.head_before,
+            heading_after_lc: w.head_after,
+            path_um: w.path.iter().map(|q| [round2(q[0]), round2(q[1])]).collect(),
+        })
+        .collect();
+    let alignment = prep.culture.stripes.and_then(|s| {
+        let paths: Vec<Vec<[f64; 2]>> = records.iter().filter(|w| w.fate != Fate::Degenerated).map(|w| w.path_um.clone()).collect();
+        super::alignment(&paths, s.angle_deg)
+    });
+    Replicate {
+        replicate,
+        seed,
+        connections,
+        walkers: records,
+        alignment,
+        t_end_s: t_end,
+        stop: stop.into(),
+    }
+}
+
+fn round2(v: f64) -> f64 {
+    (v * 100.0).round() / 100.0
+}

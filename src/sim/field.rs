@@ -1,0 +1,450 @@
+//! Reaction-diffusion fields on the square lattice, in lattice units (length
+//! a0, time s): dC/dt = D lap C - lambda C + sources.
+//!
+//! The Laplacian is the isotropic nine-point stencil
+//! `lap c = (4 sum_edges (c_j - c) + sum_corners (c_k - c)) / (6 a0^2)`, whose
+//! leading error term is rotationally invariant, so a point source spreads as
+//! a circle rather than a diamond (the paper uses a triangular lattice for the
+//! same reason). Edges are no-flux and barrier cells block diffusion: a flux
+//! term exists only between two open cells. Because blocked and ghost cells
+//! hold zero, this is an ordinary stencil with a per-site centre coefficient,
+//! `c' = cc_i c_i + r_i sum_j w_j c_j`, and stays as fast as a plain stencil.
+//!
+//! Transient fields (the quanta of T and A) are stepped only on active tiles:
+//! a tile is active while any of its values exceeds a cutoff, and its
+//! neighbours are stepped too so a spreading front is never clipped. Static
+//! fields (R from the somata, A from fixed sources) are solved once for their
+//! steady state by preconditioned conjugate gradients on the same operator.
+
+use rayon::prelude::*;
+
+/// Edge of a square activity tile, in sites.
+pub const TILE: usize = 16;
+const W_EDGE: f32 = 4.0 / 6.0;
+const W_CORNER: f32 = 1.0 / 6.0;
+
+/// Which cells are open to diffusion; shared by all fields of a run.
+#[derive(Debug, Clone)]
+pub struct Domain {
+    pub nx: usize,
+    pub ny: usize,
+    /// Row stride of padded arrays (`nx + 2`).
+    pub stride: usize,
+    /// 1.0 for open cells, 0.0 for barrier and ghost cells (padded layout).
+    pub open: Vec<f32>,
+    /// Sum of stencil weights to open neighbours (padded layout).
+    pub wsum: Vec<f32>,
+    pub tiles_x: usize,
+    pub tiles_y: usize,
+}
+
+impl Domain {
+    /// A domain of `nx` x `ny` sites; `blocked(i, j)` marks barrier cells.
+    pub fn new(nx: usize, ny: usize, blocked: impl Fn(usize, usize) -> bool) -> Self {
+        let stride = nx + 2;
+        let mut open = vec![0.0f32; stride * (ny + 2)];
+        for j in 0..ny {
+            for i in 0..nx {
+                if !blocked(i, j) {
+                    open[(j + 1) * stride + i + 1] = 1.0;
+                }
+            }
+        }
+        let mut wsum = vec![0.0f32; open.len()];
+        for j in 1..=ny {
+            for i in 1..=nx {
+                let k = j * stride + i;
+                if open[k] == 0.0 {
+                    continue;
+                }
+                let e = open[k - 1] + open[k + 1] + open[k - stride] + open[k + stride];
+                let c = open[k - stride - 1] + open[k - stride + 1] + open[k + stride - 1] + open[k + stride + 1];
+                wsum[k] = W_EDGE * e + W_CORNER * c;
+            }
+        }
+        Domain {
+            nx,
+            ny,
+            stride,
+            open,
+            wsum,
+            tiles_x: nx.div_ceil(TILE),
+            tiles_y: ny.div_ceil(TILE),
+        }
+    }
+
+    /// Padded index of site (i, j).
+    #[inline]
+    pub fn idx(&self, i: usize, j: usize) -> usize {
+        (j + 1) * self.stride + i + 1
+    }
+
+    /// Whether site (i, j) is open.
+    #[inline]
+    pub fn is_open(&self, i: usize, j: usize) -> bool {
+        i < self.nx && j < self.ny && self.open[self.idx(i, j)] != 0.0
+    }
+}
+
+/// One diffusing, decaying chemical.
+#[derive(Debug, Clone)]
+pub struct Field {
+    /// Concentration per site (padded layout; ghosts and barriers hold 0).
+    pub c: Vec<f32>,
+    next: Vec<f32>,
+    /// `D dt / a0^2`, masked by `open` per site.
+    r: Vec<f32>,
+    /// Centre coefficient `1 - r wsum - lambda dt` (0 on closed cells).
+    cc: Vec<f32>,
+    /// Tile activity flags (`tiles_x * tiles_y`).
+    active: Vec<bool>,
+    /// Values below this are treated as zero for tile activity.
+    cutoff: f32,
+    /// Site updates performed (for benchmarks).
+    pub updates: u64,
+}
+
+impl Field {
+    /// A zero field with diffusion number `r = D dt / a0^2` and decay per step
+    /// `lambda dt`. `r` must be at most 0.3 for positivity (0.375 for stability).
+    pub fn new(dom: &Domain, r: f32, decay_dt: f32, cutoff: f32) -> Self {
+        let n = dom.open.len();
+        let mut rr = vec![0.0f32; n];
+        let mut cc = vec![0.0f32; n];
+        for k in 0..n {
+            if dom.open[k] != 0.0 {
+                rr[k] = r;
+                cc[k] = 1.0 - r * dom.wsum[k] - decay_dt;
+            }
+        }
+        Field {
+            c: vec![0.0; n],
+            next: vec![0.0; n],
+            r: rr,
+            cc,
+            active: vec![false; dom.tiles_x * dom.tiles_y],
+            cutoff,
+            updates: 0,
+        }
+    }
+
+    /// Add `amount` (concentration x site area) at site (i, j) if it is open.
+    pub fn add(&mut self, dom: &Domain, i: usize, j: usize, amount: f32) {
+        if dom.is_open(i, j) {
+            let k = dom.idx(i, j);
+            self.c[k] += amount;
+            self.active[(j / TILE) * dom.tiles_x + i / TILE] = true;
+        }
+    }
+
+    /// Whether any tile is active.
+    pub fn any_active(&self) -> bool {
+        self.active.iter().any(|&a| a)
+    }
+
+    /// Value at site (i, j).
+    #[inline]
+    pub fn at(&self, dom: &Domain, i: usize, j: usize) -> f32 {
+        self.c[dom.idx(i, j)]
+    }
+
+    /// One explicit Euler step on the active tiles and their neighbours.
+    pub fn step(&mut self, dom: &Domain) {
+        let (tx, ty) = (dom.tiles_x, dom.tiles_y);
+        // Tiles to update: active ones dilated by one tile.
+        let mut todo = vec![false; tx * ty];
+        let mut any = false;
+        for t in 0..ty {
+            for s in 0..tx {
+                if self.active[t * tx + s] {
+                    any = true;
+                    for dt in t.saturating_sub(1)..=(t + 1).min(ty - 1) {
+                        for ds in s.saturating_sub(1)..=(s + 1).min(tx - 1) {
+                            todo[dt * tx + ds] = true;
+                        }
+                    }
+                }
+            }
+        }
+        if !any {
+            return;
+        }
+        let stride = dom.stride;
+        let (c, r, cc, cutoff) = (&self.c, &self.r, &self.cc, self.cutoff);
+        let rows_per_band = TILE * stride;
+        // Each band of TILE rows is a disjoint slice of `next`, so bands run in
+        // parallel on large lattices and the result never depends on the
+        // thread count.
+        let first = stride; // skip the top ghost row
+        let body = &mut self.next[first..first + dom.ny * stride];
+        let work = |(t, band): (usize, &mut [f32])| -> (u64, Vec<(usize, bool)>) {
+            let mut n = 0u64;
+            let mut flags = Vec::new();
+            for s in 0..tx {
+                if !todo[t * tx + s] {
+                    continue;
+                }
+                let i0 = s * TILE + 1;
+                let i1 = ((s + 1) * TILE).min(dom.nx) + 1;
+                let j0 = t * TILE + 1;
+                let j1 = ((t + 1) * TILE).min(dom.ny) + 1;
+                let mut mx = 0.0f32;
+                for j in j0..j1 {
+                    let row = j * stride;
+                    let out = &mut band[(j - j0) * stride..(j - j0 + 1) * stride];
+                    for i in i0..i1 {
+                        let k = row + i;
+                        let e = c[k - 1] + c[k + 1] + c[k - stride] + c[k + stride];
+                        let d = c[k - stride - 1] + c[k - stride + 1] + c[k + stride - 1] + c[k + stride + 1];
+                        let v = cc[k] * c[k] + r[k] * (W_EDGE * e + W_CORNER * d);
+                        out[i] = v;
+                        mx = mx.max(v);
+                    }
+                }
+                n += ((i1 - i0) * (j1 - j0)) as u64;
+                flags.push((t * tx + s, mx > cutoff));
+            }
+            (n, flags)
+        };
+        let results: Vec<(u64, Vec<(usize, bool)>)> = if dom.nx * dom.ny >= 250_000 {
+            body.par_chunks_mut(rows_per_band).enumerate().map(work).collect()
+        } else {
+            body.chunks_mut(rows_per_band).enumerate().map(work).collect()
+        };
+        std::mem::swap(&mut self.c, &mut self.next);
+        for (n, flags) in results {
+            self.updates += n;
+            for (tile, on) in flags {
+                self.active[tile] = on;
+                if !on {
+                    // Values below the cutoff are dropped in both buffers so an
+                    // inactive tile is exactly zero whichever buffer is current.
+                    let (s, t) = (tile % tx, tile / tx);
+                    for j in t * TILE..((t + 1) * TILE).min(dom.ny) {
+                        let a = dom.idx(s * TILE, j);
+                        let b = dom.idx(((s + 1) * TILE).min(dom.nx) - 1, j) + 1;
+                        self.c[a..b].fill(0.0);
+                        self.next[a..b].fill(0.0);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Steady state of `dC/dt = D lap C - lambda C + S` with the same discrete
+/// operator as [`Field::step`], by Jacobi-preconditioned conjugate gradients.
+/// `sources` are `(i, j, rate)` in amount per second; `d` is D/a0^2 per second.
+/// Returns the padded concentration array.
+pub fn steady_state(dom: &Domain, d: f64, lambda: f64, sources: &[(usize, usize, f64)]) -> Vec<f32> {
+    let n = dom.open.len();
+    let stride = dom.stride;
+    // Operator A c = (d wsum + lambda) c_i - d sum_j w_j c_j on open cells.
+    let diag: Vec<f64> = (0..n)
+        .map(|k| if dom.open[k] != 0.0 { d * dom.wsum[k] as f64 + lambda } else { 1.0 })
+        .collect();
+    let apply = |x: &[f64], y: &mut [f64]| {
+        y.par_chunks_mut(stride).enumerate().for_each(|(j, row)| {
+            if j == 0 || j > dom.ny {
+                row.fill(0.0);
+                return;
+            }
+            for (i, out) in row.iter_mut().enumerate() {
+                let k = j * stride + i;
+                if i == 0 || i > dom.nx || dom.open[k] == 0.0 {
+                    *out = 0.0;
+                    continue;
+                }
+                let e = x[k - 1] + x[k + 1] + x[k - stride] + x[k + stride];
+                let c = x[k - stride - 1] + x[k - stride + 1] + x[k + stride - 1] + x[k + stride + 1];
+                *out = diag[k] * x[k] - d * (W_EDGE as f64 * e + W_CORNER as f64 * c);
+            }
+        });
+    };
+    let mut b = vec![0.0f64; n];
+    for &(i, j, q) in sources {
+        if dom.is_open(i, j) {
+            b[dom.idx(i, j)] += q;
+        }
+    }
+    let bnorm = b.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let mut x = vec![0.0f64; n];
+    if bnorm == 0.0 {
+        return vec![0.0; n];
+    }
+    let mut rres = b.clone();
+    let mut z: Vec<f64> = rres.iter().zip(&diag).map(|(r, d)| r / d).collect();
+    let mut p = z.clone();
+    let mut ap = vec![0.0f64; n];
+    let mut rz: f64 = rres.iter().zip(&z).map(|(a, b)| a * b).sum();
+    for _ in 0..20_000 {
+        apply(&p, &mut ap);
+        let pap: f64 = p.iter().zip(&ap).map(|(a, b)| a * b).sum();
+        if pap <= 0.0 {
+            break;
+        }
+        let alpha = rz / pap;
+        for k in 0..n {
+            x[k] += alpha * p[k];
+            rres[k] -= alpha * ap[k];
+        }
+        let rnorm = rres.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if rnorm <= 1e-10 * bnorm {
+            break;
+        }
+        for k in 0..n {
+            z[k] = rres[k] / diag[k];
+        }
+        let rz_new: f64 = rres.iter().zip(&z).map(|(a, b)| a * b).sum();
+        let beta = rz_new / rz;
+        rz = rz_new;
+        for k in 0..n {
+            p[k] = z[k] + beta * p[k];
+        }
+    }
+    x.iter()
+        .zip(&dom.open)
+        .map(|(&v, &o)| if o != 0.0 { v.max(0.0) as f32 } else { 0.0 })
+        .collect()
+}
+
+/// Bilinear sample of a padded array at lattice position (x, y) (site (i, j)
+/// has its centre at (i + 0.5, j + 0.5)); returns the value and gradient
+/// (per lattice unit). Closed cells contribute the nearest open value so a
+/// walker beside a barrier does not see a false gradient into it.
+pub fn sample(dom: &Domain, c: &[f32], x: f64, y: f64) -> (f64, [f64; 2]) {
+    let gx = (x - 0.5).clamp(0.0, (dom.nx - 1) as f64);
+    let gy = (y - 0.5).clamp(0.0, (dom.ny - 1) as f64);
+    let i0 = (gx.floor() as usize).min(dom.nx.saturating_sub(2));
+    let j0 = (gy.floor() as usize).min(dom.ny.saturating_sub(2));
+    let i1 = (i0 + 1).min(dom.nx - 1);
+    let j1 = (j0 + 1).min(dom.ny - 1);
+    let fx = gx - i0 as f64;
+    let fy = gy - j0 as f64;
+    let v = |i: usize, j: usize| c[dom.idx(i, j)] as f64;
+    let (v00, v10, v01, v11) = (v(i0, j0), v(i1, j0), v(i0, j1), v(i1, j1));
+    let val = v00 * (1.0 - fx) * (1.0 - fy) + v10 * fx * (1.0 - fy) + v01 * (1.0 - fx) * fy + v11 * fx * fy;
+    let dx = if i1 > i0 { (v10 - v00) * (1.0 - fy) + (v11 - v01) * fy } else { 0.0 };
+    let dy = if j1 > j0 { (v01 - v00) * (1.0 - fx) + (v11 - v10) * fx } else { 0.0 };
+    (val, [dx, dy])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Modified Bessel function K0 (Abramowitz & Stegun 9.8.5-9.8.6).
+    fn bessel_k0(x: f64) -> f64 {
+        if x <= 2.0 {
+            let t = x * x / 4.0;
+            let i0 = {
+                let t = (x / 3.75).powi(2);
+                1.0 + t * (3.5156229 + t * (3.0899424 + t * (1.2067492 + t * (0.2659732 + t * (0.0360768 + t * 0.0045813)))))
+            };
+            -(x / 2.0).ln() * i0 - 0.57721566
+                + t * (0.42278420 + t * (0.23069756 + t * (0.03488590 + t * (0.00262698 + t * (0.00010750 + t * 0.0000074)))))
+        } else {
+            let t = 2.0 / x;
+            (-x).exp() / x.sqrt()
+                * (1.25331414 + t * (-0.07832358 + t * (0.02189568 + t * (-0.01062446 + t * (0.00587872 + t * (-0.00251540 + t * 0.00053208))))))
+        }
+    }
+
+    #[test]
+    fn k0_reference_values() {
+        assert!((bessel_k0(0.5) - 0.9244190712).abs() < 1e-6);
+        assert!((bessel_k0(1.0) - 0.4210244382).abs() < 1e-6);
+        assert!((bessel_k0(3.0) - 0.0347395044).abs() < 1e-6);
+    }
+
+    /// Sample along a ray from the source at angle `deg`.
+    fn ray(dom: &Domain, c: &[f32], cx: f64, cy: f64, deg: f64, r: f64) -> f64 {
+        let a = deg.to_radians();
+        sample(dom, c, cx + r * a.cos(), cy + r * a.sin()).0
+    }
+
+    #[test]
+    fn point_source_matches_k0_and_is_isotropic() {
+        // D = 1 a0^2/s, lambda = 0.01/s: screening length 10 a0.
+        let n = 161;
+        let dom = Domain::new(n, n, |_, _| false);
+        let (d, lambda, q) = (1.0, 0.01, 1.0);
+        let c = steady_state(&dom, d, lambda, &[(80, 80, q)]);
+        let (cx, cy) = (80.5, 80.5);
+        let ell = (d / lambda as f64).sqrt();
+        for r in [3.0, 5.0, 10.0, 20.0, 30.0] {
+            let exact = q / (2.0 * std::f64::consts::PI * d) * bessel_k0(r / ell);
+            let along = [0.0, 30.0, 45.0].map(|deg| ray(&dom, &c, cx, cy, deg, r));
+            for (k, v) in along.iter().enumerate() {
+                let rel = (v - exact).abs() / exact;
+                assert!(rel < 0.02, "r={r} dir={k}: {v} vs K0 {exact} ({rel:.4})");
+            }
+            let spread = (along.iter().cloned().fold(f64::MIN, f64::max) - along.iter().cloned().fold(f64::MAX, f64::min)) / exact;
+            assert!(spread < 0.02, "r={r}: anisotropy {spread:.4}");
+        }
+    }
+
+    #[test]
+    fn time_stepping_converges_to_the_steady_state() {
+        let n = 64;
+        let dom = Domain::new(n, n, |i, j| i == 40 && j > 10);
+        let (dt, d, lambda) = (0.25, 1.0, 0.05);
+        let mut f = Field::new(&dom, (d * dt) as f32, (lambda * dt) as f32, 0.0);
+        let steady = steady_state(&dom, d, lambda, &[(20, 30, 1.0)]);
+        for _ in 0..4000 {
+            f.add(&dom, 20, 30, dt as f32);
+            f.step(&dom);
+        }
+        // Emission happens before the step, so compare after one extra half step of source.
+        let mut worst: f64 = 0.0;
+        for j in 0..n {
+            for i in 0..n {
+                let k = dom.idx(i, j);
+                if steady[k] > 1e-3 {
+                    worst = worst.max(((f.c[k] - steady[k]) / steady[k]).abs() as f64);
+                }
+            }
+        }
+        assert!(worst < 0.03, "worst relative deviation {worst}");
+    }
+
+    #[test]
+    fn barrier_blocks_and_edges_conserve_mass() {
+        let n = 48;
+        // A full wall at i = 24: nothing may cross it.
+        let dom = Domain::new(n, n, |i, _| i == 24);
+        let mut f = Field::new(&dom, 0.25, 0.0, 0.0);
+        f.add(&dom, 10, 10, 100.0);
+        for _ in 0..3000 {
+            f.step(&dom);
+        }
+        let mut left = 0.0f64;
+        let mut right = 0.0f64;
+        for j in 0..n {
+            for i in 0..n {
+                let v = f.at(&dom, i, j) as f64;
+                if i < 24 { left += v } else { right += v }
+            }
+        }
+        assert!(right == 0.0, "leaked {right}");
+        assert!((left - 100.0).abs() < 1e-2, "mass {left}");
+        // Reached equilibrium on its side: nearly uniform.
+        let a = f.at(&dom, 0, 0);
+        let b = f.at(&dom, 23, 47);
+        assert!(((a - b) / a).abs() < 0.05, "{a} vs {b}");
+    }
+
+    #[test]
+    fn tiles_switch_off_and_on() {
+        let dom = Domain::new(100, 100, |_, _| false);
+        let mut f = Field::new(&dom, 0.25, 0.2, 1e-6);
+        assert!(!f.any_active());
+        f.add(&dom, 50, 50, 1.0);
+        assert!(f.any_active());
+        for _ in 0..400 {
+            f.step(&dom);
+        }
+        assert!(!f.any_active(), "a fast-decaying quantum must fade out");
+        assert!(f.c.iter().all(|&v| v == 0.0));
+    }
+}
