@@ -202,10 +202,10 @@ mod tests {
                 .iter()
                 .enumerate()
                 .filter(|(s, _)| (*s as u32) % 7 != 2)
-                .map(|(s, (p, q))| (segment_segment(a, b, *p, *q), s as u32))
-                .filter(|&(d, _)| d <= 3.0)
+                .map(|(s, (p, q))| (segment_segment(a, b, *p, *q), s as u32 % 7, s as u32))
+                .filter(|&(d, _, _)| d <= 3.0)
                 .min_by(|x, y| x.partial_cmp(y).unwrap())
-                .map(|(_, s)| s);
+                .map(|(_, _, s)| s);
             assert_eq!(got.map(|(_, s)| s), brute);
         }
     }

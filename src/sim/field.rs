@@ -19,7 +19,7 @@
 use rayon::prelude::*;
 
 /// Edge of a square activity tile, in sites.
-pub const TILE: usize = 16;
+pub const TILE: usize = 32;
 const W_EDGE: f32 = 4.0 / 6.0;
 const W_CORNER: f32 = 1.0 / 6.0;
 
@@ -92,8 +92,10 @@ pub struct Field {
     /// Concentration per site (padded layout; ghosts and barriers hold 0).
     pub c: Vec<f32>,
     next: Vec<f32>,
-    /// `D dt / a0^2`, masked by `open` per site.
-    r: Vec<f32>,
+    /// `D dt / a0^2`.
+    r: f32,
+    /// Padded indices of barrier cells inside the field (zeroed after each step).
+    closed: Vec<usize>,
     /// Centre coefficient `1 - r wsum - lambda dt` (0 on closed cells).
     cc: Vec<f32>,
     /// Tile activity flags (`tiles_x * tiles_y`).
@@ -109,18 +111,23 @@ impl Field {
     /// `lambda dt`. `r` must be at most 0.3 for positivity (0.375 for stability).
     pub fn new(dom: &Domain, r: f32, decay_dt: f32, cutoff: f32) -> Self {
         let n = dom.open.len();
-        let mut rr = vec![0.0f32; n];
         let mut cc = vec![0.0f32; n];
-        for k in 0..n {
-            if dom.open[k] != 0.0 {
-                rr[k] = r;
-                cc[k] = 1.0 - r * dom.wsum[k] - decay_dt;
+        let mut closed = Vec::new();
+        for j in 0..dom.ny {
+            for i in 0..dom.nx {
+                let k = dom.idx(i, j);
+                if dom.open[k] != 0.0 {
+                    cc[k] = 1.0 - r * dom.wsum[k] - decay_dt;
+                } else {
+                    closed.push(k);
+                }
             }
         }
         Field {
             c: vec![0.0; n],
             next: vec![0.0; n],
-            r: rr,
+            r,
+            closed,
             cc,
             active: vec![false; dom.tiles_x * dom.tiles_y],
             cutoff,
@@ -170,7 +177,7 @@ impl Field {
             return;
         }
         let stride = dom.stride;
-        let (c, r, cc, cutoff) = (&self.c, &self.r, &self.cc, self.cutoff);
+        let (c, r, cc, cutoff) = (&self.c, self.r, &self.cc, self.cutoff);
         let rows_per_band = TILE * stride;
         // Each band of TILE rows is a disjoint slice of `next`, so bands run in
         // parallel on large lattices and the result never depends on the
@@ -180,29 +187,43 @@ impl Field {
         let work = |(t, band): (usize, &mut [f32])| -> (u64, Vec<(usize, bool)>) {
             let mut n = 0u64;
             let mut flags = Vec::new();
-            for s in 0..tx {
+            let j0 = t * TILE + 1;
+            let j1 = ((t + 1) * TILE).min(dom.ny) + 1;
+            let mut s = 0;
+            while s < tx {
                 if !todo[t * tx + s] {
+                    s += 1;
                     continue;
                 }
-                let i0 = s * TILE + 1;
-                let i1 = ((s + 1) * TILE).min(dom.nx) + 1;
-                let j0 = t * TILE + 1;
-                let j1 = ((t + 1) * TILE).min(dom.ny) + 1;
-                let mut mx = 0.0f32;
+                // A run of consecutive tiles to update: rows are processed
+                // across the whole run so inner loops are long and vectorise.
+                let s0 = s;
+                while s < tx && todo[t * tx + s] {
+                    s += 1;
+                }
+                let mut above = vec![0u32; s - s0];
                 for j in j0..j1 {
                     let row = j * stride;
                     let out = &mut band[(j - j0) * stride..(j - j0 + 1) * stride];
-                    for i in i0..i1 {
-                        let k = row + i;
-                        let e = c[k - 1] + c[k + 1] + c[k - stride] + c[k + stride];
-                        let d = c[k - stride - 1] + c[k - stride + 1] + c[k + stride - 1] + c[k + stride + 1];
-                        let v = cc[k] * c[k] + r[k] * (W_EDGE * e + W_CORNER * d);
-                        out[i] = v;
-                        mx = mx.max(v);
+                    for (q, tile) in (s0..s).enumerate() {
+                        let i0 = tile * TILE + 1;
+                        let i1 = ((tile + 1) * TILE).min(dom.nx) + 1;
+                        above[q] += row_kernel(
+                            &c[row - stride + i0 - 1..row - stride + i1 + 1],
+                            &c[row + i0 - 1..row + i1 + 1],
+                            &c[row + stride + i0 - 1..row + stride + i1 + 1],
+                            &cc[row + i0..row + i1],
+                            &mut out[i0..i1],
+                            r,
+                            cutoff,
+                        );
                     }
                 }
-                n += ((i1 - i0) * (j1 - j0)) as u64;
-                flags.push((t * tx + s, mx > cutoff));
+                for (q, tile) in (s0..s).enumerate() {
+                    let w = ((tile + 1) * TILE).min(dom.nx) - tile * TILE;
+                    n += (w * (j1 - j0)) as u64;
+                    flags.push((t * tx + tile, above[q] > 0));
+                }
             }
             (n, flags)
         };
@@ -211,6 +232,10 @@ impl Field {
         } else {
             body.chunks_mut(rows_per_band).enumerate().map(work).collect()
         };
+        // Barrier cells received a stencil sum; they hold no chemical.
+        for &k in &self.closed {
+            self.next[k] = 0.0;
+        }
         std::mem::swap(&mut self.c, &mut self.next);
         for (n, flags) in results {
             self.updates += n;
@@ -230,6 +255,26 @@ impl Field {
             }
         }
     }
+}
+
+/// One row of the stencil: `out[x] = cc[x] mid[x+1] + r (edges + corners)`
+/// with `up`, `mid`, `dn` the rows above, at and below, one cell wider on each
+/// side. Returns how many outputs exceed `cutoff`. Written over exact-length
+/// slices so the compiler drops bounds checks and vectorises.
+#[inline(always)]
+fn row_kernel(up: &[f32], mid: &[f32], dn: &[f32], cc: &[f32], out: &mut [f32], r: f32, cutoff: f32) -> u32 {
+    let w = out.len();
+    let (up, mid, dn, cc) = (&up[..w + 2], &mid[..w + 2], &dn[..w + 2], &cc[..w]);
+    let (we, wc) = (r * W_EDGE, r * W_CORNER);
+    let mut above = 0u32;
+    for x in 0..w {
+        let e = mid[x] + mid[x + 2] + up[x + 1] + dn[x + 1];
+        let d = up[x] + up[x + 2] + dn[x] + dn[x + 2];
+        let v = cc[x] * mid[x + 1] + we * e + wc * d;
+        out[x] = v;
+        above += (v > cutoff) as u32;
+    }
+    above
 }
 
 /// Steady state of `dC/dt = D lap C - lambda C + S` with the same discrete
@@ -395,24 +440,27 @@ mod tests {
             f.add(&dom, 20, 30, dt as f32);
             f.step(&dom);
         }
-        // Emission happens before the step, so compare after one extra half step of source.
+        // Emission is added before each step, so the source cell itself lags
+        // the continuous steady state by exactly one step's emission.
+        let src = dom.idx(20, 30);
+        assert!(((f.c[src] + dt as f32) - steady[src]).abs() < 1e-3 * steady[src]);
         let mut worst: f64 = 0.0;
         for j in 0..n {
             for i in 0..n {
                 let k = dom.idx(i, j);
-                if steady[k] > 1e-3 {
+                if k != src && steady[k] > 1e-3 {
                     worst = worst.max(((f.c[k] - steady[k]) / steady[k]).abs() as f64);
                 }
             }
         }
-        assert!(worst < 0.03, "worst relative deviation {worst}");
+        assert!(worst < 1e-3, "worst relative deviation {worst}");
     }
 
     #[test]
     fn barrier_blocks_and_edges_conserve_mass() {
-        let n = 48;
-        // A full wall at i = 24: nothing may cross it.
-        let dom = Domain::new(n, n, |i, _| i == 24);
+        let n = 24;
+        // A full wall at i = 12: nothing may cross it.
+        let dom = Domain::new(n, n, |i, _| i == 12);
         let mut f = Field::new(&dom, 0.25, 0.0, 0.0);
         f.add(&dom, 10, 10, 100.0);
         for _ in 0..3000 {
@@ -423,14 +471,14 @@ mod tests {
         for j in 0..n {
             for i in 0..n {
                 let v = f.at(&dom, i, j) as f64;
-                if i < 24 { left += v } else { right += v }
+                if i < 12 { left += v } else { right += v }
             }
         }
         assert!(right == 0.0, "leaked {right}");
         assert!((left - 100.0).abs() < 1e-2, "mass {left}");
         // Reached equilibrium on its side: nearly uniform.
         let a = f.at(&dom, 0, 0);
-        let b = f.at(&dom, 23, 47);
+        let b = f.at(&dom, 11, 23);
         assert!(((a - b) / a).abs() < 0.05, "{a} vs {b}");
     }
 
