@@ -108,19 +108,20 @@ fn json(d: &Path, name: &str) -> serde_json::Value {
 }
 
 /// Self-consistency: one culture, two seeds, alike (KS p > 0.05); L_c = 5 a0
-/// against 50 a0, different (p < 0.01). 6 replicates per side pool a few
-/// hundred connections, enough for the second and far from flaky for the first.
+/// against 50 a0, different (p < 0.01). 40 cells at the paper's density
+/// (80 on 200 x 200 a0), 4 replicates per side: about 300 connections each,
+/// which separates the two L_c by far (measured p < 1e-6) while the same
+/// model gives p = 0.3-0.9 across seed pairs tried.
 #[test]
-#[ignore = "needs the simulator from main"]
 fn simulations_compare_alike_across_seeds_and_apart_across_lc() {
     let d = tempfile::tempdir().unwrap();
-    let c = random_culture(80, 2000.0, 1);
+    let c = random_culture(40, 1400.0, 1);
     let a0 = knobs::a0_um(&Params::default());
     let p = Params::default();
-    write(d.path(), "s1.json", &simulate(&c, &p, 1, 6));
-    write(d.path(), "s2.json", &simulate(&c, &p, 2, 6));
-    write(d.path(), "lc5.json", &simulate(&c, &params_lc(5.0 * a0), 3, 6));
-    write(d.path(), "lc50.json", &simulate(&c, &params_lc(50.0 * a0), 4, 6));
+    write(d.path(), "s1.json", &simulate(&c, &p, 1, 4));
+    write(d.path(), "s2.json", &simulate(&c, &p, 2, 4));
+    write(d.path(), "lc5.json", &simulate(&c, &params_lc(5.0 * a0), 3, 4));
+    write(d.path(), "lc50.json", &simulate(&c, &params_lc(50.0 * a0), 4, 4));
     let out = selfwire(d.path(), &["compare", "s1.json", "s2.json", "-o", "same.json"]);
     assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
     let out = selfwire(d.path(), &["compare", "lc5.json", "lc50.json", "-o", "diff.json"]);
@@ -131,19 +132,37 @@ fn simulations_compare_alike_across_seeds_and_apart_across_lc() {
     assert!(diff < 0.01, "L_c 5 a0 vs 50 a0: KS p = {diff}");
 }
 
-/// The paper's stripes figure: 5 a0 spacing aligns neurites more than 30 a0.
+/// The paper's stripes figure (stripes-80: 80 cells on 200 x 200 a0, stripes
+/// 2 a0 wide): 5 a0 spacing aligns neurites more than 30 a0. 3 replicates per
+/// spacing; the alignment means differ by far more than their spread.
 #[test]
-#[ignore = "needs the simulator from main"]
-fn plan_aligns_more_on_dense_stripes_and_is_thread_count_independent() {
+fn plan_on_stripes_80_aligns_more_on_dense_stripes() {
     let d = tempfile::tempdir().unwrap();
-    let c = random_culture(80, 2000.0, 2);
+    let (c, _) = knobs::scenario("stripes-80", "none", 1).unwrap();
     write(d.path(), "c.json", &c);
-    let args = ["plan", "c.json", "--spacings", "5,30", "--replicates", "6", "--seed", "4", "--quiet"];
+    let out = selfwire(
+        d.path(),
+        &["plan", "c.json", "--spacings", "5,30", "--replicates", "3", "--seed", "4", "-o", "p.json", "--plot", "p.png", "--quiet"],
+    );
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let v = json(d.path(), "p.json");
+    assert_eq!(v["schema"], "selfwire.plan/1");
+    let rows = v["rows"].as_array().unwrap();
+    let a5 = rows[0]["alignment_mean"].as_f64().unwrap();
+    let a30 = rows[1]["alignment_mean"].as_f64().unwrap();
+    assert!(a5 > a30, "alignment at 5 a0 {a5} vs 30 a0 {a30}");
+    assert_eq!(v["recommendation"]["spacing_um"], rows[0]["spacing_um"]);
+    assert!(image::open(d.path().join("p.png")).is_ok());
+}
+
+/// Plan output is byte-identical with one thread and with two.
+#[test]
+fn plan_is_identical_at_any_thread_count() {
+    let d = tempfile::tempdir().unwrap();
+    write(d.path(), "c.json", &random_culture(15, 800.0, 2));
     let run = |threads: &str, out: &str| {
-        let mut a: Vec<&str> = args.to_vec();
-        a.extend(["-o", out]);
         let o = std::process::Command::new(crate::common::bin())
-            .args(&a)
+            .args(["plan", "c.json", "--spacings", "5,30", "--replicates", "2", "--seed", "4", "--quiet", "-o", out])
             .current_dir(d.path())
             .env("RAYON_NUM_THREADS", threads)
             .output()
@@ -153,18 +172,10 @@ fn plan_aligns_more_on_dense_stripes_and_is_thread_count_independent() {
     run("1", "p1.json");
     run("2", "p2.json");
     assert_eq!(std::fs::read(d.path().join("p1.json")).unwrap(), std::fs::read(d.path().join("p2.json")).unwrap());
-    let v = json(d.path(), "p1.json");
-    assert_eq!(v["schema"], "selfwire.plan/1");
-    let rows = v["rows"].as_array().unwrap();
-    let a5 = rows[0]["alignment_mean"].as_f64().unwrap();
-    let a30 = rows[1]["alignment_mean"].as_f64().unwrap();
-    assert!(a5 > a30, "alignment at 5 a0 {a5} vs 30 a0 {a30}");
-    assert_eq!(v["recommendation"]["spacing_um"], rows[0]["spacing_um"]);
 }
 
 /// Recovery on a simulated observation: calibrate finds L_c within 25 %.
 #[test]
-#[ignore = "needs the simulator from main"]
 fn calibrate_recovers_lc_of_a_simulated_culture() {
     let d = tempfile::tempdir().unwrap();
     let c = random_culture(80, 2000.0, 3);
@@ -184,10 +195,9 @@ fn calibrate_recovers_lc_of_a_simulated_culture() {
 
 /// Validation over three spacings of simulated "observations".
 #[test]
-#[ignore = "needs the simulator from main"]
 fn validate_reports_per_spacing_rows_and_the_trend() {
     let d = tempfile::tempdir().unwrap();
-    let base = random_culture(60, 1500.0, 5);
+    let base = random_culture(25, 1000.0, 5);
     let mut manifest = String::from("seed = 3\nreplicates = 3\n");
     for (i, s) in [50.0, 150.0, 400.0].iter().enumerate() {
         let c = selfwire::plan::with_stripes(&base, *s, 20.0);
@@ -207,10 +217,9 @@ fn validate_reports_per_spacing_rows_and_the_trend() {
 
 /// `run --culture`: a whole DIR, or none at all.
 #[test]
-#[ignore = "needs the simulator from main"]
 fn run_writes_a_whole_directory_or_nothing() {
     let d = tempfile::tempdir().unwrap();
-    let c = random_culture(40, 1000.0, 6);
+    let c = random_culture(20, 1000.0, 6);
     let net = simulate(&c, &Params::default(), 1, 1);
     write(d.path(), "obs.json", &observed_from(&net, 0));
     let out = selfwire(d.path(), &["run", "--culture", "obs.json", "-o", "out", "--replicates", "3", "--quiet"]);

@@ -1,12 +1,18 @@
 //! The one place where sweeps touch the simulator's parameter names, so a
 //! renamed field in `sim::Params` is fixed here and nowhere else.
 
+use crate::culture::Culture;
 use crate::error::Result;
 use crate::sim::Params;
 
+/// Dotted key of the stripe anisotropy (P0 multiplier along stripes).
+pub const ANISOTROPY_KEY: &str = "stripes.factor";
+/// Dotted key of the critical length L_c, um.
+pub const LC_KEY: &str = "energy.lc_um";
+
 /// Lattice constant a0 of the simulation, um (bare spacings are in a0).
-pub fn a0_um(_p: &Params) -> f64 {
-    10.0
+pub fn a0_um(p: &Params) -> f64 {
+    p.a0_um
 }
 
 /// Set the critical length L_c, um.
@@ -19,27 +25,27 @@ pub fn lc_um(p: &Params) -> f64 {
     p.lc_um
 }
 
-/// Set the stripe anisotropy factor (P0 multiplier along stripes).
-pub fn set_anisotropy(_p: &mut Params, _v: f64) -> Result<()> {
-    Err(crate::error::Error::Usage("this build's simulator has no stripe anisotropy parameter".into()))
+/// Set the stripe anisotropy factor (checked by the simulator's ranges).
+pub fn set_anisotropy(p: &mut Params, v: f64) -> Result<()> {
+    p.set(ANISOTROPY_KEY, v)
 }
 
-/// The stripe anisotropy factor, if the simulator has one.
-pub fn anisotropy(_p: &Params) -> Option<f64> {
-    None
+/// The stripe anisotropy factor.
+pub fn anisotropy(p: &Params) -> Option<f64> {
+    p.value(ANISOTROPY_KEY)
 }
 
 /// The parameters as written into outputs.
 pub fn params_json(p: &Params) -> serde_json::Value {
-    serde_json::json!({ "lc_um": p.lc_um })
+    p.to_json()
 }
 
-/// A scenario's culture and parameters.
-pub fn scenario(name: &str, _variant: &str, _seed: u64) -> Result<(crate::culture::Culture, Params)> {
-    Err(crate::error::Error::Usage(format!("scenario {name}: the simulator's scenarios are not in this build")))
+/// A scenario's culture and parameters (over the calibrated defaults).
+pub fn scenario(name: &str, variant: &str, seed: u64) -> Result<(Culture, Params)> {
+    crate::sim::scenario::setup(name, variant, seed, &Params::default())
 }
 
 /// Load a parameter file (TOML overrides over the defaults).
 pub fn load_params(path: &std::path::Path) -> Result<Params> {
-    Err(crate::error::Error::Usage(format!("{}: this build's simulator cannot read parameter files", path.display())))
+    Params::load(path)
 }
