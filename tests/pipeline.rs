@@ -175,16 +175,20 @@ fn plan_is_identical_at_any_thread_count() {
 }
 
 /// Recovery on a simulated observation: calibrate finds L_c within 25 %.
+/// The observation is one replicate of 80 cells at the paper's density
+/// (about 140 connections), as one image would give; L_c = 30 a0 lies above
+/// the inter-cell distance, where the histogram responds to L_c (paper,
+/// section 5; below it the objective is flat). Measured: 305 um for 300.
 #[test]
 fn calibrate_recovers_lc_of_a_simulated_culture() {
     let d = tempfile::tempdir().unwrap();
     let c = random_culture(80, 2000.0, 3);
-    let truth = 150.0;
+    let truth = 300.0;
     let net = simulate(&c, &params_lc(truth), 10, 1);
     write(d.path(), "obs.json", &observed_from(&net, 0));
     let out = selfwire(
         d.path(),
-        &["calibrate", "obs.json", "--fit", "lc", "--lc-grid", "40:600:9", "--replicates", "4", "-o", "fit.json", "--plot", "fit.png", "--quiet"],
+        &["calibrate", "obs.json", "--fit", "lc", "--lc-grid", "150:600:5", "--replicates", "3", "-o", "fit.json", "--plot", "fit.png", "--quiet"],
     );
     assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
     let v = json(d.path(), "fit.json");

@@ -43,8 +43,8 @@ pub fn run(a: Args) -> Result<i32> {
         (None, None) => anyhow::bail!("give an IMAGE or --culture culture.json"),
     };
     let j = Job { seed: a.seed, replicates: a.replicates, params, image: a.image.as_ref().map(|p| p.display().to_string()) };
-    let pb = super::plan::progress_bar(1, a.quiet, "simulate + compare");
-    let out = job::run_job(&culture, &path, None, &j, &a.output)?;
+    let pb = super::plan::progress_bar(a.replicates, a.quiet, "simulate");
+    let out = job::run_job(&culture, &path, None, &j, &a.output, &|| pb.inc(1))?;
     pb.finish_and_clear();
     if !a.quiet {
         for l in &out.reading {

@@ -26,10 +26,11 @@ pub const BENCH_SPACINGS_A0: [f64; 10] = [5.0, 7.0, 10.0, 14.0, 20.0, 25.0, 30.0
 pub fn bench_plan(seed: u64) -> Result<PlanBench> {
     let (culture, params) = super::knobs::scenario("stripes-80", "none", seed)?;
     let a0 = super::knobs::a0_um(&params);
-    let width = culture.stripes.map(|s| s.width_um).unwrap_or(a0);
+    // The stripes of the stripes-80 figure variants are 2 a0 wide.
+    let width = 2.0 * a0;
     let spec = PlanSpec {
         spacings_um: BENCH_SPACINGS_A0.iter().map(|s| s * a0).collect(),
-        widths_um: vec![width.min(5.0 * a0)],
+        widths_um: vec![width],
         replicates: 10,
         seed,
         objective: Objective::MaxAlignment,

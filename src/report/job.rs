@@ -7,6 +7,7 @@ use crate::compare::{self, Options, Sample};
 use crate::culture::Culture;
 use crate::error::{Error, Result};
 use crate::sim::Params;
+use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
 /// Checked job configuration.
@@ -43,13 +44,31 @@ pub fn check_output_dir(dir: &Path) -> Result<()> {
 
 /// Run the job on `culture` (with its `observed` block) into `dir`.
 /// `overlay_png` is the segmentation overlay, if any.
-pub fn run_job(culture: &Culture, culture_path: &Path, overlay_png: Option<&[u8]>, job: &Job, dir: &Path) -> Result<JobOutput> {
+/// `progress` is called once per simulated replicate.
+pub fn run_job(
+    culture: &Culture,
+    culture_path: &Path,
+    overlay_png: Option<&[u8]>,
+    job: &Job,
+    dir: &Path,
+    progress: &(dyn Fn() + Sync),
+) -> Result<JobOutput> {
     check_output_dir(dir)?;
     if culture.somata.is_empty() {
         return Err(Error::invalid(culture_path, "somata", "[]", "no somata were found; nothing to simulate"));
     }
     let obs = Sample::from_culture(culture, culture_path)?;
-    let net = crate::sim::simulate(culture, &job.params, job.seed, job.replicates)?;
+    // As `sim::simulate`, with a progress callback per replicate.
+    let prep = crate::sim::Prepared::new(culture, &job.params)?;
+    let reps: Vec<crate::network::Replicate> = (0..job.replicates)
+        .into_par_iter()
+        .map(|r| {
+            let rep = crate::sim::engine::run(&prep, job.seed, r);
+            progress();
+            rep
+        })
+        .collect();
+    let net = crate::sim::network(&prep, job.seed, reps);
     let sim = Sample::from_network(&net, Path::new("net.json"))?;
     let opts = Options { bin_um: None, resamples: 2000, seed: job.seed };
     let cmp = compare::compare(&obs, Path::new("culture.json"), &sim, Path::new("net.json"), &net.params, &opts)?;

@@ -83,6 +83,7 @@ pub fn histogram_png(c: &Comparison) -> Result<Vec<u8>> {
         chart
             .configure_mesh()
             .x_desc("connection length (straight line between somata), um")
+            .x_label_formatter(&|x| format!("{x:.0}"))
             .y_desc("fraction of connections per bin")
             .label_style((FAMILY, 15))
             .axis_desc_style((FAMILY, 17))
@@ -143,6 +144,7 @@ pub fn plan_png(p: &Plan) -> Result<Vec<u8>> {
         chart
             .configure_mesh()
             .x_desc("stripe spacing (centre to centre), um")
+            .x_label_formatter(&|x| format!("{x:.0}"))
             .y_desc("alignment <cos 2(theta - axis)>")
             .label_style((FAMILY, 15))
             .axis_desc_style((FAMILY, 17))
@@ -200,6 +202,7 @@ pub fn calibration_png(c: &Calibration) -> Result<Vec<u8>> {
         chart
             .configure_mesh()
             .x_desc("critical length L_c, um (log scale)")
+            .x_label_formatter(&|x| format!("{x:.0}"))
             .y_desc(if c.fit.len() > 1 { "objective (dimensionless)" } else { "Wasserstein distance, um" })
             .label_style((FAMILY, 15))
             .axis_desc_style((FAMILY, 17))
@@ -332,6 +335,8 @@ pub fn network_png(net: &Network, replicate: usize) -> Result<Vec<u8>> {
             .configure_mesh()
             .disable_mesh()
             .x_desc("x, um")
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .y_label_formatter(&|y| format!("{y:.0}"))
             .y_desc("y, um")
             .label_style((FAMILY, 13))
             .axis_desc_style((FAMILY, 15))
