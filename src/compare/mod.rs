@@ -67,7 +67,7 @@ fn index_of(ids: &BTreeMap<u32, usize>, id: u32, path: &Path, what: &str) -> Res
 fn graph_from_pairs(pairs: Vec<(usize, usize, f64)>, alignment: Option<f64>) -> Graph {
     let mut pairs: Vec<(usize, usize, f64)> =
         pairs.into_iter().filter(|p| p.0 != p.1).map(|(a, b, l)| (a.min(b), a.max(b), l)).collect();
-    pairs.sort_by(|x, y| (x.0, x.1).cmp(&(y.0, y.1)));
+    pairs.sort_by_key(|x| (x.0, x.1));
     pairs.dedup_by(|x, y| x.0 == y.0 && x.1 == y.1);
     Graph {
         edges: pairs.iter().map(|p| (p.0, p.1)).collect(),

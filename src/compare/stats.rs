@@ -480,7 +480,7 @@ pub fn normalized_laplacian_spectrum(n: usize, edges: &[(usize, usize)]) -> Vec<
         l[idx[b] * k + idx[a]] = w;
     }
     let mut ev = symmetric_eigenvalues(l, k);
-    ev.extend(std::iter::repeat_n(0.0, n - k));
+    ev.resize(n, 0.0);
     // Clamp rounding below 0 and sort again with the isolated zeros.
     for x in ev.iter_mut() {
         if x.abs() < 1e-12 {

@@ -230,7 +230,7 @@ where
     let mut variants = Vec::new();
     for an in &surface.an {
         for &lc in &surface.lc {
-            let mut p = spec.params.clone();
+            let mut p = spec.params;
             knobs::set_lc_um(&mut p, lc);
             if let Some(a) = an {
                 knobs::set_anisotropy(&mut p, *a)?;
@@ -386,7 +386,7 @@ mod tests {
         let c = grid_culture(64);
         let mut p = Params::default();
         knobs::set_lc_um(&mut p, 120.0);
-        let vs = vec![Variant { culture: c.clone(), params: p.clone() }];
+        let vs = vec![Variant { culture: c.clone(), params: p }];
         let graphs = (0..4u64)
             .map(|k| {
                 let r = fake_unit(&vs, 99, crate::plan::Unit { index: 1000 + k, variant: 0, replicate: k }).unwrap();

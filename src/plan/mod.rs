@@ -77,7 +77,7 @@ pub fn summarise(culture: &Culture, unit: Unit, rep: &Replicate) -> UnitResult {
         .filter(|c| c.from != c.to)
         .map(|c| (c.from.min(c.to), c.from.max(c.to), c.length_um))
         .collect();
-    pairs.sort_by(|a, b| (a.0, a.1).cmp(&(b.0, b.1)));
+    pairs.sort_by_key(|a| (a.0, a.1));
     pairs.dedup_by(|a, b| a.0 == b.0 && a.1 == b.1);
     let mut touched: Vec<u32> = pairs.iter().flat_map(|p| [p.0, p.1]).collect();
     touched.sort_unstable();
@@ -352,7 +352,7 @@ where
                 skipped.push(format!("spacing {s} um with width {w} um: the stripe is wider than its period"));
                 continue;
             }
-            variants.push(Variant { culture: with_stripes(culture, s, w), params: spec.params.clone() });
+            variants.push(Variant { culture: with_stripes(culture, s, w), params: spec.params });
             grid.push((s, w));
         }
     }

@@ -180,7 +180,7 @@ where
                 st.period_um = *s;
                 st.width_um = st.width_um.min(*s);
             }
-            Variant { culture: super::with_stripes(&c, *s, c.stripes.map(|x| x.width_um).unwrap_or(s / 5.0)), params: params.clone() }
+            Variant { culture: super::with_stripes(&c, *s, c.stripes.map(|x| x.width_um).unwrap_or(s / 5.0)), params: *params }
         })
         .collect();
     let us = units(variants.len(), m.replicates);

@@ -249,7 +249,8 @@ pub fn calibration_png(c: &Calibration) -> Result<Vec<u8>> {
 
 /// Clip a polygon to the rectangle [0, w] x [0, h] (Sutherland-Hodgman).
 fn clip_to_field(poly: Vec<(f64, f64)>, w: f64, h: f64) -> Vec<(f64, f64)> {
-    let edges: [(fn(&(f64, f64), f64) -> f64, f64); 4] = [
+    type Inside = fn(&(f64, f64), f64) -> f64;
+    let edges: [(Inside, f64); 4] = [
         (|p, _| p.0, 0.0),
         (|p, w| w - p.0, w),
         (|p, _| p.1, 0.0),
