@@ -613,6 +613,8 @@ fn spectrum_stats(obs: &Sample, sim: &Sample) -> Stat<SpectrumStats> {
 pub fn p_text(p: f64) -> String {
     if p < 0.001 {
         "p < 0.001".into()
+    } else if p > 0.999 {
+        "p > 0.999".into()
     } else {
         format!("p = {p:.3}")
     }
