@@ -1,1 +1,119 @@
-//! Integration tests: simulate.
+//! Integration tests: `selfwire simulate` end to end — determinism, lattice
+//! mapping report and bad input.
+
+use crate::common::{assert_bad_input, selfwire};
+use std::path::Path;
+use std::process::Command;
+
+const TWO_CELLS: &str = r#"{
+  "schema": "selfwire.culture/1",
+  "size_um": [600, 400],
+  "somata": [
+    {"id": 1, "x_um": 180, "y_um": 200, "radius_um": 6, "kind": "normal"},
+    {"id": 2, "x_um": 420, "y_um": 203, "radius_um": 6, "kind": "normal"}
+  ],
+  "stripes": {"angle_deg": 0, "period_um": 60, "width_um": 20, "phase_um": 190}
+}"#;
+
+fn write(dir: &Path, name: &str, text: &str) -> String {
+    std::fs::write(dir.join(name), text).unwrap();
+    name.to_string()
+}
+
+#[test]
+fn same_seed_gives_identical_bytes_at_any_thread_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let c = write(dir.path(), "c.json", TWO_CELLS);
+    let run = |threads: &str, out: &str| {
+        let o = Command::new(crate::common::bin())
+            .args(["simulate", "--culture", &c, "--seed", "7", "--replicates", "3", "-o", out])
+            .env("RAYON_NUM_THREADS", threads)
+            .current_dir(dir.path())
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        std::fs::read(dir.path().join(out)).unwrap()
+    };
+    let serial = run("1", "a.json");
+    let parallel = run("2", "b.json");
+    assert_eq!(serial, parallel, "parallel replicates differ from serial ones");
+
+    // Replicate 0 of a 3-replicate run is the same unit of work as a 1-replicate run.
+    let o = selfwire(dir.path(), &["simulate", "--culture", &c, "--seed", "7", "-o", "one.json"]);
+    assert!(o.status.success());
+    let many: serde_json::Value = serde_json::from_slice(&serial).unwrap();
+    let one: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("one.json")).unwrap()).unwrap();
+    assert_eq!(many["replicates"][0], one["replicates"][0]);
+    // Different seeds give different networks.
+    assert_ne!(many["replicates"][0], many["replicates"][1]);
+
+    // Every output carries schema, version, seed and parameters.
+    assert_eq!(many["schema"], "selfwire.network/1");
+    assert_eq!(many["seed"], 7);
+    assert!(many["version"].is_string());
+    assert_eq!(many["params"]["lattice"]["a0_um"], 10.0);
+    // Stripes present: every replicate has an alignment in [-1, 1].
+    for r in many["replicates"].as_array().unwrap() {
+        let a = r["alignment"].as_f64().unwrap();
+        assert!((-1.0..=1.0).contains(&a));
+    }
+}
+
+#[test]
+fn lattice_mapping_is_reported_and_within_half_a_cell() {
+    let dir = tempfile::tempdir().unwrap();
+    let c = write(dir.path(), "c.json", TWO_CELLS);
+    let o = selfwire(dir.path(), &["simulate", "--culture", &c, "-o", "n.json", "--render", "n.png", "--swc", "n.swc"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("60 x 40 sites"), "{err}");
+    let n: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("n.json")).unwrap()).unwrap();
+    let shift = n["lattice"]["max_soma_shift_um"].as_f64().unwrap();
+    assert!(shift <= 10.0 / 2f64.sqrt() + 1e-9, "{shift}");
+    let png = image::open(dir.path().join("n.png")).unwrap();
+    assert!(png.width() > 100);
+    let swc = std::fs::read_to_string(dir.path().join("n.swc")).unwrap();
+    assert_eq!(swc.lines().filter(|l| l.split(' ').nth(1) == Some("1")).count(), 2, "two soma nodes");
+}
+
+#[test]
+fn bad_cultures_and_parameters_are_one_line_errors_and_write_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let ok = write(dir.path(), "ok.json", TWO_CELLS);
+    let cases: &[(&str, String, &str)] = &[
+        ("nan.json", TWO_CELLS.replace("\"x_um\": 180", "\"x_um\": NaN"), "nan.json"),
+        ("outside.json", TWO_CELLS.replace("\"x_um\": 420", "\"x_um\": 4200"), "somata[1].x_um = 4200: outside the field"),
+        ("unknown.json", TWO_CELLS.replace("\"size_um\"", "\"colour\": 3, \"size_um\""), "unknown field `colour`"),
+        ("period.json", TWO_CELLS.replace("\"period_um\": 60", "\"period_um\": 0"), "stripes.period_um = 0: must be > 0"),
+        ("negative.json", TWO_CELLS.replace("\"radius_um\": 6, \"kind\": \"normal\"}\n  ]", "\"radius_um\": -6, \"kind\": \"normal\"}\n  ]"), "somata[1].radius_um = -6"),
+        ("size.json", TWO_CELLS.replace("[600, 400]", "[0, 400]"), "size_um[0] = 0"),
+        ("empty.json", String::new(), "empty.json: invalid JSON"),
+    ];
+    for (name, text, needle) in cases {
+        let f = write(dir.path(), name, text);
+        let out = format!("{name}.out");
+        let o = selfwire(dir.path(), &["simulate", "--culture", &f, "-o", &out]);
+        assert_bad_input(&o, needle);
+        assert!(!dir.path().join(&out).exists(), "{name}: output written");
+    }
+    let params: &[(&str, &str, &str)] = &[
+        ("key.toml", "[energy]\nlc = 5\n", "energy.lc = 5: unknown parameter"),
+        ("inf.toml", "[energy]\nlc_um = inf\n", "energy.lc_um = inf: must be a finite number"),
+        ("range.toml", "[walker]\nn_c = 0\n", "walker.n_c = 0: out of range"),
+        ("section.toml", "[nope]\nx = 1\n", "nope.x = 1: unknown parameter"),
+    ];
+    for (name, text, needle) in params {
+        let p = write(dir.path(), name, text);
+        let o = selfwire(dir.path(), &["simulate", "--culture", &ok, "--params", &p, "-o", "x.json"]);
+        assert_bad_input(&o, needle);
+        assert!(o.status.code() == Some(2));
+        assert!(!dir.path().join("x.json").exists());
+    }
+    // A lattice beyond the site limit is refused with the estimate and the limit.
+    let huge = write(dir.path(), "huge.json", &TWO_CELLS.replace("[600, 400]", "[90000, 90000]"));
+    let o = selfwire(dir.path(), &["simulate", "--culture", &huge, "-o", "x.json"]);
+    assert_bad_input(&o, "limit is 50000000 sites");
+    // An unwritable output location.
+    let o = selfwire(dir.path(), &["simulate", "--culture", &ok, "-o", "no/such/dir/x.json"]);
+    assert_bad_input(&o, "no/such/dir/x.json");
+}

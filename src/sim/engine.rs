@@ -105,17 +105,9 @@ impl Prepared {
             });
         }
         let a2 = a0 * a0;
-        let r_sources: Vec<(usize, usize, f64)> = somata.iter().map(|s| (s.cell.0, s.cell.1, p.gamma_r / a2)).collect();
+        let r_sources: Vec<(f64, f64, f64)> = somata.iter().map(|s| (s.pos[0] / a0, s.pos[1] / a0, p.gamma_r / a2)).collect();
         let r_static = field::steady_state(&dom, p.d_r / a2, p.lambda_r, &r_sources);
-        let a_sources: Vec<(usize, usize, f64)> = culture
-            .sources
-            .iter()
-            .map(|s| {
-                let i = ((s.x_um / a0).floor() as usize).min(nx - 1);
-                let j = ((s.y_um / a0).floor() as usize).min(ny - 1);
-                (i, j, s.rate / a2)
-            })
-            .collect();
+        let a_sources: Vec<(f64, f64, f64)> = culture.sources.iter().map(|s| (s.x_um / a0, s.y_um / a0, s.rate / a2)).collect();
         let mut a_static = field::steady_state(&dom, p.d_a / a2, p.lambda_a, &a_sources);
         if culture.background.a > 0.0 {
             for (v, o) in a_static.iter_mut().zip(&dom.open) {
@@ -202,10 +194,6 @@ fn green(q: f64, d: f64, lambda: f64, r2: f64, tau: f64) -> f64 {
     q / (4.0 * PI * d * tau) * (-r2 / (4.0 * d * tau) - lambda * tau).exp()
 }
 
-fn cell_centre(cell: (usize, usize), a0: f64) -> [f64; 2] {
-    [(cell.0 as f64 + 0.5) * a0, (cell.1 as f64 + 0.5) * a0]
-}
-
 fn sigmoid(x: f64) -> f64 {
     1.0 / (1.0 + (-x).exp())
 }
@@ -279,12 +267,14 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             for (k, site) in prep.somata.iter().enumerate() {
                 let st = &mut somata[k];
                 if chemo {
-                    let (i, j) = site.cell;
-                    let sensed = t_field.at(dom, i, j) as f64;
+                    let (sensed, tgrad) = field::sample(dom, &t_field.c, site.pos[0] / a0, site.pos[1] / a0);
                     if sensed > p.t_threshold && t >= st.refractory_until {
                         // A soma is blind to its own growth cones' trigger (self-
                         // avoidance): their share is estimated with the free-space
-                        // Green's function and discounted.
+                        // Green's function and discounted. Walls reflect and can
+                        // double that share, so a trigger that also arrives from
+                        // the direction of its own growing walker, and is largely
+                        // its own, is ignored too.
                         st.own_quanta.retain(|(tq, _)| t - tq < quantum_life);
                         let own: f64 = st
                             .own_quanta
@@ -294,17 +284,22 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                                 green(p.q_t, p.d_t, p.lambda_t, r2, t - tq)
                             })
                             .sum();
-                        if std::env::var_os("SW_TRACE").is_some() { eprintln!("t={t} soma {k} sensed {sensed:.3} own {own:.3}"); }
-                        if sensed - own > p.t_threshold && sensed - own > 0.2 * sensed {
-                            a_field.add(dom, i, j, (p.q_as / a2) as f32);
-                            st.a_quanta.push((t, p.q_as, cell_centre(site.cell, a0)));
+                        let from_own_walker = st.walker.is_some_and(|wi| {
+                            let tip = walkers[wi].pos;
+                            let (dx, dy) = (tip[0] - site.pos[0], tip[1] - site.pos[1]);
+                            let (l, g) = (dx.hypot(dy), tgrad[0].hypot(tgrad[1]));
+                            l > 0.0 && g > 0.0 && (dx * tgrad[0] + dy * tgrad[1]) / (l * g) > 0.9 && own > 0.5 * sensed
+                        });
+                        if sensed - own > p.t_threshold && !from_own_walker {
+                            a_field.add_at(dom, site.pos[0] / a0, site.pos[1] / a0, (p.q_as / a2) as f32);
+                            st.a_quanta.push((t, p.q_as, site.pos));
                             st.refractory_until = t + p.tau_a_s;
                         }
                     }
                 }
                 if bursting(k) && p.burst_a_rate > 0.0 {
-                    a_field.add(dom, site.cell.0, site.cell.1, (p.burst_a_rate * tick / a2) as f32);
-                    st.a_quanta.push((t, p.burst_a_rate * tick, cell_centre(site.cell, a0)));
+                    a_field.add_at(dom, site.pos[0] / a0, site.pos[1] / a0, (p.burst_a_rate * tick / a2) as f32);
+                    st.a_quanta.push((t, p.burst_a_rate * tick, site.pos));
                 }
                 st.a_quanta.retain(|(tq, _, _)| t - tq < a_life);
                 if site.normal && st.walker.is_none() && (st.sent as f64) < p.max_neurites && t >= st.next_start {
@@ -320,7 +315,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                         pos: start,
                         heading: th,
                         counters: [0; 12],
-                        energy: p.e0,
+                        energy: p.e0 + (p.feeding(st.sent, st.connections) - p.omega) * p.prime_s,
                         length: 0.0,
                         fate: Fate::Growing,
                         t_start: t,
@@ -364,7 +359,8 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                 let a_here = (a_stat + a_dyn - own_a).max(0.0);
                 let ga = [(ga_stat[0] + ga_dyn[0]) / a0 - own_g[0], (ga_stat[1] + ga_dyn[1]) / a0 - own_g[1]];
                 let gamma = p.feeding(w.ordinal, somata[k].connections);
-                let dedt = gamma - p.omega - p.lambda_e * w.length + p.k_abs * a_here;
+                // K(A) = k_abs k_a / (k_a + A): uptake saturates like the receptors.
+                let dedt = gamma - p.omega - p.lambda_e * w.length + p.k_abs * p.k_a / (p.k_a + a_here) * a_here;
                 let w = &mut walkers[wi];
                 w.energy += dedt * tick;
                 if w.energy <= 0.0 {
@@ -377,10 +373,9 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                 // Triggering agent: first when dE/dt turns negative, then every
                 // tau_T while it stays negative and too little A is sensed.
                 if chemo && dedt < 0.0 && (!w.triggered || (t - w.last_t >= p.tau_t_s && a_here < p.a_threshold)) {
-                    let (i, j) = (((w.pos[0] / a0) as usize).min(dom.nx - 1), ((w.pos[1] / a0) as usize).min(dom.ny - 1));
-                    t_field.add(dom, i, j, (p.q_t / a2) as f32);
+                    t_field.add_at(dom, lx, ly, (p.q_t / a2) as f32);
                     if p.q_agc > 0.0 {
-                        a_field.add(dom, i, j, (p.q_agc / a2) as f32);
+                        a_field.add_at(dom, lx, ly, (p.q_agc / a2) as f32);
                     }
                     w.triggered = true;
                     w.last_t = t;

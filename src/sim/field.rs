@@ -144,6 +144,16 @@ impl Field {
         }
     }
 
+    /// Add `amount` at lattice position (x, y), spread over the surrounding
+    /// open cells with cloud-in-cell weights, so the discrete field is centred
+    /// on the true position (site (i, j) has its centre at (i + 0.5, j + 0.5)).
+    pub fn add_at(&mut self, dom: &Domain, x: f64, y: f64, amount: f32) {
+        let (w, n) = deposit_weights(dom, x, y);
+        for &(i, j, f) in &w[..n] {
+            self.add(dom, i, j, amount * f as f32);
+        }
+    }
+
     /// Whether any tile is active.
     pub fn any_active(&self) -> bool {
         self.active.iter().any(|&a| a)
@@ -277,11 +287,57 @@ fn row_kernel(up: &[f32], mid: &[f32], dn: &[f32], cc: &[f32], out: &mut [f32], 
     above
 }
 
+/// Cloud-in-cell weights of a point at lattice position (x, y) over the up
+/// to four open cells around it (renormalised if some are closed; all on the
+/// nearest open cell if all four are).
+pub fn deposit_weights(dom: &Domain, x: f64, y: f64) -> ([(usize, usize, f64); 4], usize) {
+    let gx = (x - 0.5).clamp(0.0, (dom.nx - 1) as f64);
+    let gy = (y - 0.5).clamp(0.0, (dom.ny - 1) as f64);
+    let i0 = gx.floor() as usize;
+    let j0 = gy.floor() as usize;
+    let (fx, fy) = (gx - i0 as f64, gy - j0 as f64);
+    let i1 = (i0 + 1).min(dom.nx - 1);
+    let j1 = (j0 + 1).min(dom.ny - 1);
+    let cand = [
+        (i0, j0, (1.0 - fx) * (1.0 - fy)),
+        (i1, j0, fx * (1.0 - fy)),
+        (i0, j1, (1.0 - fx) * fy),
+        (i1, j1, fx * fy),
+    ];
+    let mut out = [(0, 0, 0.0); 4];
+    let mut n = 0;
+    let mut total = 0.0;
+    for (i, j, f) in cand {
+        if f > 0.0 && dom.is_open(i, j) {
+            // Merge duplicates at the clamped border.
+            if let Some(e) = out[..n].iter_mut().find(|e| e.0 == i && e.1 == j) {
+                e.2 += f;
+            } else {
+                out[n] = (i, j, f);
+                n += 1;
+            }
+            total += f;
+        }
+    }
+    if n == 0 || total <= 0.0 {
+        let (i, j) = ((x.floor().max(0.0) as usize).min(dom.nx - 1), (y.floor().max(0.0) as usize).min(dom.ny - 1));
+        if dom.is_open(i, j) {
+            out[0] = (i, j, 1.0);
+            return (out, 1);
+        }
+        return (out, 0);
+    }
+    for e in &mut out[..n] {
+        e.2 /= total;
+    }
+    (out, n)
+}
+
 /// Steady state of `dC/dt = D lap C - lambda C + S` with the same discrete
 /// operator as [`Field::step`], by Jacobi-preconditioned conjugate gradients.
-/// `sources` are `(i, j, rate)` in amount per second; `d` is D/a0^2 per second.
+/// `sources` are `(x, y, rate)`: lattice position and amount per second; `d` is D/a0^2 per second.
 /// Returns the padded concentration array.
-pub fn steady_state(dom: &Domain, d: f64, lambda: f64, sources: &[(usize, usize, f64)]) -> Vec<f32> {
+pub fn steady_state(dom: &Domain, d: f64, lambda: f64, sources: &[(f64, f64, f64)]) -> Vec<f32> {
     let n = dom.open.len();
     let stride = dom.stride;
     // Operator A c = (d wsum + lambda) c_i - d sum_j w_j c_j on open cells.
@@ -307,9 +363,10 @@ pub fn steady_state(dom: &Domain, d: f64, lambda: f64, sources: &[(usize, usize,
         });
     };
     let mut b = vec![0.0f64; n];
-    for &(i, j, q) in sources {
-        if dom.is_open(i, j) {
-            b[dom.idx(i, j)] += q;
+    for &(x, y, q) in sources {
+        let (w, m) = deposit_weights(dom, x, y);
+        for &(i, j, f) in &w[..m] {
+            b[dom.idx(i, j)] += q * f;
         }
     }
     let bnorm = b.iter().map(|v| v * v).sum::<f64>().sqrt();
@@ -366,8 +423,27 @@ pub fn sample(dom: &Domain, c: &[f32], x: f64, y: f64) -> (f64, [f64; 2]) {
     let j1 = (j0 + 1).min(dom.ny - 1);
     let fx = gx - i0 as f64;
     let fy = gy - j0 as f64;
-    let v = |i: usize, j: usize| c[dom.idx(i, j)] as f64;
-    let (v00, v10, v01, v11) = (v(i0, j0), v(i1, j0), v(i0, j1), v(i1, j1));
+    let corners = [(i0, j0), (i1, j0), (i0, j1), (i1, j1)];
+    let mut vals = [0.0f64; 4];
+    let (mut sum, mut open) = (0.0, 0);
+    for (q, &(i, j)) in corners.iter().enumerate() {
+        if dom.is_open(i, j) {
+            vals[q] = c[dom.idx(i, j)] as f64;
+            sum += vals[q];
+            open += 1;
+        }
+    }
+    if open > 0 && open < 4 {
+        // Closed corners take the mean of the open ones: no flux, so no
+        // gradient into a barrier.
+        let mean = sum / open as f64;
+        for (q, &(i, j)) in corners.iter().enumerate() {
+            if !dom.is_open(i, j) {
+                vals[q] = mean;
+            }
+        }
+    }
+    let [v00, v10, v01, v11] = vals;
     let val = v00 * (1.0 - fx) * (1.0 - fy) + v10 * fx * (1.0 - fy) + v01 * (1.0 - fx) * fy + v11 * fx * fy;
     let dx = if i1 > i0 { (v10 - v00) * (1.0 - fy) + (v11 - v01) * fy } else { 0.0 };
     let dy = if j1 > j0 { (v01 - v00) * (1.0 - fx) + (v11 - v10) * fx } else { 0.0 };
@@ -414,7 +490,7 @@ mod tests {
         let n = 161;
         let dom = Domain::new(n, n, |_, _| false);
         let (d, lambda, q) = (1.0, 0.01, 1.0);
-        let c = steady_state(&dom, d, lambda, &[(80, 80, q)]);
+        let c = steady_state(&dom, d, lambda, &[(80.5, 80.5, q)]);
         let (cx, cy) = (80.5, 80.5);
         let ell = (d / lambda as f64).sqrt();
         for r in [3.0, 5.0, 10.0, 20.0, 30.0] {
@@ -435,7 +511,7 @@ mod tests {
         let dom = Domain::new(n, n, |i, j| i == 40 && j > 10);
         let (dt, d, lambda) = (0.25, 1.0, 0.05);
         let mut f = Field::new(&dom, (d * dt) as f32, (lambda * dt) as f32, 0.0);
-        let steady = steady_state(&dom, d, lambda, &[(20, 30, 1.0)]);
+        let steady = steady_state(&dom, d, lambda, &[(20.5, 30.5, 1.0)]);
         for _ in 0..4000 {
             f.add(&dom, 20, 30, dt as f32);
             f.step(&dom);

@@ -107,8 +107,9 @@ params! {
     lc_um: "energy.lc_um", "um", 0.0, 1.0e6, false, "Critical length L_c = (Gamma - Omega)/lambda of a soma's first neurite; sets Gamma.";
     lambda_e: "energy.lambda", "e/(um s)", 1.0e-12, 1.0e6, false, "Energy the neurite consumes per unit length per second.";
     omega: "energy.omega", "e/s", 0.0, 1.0e6, false, "Energy the growth cone consumes per second.";
-    e0: "energy.e0", "e", 0.0, 1.0e12, false, "Internal energy of a new walker.";
-    k_abs: "energy.k_abs", "e/(s cu)", 0.0, 1.0e9, false, "Absorption coefficient K(A) of chemo-attractant as energy.";
+    e0: "energy.e0", "e", 0.0, 1.0e12, false, "Internal energy every new walker starts with.";
+    prime_s: "energy.prime_s", "s", 0.0, 1.0e7, false, "A soma charges a new walker for this long before it sprouts: E(0) = e0 + (Gamma(N) - Omega) prime_s.";
+    k_abs: "energy.k_abs", "e/(s cu)", 0.0, 1.0e9, false, "Absorption coefficient of chemo-attractant as energy at low A; K(A) = k_abs k_a / (k_a + A) saturates.";
     feeding_decay: "energy.feeding_decay", "1", 0.0, 100.0, false, "Gamma(N) - Omega = lambda L_c / (1 + feeding_decay N) after N neurites.";
     regulation_after: "energy.regulation_after", "connections", 0.0, 1000.0, true, "After this many connections feeding is multiplied (0: off).";
     regulation_factor: "energy.regulation_factor", "1", 0.0, 1000.0, false, "Factor on (Gamma - Omega) once regulation applies.";

@@ -90,9 +90,9 @@ pub fn setup(name: &str, variant: &str, seed: u64, base: &Params) -> Result<(Cul
                 p.q_t = 0.0;
             }
             let mut c = two(v);
-            // A wall across the line between the cells, 30 a0 long and 2 a0 thick.
+            // A wall across the line between the cells, 20 a0 long and 2 a0 thick.
             c.barriers.push(Barrier {
-                polygon_um: vec![[49.0 * a0, 15.0 * a0], [51.0 * a0, 15.0 * a0], [51.0 * a0, 45.0 * a0], [49.0 * a0, 45.0 * a0]],
+                polygon_um: vec![[49.0 * a0, 20.0 * a0], [51.0 * a0, 20.0 * a0], [51.0 * a0, 40.0 * a0], [49.0 * a0, 40.0 * a0]],
             });
             c
         }
@@ -111,18 +111,21 @@ pub fn setup(name: &str, variant: &str, seed: u64, base: &Params) -> Result<(Cul
             c
         }
         ("five-cell", var) => {
-            p.max_neurites = 8.0;
-            p.lc_um = if var == "low-feeding" { 3.0 * a0 } else { 10.0 * a0 };
+            p.max_neurites = 10.0;
+            // Corners 18 sqrt(2) = 25.5 a0 from the centre; L_c much smaller
+            // than that (low feeding) or about half of it (high feeding).
+            p.lc_um = if var == "low-feeding" { 1.5 * a0 } else { 12.7 * a0 };
             let mut c = Culture::new(80.0 * a0, 80.0 * a0);
             c.somata.push(soma(0, 40.0, 40.0, a0, n));
-            for (k, (dx, dy)) in [(-15.0, -15.0), (15.0, -15.0), (-15.0, 15.0), (15.0, 15.0)].into_iter().enumerate() {
+            for (k, (dx, dy)) in [(-18.0, -18.0), (18.0, -18.0), (-18.0, 18.0), (18.0, 18.0)].into_iter().enumerate() {
                 c.somata.push(soma(k as u32 + 1, 40.0 + dx, 40.0 + dy, a0, v));
             }
             c
         }
         ("regulation-29", _) => {
             p.max_neurites = 5.0;
-            p.lc_um = 10.0 * a0;
+            // About half the inter-cell distance at first; doubled after two connections.
+            p.lc_um = 11.0 * a0;
             p.regulation_after = 2.0;
             p.regulation_factor = 2.0;
             let mut c = Culture::new(120.0 * a0, 120.0 * a0);
@@ -294,15 +297,23 @@ pub fn summarize(name: &str, net: &Network) -> Value {
             m.insert("center_degree".into(), json!(deg.iter().sum::<f64>() / deg.len().max(1) as f64));
         }
         "regulation-29" => {
-            // NN at 20 a0, NNN at 20 sqrt(2) a0 and 40 a0 from the centre.
+            // The normal cell sits at the centre; NN at 20 a0, NNN at 20 sqrt(2) a0 and 40 a0.
+            let centre = somata.iter().find(|s| s.kind == SomaKind::Normal).map(|s| (s.id, [s.x_um, s.y_um]));
+            let (cid, cpos) = centre.unwrap_or((u32::MAX, [0.0, 0.0]));
             let ring = |to: u32| {
                 let [x, y] = pos(to);
-                let d = (x - 60.0 * a0).hypot(y - 60.0 * a0) / (20.0 * a0);
-                if (d - 1.0).abs() < 0.1 { 1 } else if (d - 2f64.sqrt()).abs() < 0.1 || (d - 2.0).abs() < 0.1 { 2 } else { 3 }
+                let d = (x - cpos[0]).hypot(y - cpos[1]) / (20.0 * a0);
+                if (d - 1.0).abs() < 0.1 {
+                    1
+                } else if (d - 2f64.sqrt()).abs() < 0.1 || (d - 2.0).abs() < 0.1 {
+                    2
+                } else {
+                    3
+                }
             };
             let (mut first, mut first_nn, mut later, mut later_nnn) = (0, 0, 0, 0);
             for r in reps {
-                for (k, c) in r.connections.iter().filter(|c| c.from == 0).enumerate() {
+                for (k, c) in r.connections.iter().filter(|c| c.from == cid).enumerate() {
                     if k < 2 {
                         first += 1;
                         first_nn += (ring(c.to) == 1) as usize;
