@@ -128,6 +128,7 @@ fn simulations_compare_alike_across_seeds_and_apart_across_lc() {
     assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
     let same = json(d.path(), "same.json")["histogram"]["ks_p_value"].as_f64().unwrap();
     let diff = json(d.path(), "diff.json")["histogram"]["ks_p_value"].as_f64().unwrap();
+    eprintln!("measured: KS p same model two seeds = {same:.4}, L_c 5 a0 vs 50 a0 = {diff:.3e}");
     assert!(same > 0.05, "same model, two seeds: KS p = {same}");
     assert!(diff < 0.01, "L_c 5 a0 vs 50 a0: KS p = {diff}");
 }
@@ -150,6 +151,7 @@ fn plan_on_stripes_80_aligns_more_on_dense_stripes() {
     let rows = v["rows"].as_array().unwrap();
     let a5 = rows[0]["alignment_mean"].as_f64().unwrap();
     let a30 = rows[1]["alignment_mean"].as_f64().unwrap();
+    eprintln!("measured: stripes-80 alignment at 5 a0 = {a5:.3}, at 30 a0 = {a30:.3}");
     assert!(a5 > a30, "alignment at 5 a0 {a5} vs 30 a0 {a30}");
     assert_eq!(v["recommendation"]["spacing_um"], rows[0]["spacing_um"]);
     assert!(image::open(d.path().join("p.png")).is_ok());
@@ -176,23 +178,26 @@ fn plan_is_identical_at_any_thread_count() {
 
 /// Recovery on a simulated observation: calibrate finds L_c within 25 %.
 /// The observation is one replicate of 80 cells at the paper's density
-/// (about 140 connections), as one image would give; L_c = 30 a0 lies above
-/// the inter-cell distance, where the histogram responds to L_c (paper,
-/// section 5; below it the objective is flat). Measured: 305 um for 300.
+/// (about 130 connections), as one image would give, at the default
+/// L_c = 10 a0. There the mean connection length responds to L_c (50 um:
+/// 167 um, 150 um: 213 um); above 30 a0 it barely moves (300 um: 222 um,
+/// 600 um: 244 um), so one image cannot pin a large L_c to 25 %.
+/// Measured on a layout like this one: 115 um for 100 um.
 #[test]
 fn calibrate_recovers_lc_of_a_simulated_culture() {
     let d = tempfile::tempdir().unwrap();
     let c = random_culture(80, 2000.0, 3);
-    let truth = 300.0;
+    let truth = 100.0;
     let net = simulate(&c, &params_lc(truth), 10, 1);
     write(d.path(), "obs.json", &observed_from(&net, 0));
     let out = selfwire(
         d.path(),
-        &["calibrate", "obs.json", "--fit", "lc", "--lc-grid", "150:600:5", "--replicates", "3", "-o", "fit.json", "--plot", "fit.png", "--quiet"],
+        &["calibrate", "obs.json", "--fit", "lc", "--lc-grid", "40:250:6", "--replicates", "3", "-o", "fit.json", "--plot", "fit.png", "--quiet"],
     );
     assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
     let v = json(d.path(), "fit.json");
     let lc = v["estimate"]["lc_um"].as_f64().unwrap();
+    eprintln!("measured: calibrated L_c = {lc:.1} um for truth {truth} um (95% CI {})", v["estimate"]["lc_ci95_um"]);
     assert!((lc - truth).abs() <= 0.25 * truth, "L_c {lc} vs truth {truth}: {}", v["grid"]);
     assert!(image::open(d.path().join("fit.png")).is_ok());
 }

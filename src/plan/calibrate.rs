@@ -143,20 +143,61 @@ struct Surface {
     an: Vec<Option<f64>>,
 }
 
-/// Parabolic refinement of the minimum at index `i` of `ys` over `xs`.
+/// Refine the minimum at index `i` of `ys` over `xs`: a least-squares
+/// parabola through the grid minimum and up to two neighbours on each side
+/// (five points average out some of the replicate noise that a three-point
+/// parabola would follow), its vertex clamped to the window. Falls back to the
+/// grid point when the fit is not convex.
 fn refine(xs: &[f64], ys: &[f64], i: usize) -> f64 {
-    if i == 0 || i + 1 >= xs.len() {
+    let lo = i.saturating_sub(2);
+    let hi = (i + 2).min(xs.len() - 1);
+    if hi - lo < 2 || !ys[lo..=hi].iter().all(|y| y.is_finite()) {
         return xs[i];
     }
-    let (x0, x1, x2) = (xs[i - 1], xs[i], xs[i + 1]);
-    let (y0, y1, y2) = (ys[i - 1], ys[i], ys[i + 1]);
-    let den = (x0 - x1) * (x0 - x2) * (x1 - x2);
-    let a = (x2 * (y1 - y0) + x1 * (y0 - y2) + x0 * (y2 - y1)) / den;
-    let b = (x2 * x2 * (y0 - y1) + x1 * x1 * (y2 - y0) + x0 * x0 * (y1 - y2)) / den;
-    if a <= 0.0 || !a.is_finite() {
-        return x1;
+    // Centre x for conditioning.
+    let x0 = xs[i];
+    let mut m = [[0.0f64; 3]; 3];
+    let mut v = [0.0f64; 3];
+    for k in lo..=hi {
+        let x = xs[k] - x0;
+        let basis = [x * x, x, 1.0];
+        for r in 0..3 {
+            for c in 0..3 {
+                m[r][c] += basis[r] * basis[c];
+            }
+            v[r] += basis[r] * ys[k];
+        }
     }
-    (-b / (2.0 * a)).clamp(x0, x2)
+    let Some([a, b, _]) = solve3(m, v) else { return xs[i] };
+    if !(a > 0.0 && a.is_finite()) {
+        return xs[i];
+    }
+    (x0 - b / (2.0 * a)).clamp(xs[lo], xs[hi])
+}
+
+/// Solve a 3x3 linear system by Gaussian elimination with partial pivoting.
+fn solve3(mut m: [[f64; 3]; 3], mut v: [f64; 3]) -> Option<[f64; 3]> {
+    for col in 0..3 {
+        let piv = (col..3).max_by(|&a, &b| m[a][col].abs().total_cmp(&m[b][col].abs()))?;
+        if m[piv][col].abs() < 1e-300 {
+            return None;
+        }
+        m.swap(col, piv);
+        v.swap(col, piv);
+        for r in col + 1..3 {
+            let f = m[r][col] / m[col][col];
+            for c in col..3 {
+                m[r][c] -= f * m[col][c];
+            }
+            v[r] -= f * v[col];
+        }
+    }
+    let mut x = [0.0; 3];
+    for r in (0..3).rev() {
+        let s: f64 = (r + 1..3).map(|c| m[r][c] * x[c]).sum();
+        x[r] = (v[r] - s) / m[r][r];
+    }
+    Some(x)
 }
 
 /// Minimise a surface `obj[a][l]`: (lc estimate, anisotropy estimate, indices).
@@ -364,10 +405,13 @@ mod tests {
 
     #[test]
     fn refine_finds_parabola_vertex() {
-        let xs = [0.0, 1.0, 2.0];
-        let ys = [(0.0f64 - 1.3).powi(2), (1.0f64 - 1.3).powi(2), (2.0f64 - 1.3).powi(2)];
-        assert!((refine(&xs, &ys, 1) - 1.3).abs() < 1e-12);
-        assert_eq!(refine(&xs, &ys, 0), 0.0);
+        let xs = [0.0, 1.0, 2.0, 3.0, 4.0, 5.0];
+        let ys: Vec<f64> = xs.iter().map(|x| 2.0 * (x - 2.3f64).powi(2) + 1.0).collect();
+        assert!((refine(&xs, &ys, 2) - 2.3).abs() < 1e-9);
+        // Three points at the edge still fit; a concave fit keeps the grid point.
+        assert!((refine(&xs, &ys, 0) - 2.0).abs() < 1e-9, "clamped to the window");
+        let cave: Vec<f64> = xs.iter().map(|x| -(x - 2.0f64).powi(2)).collect();
+        assert_eq!(refine(&xs, &cave, 2), 2.0);
     }
 
     #[test]
