@@ -178,8 +178,6 @@ struct SomaState {
     walker: Option<usize>,
     next_start: f64,
     refractory_until: f64,
-    /// Recent T quanta of this soma's own walkers: (time, position).
-    own_quanta: Vec<(f64, [f64; 2])>,
     /// Recent A quanta this soma emitted: (time, amount, position), so its own
     /// walkers can discount them.
     a_quanta: Vec<(f64, f64, [f64; 2])>,
@@ -230,7 +228,6 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             walker: None,
             next_start: rng.random_range(0.0..=p.start_jitter_s),
             refractory_until: 0.0,
-            own_quanta: Vec::new(),
             a_quanta: Vec::new(),
         })
         .collect();
@@ -240,6 +237,8 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
     let mut burst_end: Vec<f64> = vec![f64::NEG_INFINITY; prep.n_burst_units];
 
     let mut walkers: Vec<Walker> = Vec::new();
+    // Recent T quanta of all walkers: (time, position, soma of the walker).
+    let mut t_quanta: Vec<(f64, [f64; 2], usize)> = Vec::new();
     let mut grid = NeuriteGrid::new(w_um, h_um, a0);
     let mut connections: Vec<Connection> = Vec::new();
     let steps_per_tick = (p.tick_s / p.dt_s).round().max(1.0) as u64;
@@ -261,36 +260,35 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                     burst_next[u] = burst_end[u] + gap;
                 }
             }
+            t_quanta.retain(|q| t - q.0 < quantum_life);
             let bursting = |k: usize| prep.n_burst_units > 0 && t < burst_end[prep.burst_unit[k]];
 
             // --- Somata: answer triggers, burst, sprout.
             for (k, site) in prep.somata.iter().enumerate() {
                 let st = &mut somata[k];
                 if chemo {
-                    let (sensed, tgrad) = field::sample(dom, &t_field.c, site.pos[0] / a0, site.pos[1] / a0);
+                    let (sensed, _) = field::sample(dom, &t_field.c, site.pos[0] / a0, site.pos[1] / a0);
                     if sensed > p.t_threshold && t >= st.refractory_until {
                         // A soma is blind to its own growth cones' trigger (self-
-                        // avoidance): their share is estimated with the free-space
-                        // Green's function and discounted. Walls reflect and can
-                        // double that share, so a trigger that also arrives from
-                        // the direction of its own growing walker, and is largely
-                        // its own, is ignored too.
-                        st.own_quanta.retain(|(tq, _)| t - tq < quantum_life);
-                        let own: f64 = st
-                            .own_quanta
-                            .iter()
-                            .map(|(tq, x)| {
-                                let r2 = (x[0] - site.pos[0]).powi(2) + (x[1] - site.pos[1]).powi(2);
-                                green(p.q_t, p.d_t, p.lambda_t, r2, t - tq)
-                            })
-                            .sum();
-                        let from_own_walker = st.walker.is_some_and(|wi| {
-                            let tip = walkers[wi].pos;
-                            let (dx, dy) = (tip[0] - site.pos[0], tip[1] - site.pos[1]);
-                            let (l, g) = (dx.hypot(dy), tgrad[0].hypot(tgrad[1]));
-                            l > 0.0 && g > 0.0 && (dx * tgrad[0] + dy * tgrad[1]) / (l * g) > 0.9 && own > 0.5 * sensed
-                        });
-                        if sensed - own > p.t_threshold && !from_own_walker {
+                        // avoidance). Their share is estimated with the free-space
+                        // Green's function. Where it is small it is subtracted;
+                        // where it dominates, walls may have reflected it well
+                        // above the estimate, so the sensed value is split in the
+                        // ratio of the own and foreign estimates instead, which
+                        // reflections scale alike.
+                        let near = |q: &(f64, [f64; 2], usize)| {
+                            let tau = t - q.0;
+                            let r2 = (q.1[0] - site.pos[0]).powi(2) + (q.1[1] - site.pos[1]).powi(2);
+                            if tau > 0.0 && r2 < 64.0 * p.d_t * tau { green(p.q_t, p.d_t, p.lambda_t, r2, tau) } else { 0.0 }
+                        };
+                        let own: f64 = t_quanta.iter().filter(|q| q.2 == k).map(near).sum();
+                        let foreign_share = if own <= 0.3 * sensed {
+                            sensed - own
+                        } else {
+                            let foreign: f64 = t_quanta.iter().filter(|q| q.2 != k).map(near).sum();
+                            sensed * foreign / (foreign + own)
+                        };
+                        if foreign_share > p.t_threshold {
                             a_field.add_at(dom, site.pos[0] / a0, site.pos[1] / a0, (p.q_as / a2) as f32);
                             st.a_quanta.push((t, p.q_as, site.pos));
                             st.refractory_until = t + p.tau_a_s;
@@ -383,7 +381,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                     if dedt >= 0.0 {
                         w.rising += 1;
                     }
-                    somata[k].own_quanta.push((t, w.pos));
+                    t_quanta.push((t, w.pos, k));
                 }
                 // Direction probabilities.
                 let x = (dedt / (p.lambda_e * p.gain_width_um)).clamp(-50.0, 50.0);

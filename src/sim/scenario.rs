@@ -90,9 +90,9 @@ pub fn setup(name: &str, variant: &str, seed: u64, base: &Params) -> Result<(Cul
                 p.q_t = 0.0;
             }
             let mut c = two(v);
-            // A wall across the line between the cells, 20 a0 long and 2 a0 thick.
+            // A wall across the line between the cells, 16 a0 long and 2 a0 thick.
             c.barriers.push(Barrier {
-                polygon_um: vec![[49.0 * a0, 20.0 * a0], [51.0 * a0, 20.0 * a0], [51.0 * a0, 40.0 * a0], [49.0 * a0, 40.0 * a0]],
+                polygon_um: vec![[49.0 * a0, 22.0 * a0], [51.0 * a0, 22.0 * a0], [51.0 * a0, 38.0 * a0], [49.0 * a0, 38.0 * a0]],
             });
             c
         }
