@@ -215,19 +215,18 @@ impl Field {
                 for j in j0..j1 {
                     let row = j * stride;
                     let out = &mut band[(j - j0) * stride..(j - j0 + 1) * stride];
-                    for (q, tile) in (s0..s).enumerate() {
-                        let i0 = tile * TILE + 1;
-                        let i1 = ((tile + 1) * TILE).min(dom.nx) + 1;
-                        above[q] += row_kernel(
-                            &c[row - stride + i0 - 1..row - stride + i1 + 1],
-                            &c[row + i0 - 1..row + i1 + 1],
-                            &c[row + stride + i0 - 1..row + stride + i1 + 1],
-                            &cc[row + i0..row + i1],
-                            &mut out[i0..i1],
-                            r,
-                            cutoff,
-                        );
-                    }
+                    let i0 = s0 * TILE + 1;
+                    let i1 = (s * TILE).min(dom.nx) + 1;
+                    row_kernel(
+                        &c[row - stride + i0 - 1..row - stride + i1 + 1],
+                        &c[row + i0 - 1..row + i1 + 1],
+                        &c[row + stride + i0 - 1..row + stride + i1 + 1],
+                        &cc[row + i0..row + i1],
+                        &mut out[i0..i1],
+                        r,
+                        cutoff,
+                        &mut above,
+                    );
                 }
                 for (q, tile) in (s0..s).enumerate() {
                     let w = ((tile + 1) * TILE).min(dom.nx) - tile * TILE;
@@ -267,24 +266,55 @@ impl Field {
     }
 }
 
-/// One row of the stencil: `out[x] = cc[x] mid[x+1] + r (edges + corners)`
-/// with `up`, `mid`, `dn` the rows above, at and below, one cell wider on each
-/// side. Returns how many outputs exceed `cutoff`. Written over exact-length
-/// slices so the compiler drops bounds checks and vectorises.
-#[inline(always)]
-fn row_kernel(up: &[f32], mid: &[f32], dn: &[f32], cc: &[f32], out: &mut [f32], r: f32, cutoff: f32) -> u32 {
-    let w = out.len();
-    let (up, mid, dn, cc) = (&up[..w + 2], &mid[..w + 2], &dn[..w + 2], &cc[..w]);
-    let (we, wc) = (r * W_EDGE, r * W_CORNER);
-    let mut above = 0u32;
-    for x in 0..w {
-        let e = mid[x] + mid[x + 2] + up[x + 1] + dn[x + 1];
-        let d = up[x] + up[x + 2] + dn[x] + dn[x + 2];
-        let v = cc[x] * mid[x + 1] + we * e + wc * d;
-        out[x] = v;
-        above += (v > cutoff) as u32;
+/// One row of the stencil over a run of tiles: `out[x] = cc[x] mid[x+1] +
+/// r (edges + corners)` with `up`, `mid`, `dn` the rows above, at and below,
+/// one cell wider on each side. Adds to `above[q]` how many outputs of the
+/// run's tile `q` exceed `cutoff`. Uses AVX2 where the CPU has it; without
+/// FMA contraction the arithmetic, and so every output byte, is the same on
+/// any x86-64.
+#[allow(clippy::too_many_arguments)]
+fn row_kernel(up: &[f32], mid: &[f32], dn: &[f32], cc: &[f32], out: &mut [f32], r: f32, cutoff: f32, above: &mut [u32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2, checked just above.
+            unsafe { row_kernel_avx2(up, mid, dn, cc, out, r, cutoff, above) };
+            return;
+        }
     }
-    above
+    row_kernel_body(up, mid, dn, cc, out, r, cutoff, above)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn row_kernel_avx2(up: &[f32], mid: &[f32], dn: &[f32], cc: &[f32], out: &mut [f32], r: f32, cutoff: f32, above: &mut [u32]) {
+    row_kernel_body(up, mid, dn, cc, out, r, cutoff, above)
+}
+
+/// Written over exact-length slices per tile so the compiler drops bounds
+/// checks and vectorises.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn row_kernel_body(up: &[f32], mid: &[f32], dn: &[f32], cc: &[f32], out: &mut [f32], r: f32, cutoff: f32, above: &mut [u32]) {
+    let (we, wc) = (r * W_EDGE, r * W_CORNER);
+    let total = out.len();
+    let mut x0 = 0;
+    for count in above.iter_mut() {
+        let w = TILE.min(total - x0);
+        let (u, m, d, c) = (&up[x0..x0 + w + 2], &mid[x0..x0 + w + 2], &dn[x0..x0 + w + 2], &cc[x0..x0 + w]);
+        let o = &mut out[x0..x0 + w];
+        let mut n = 0u32;
+        for x in 0..w {
+            let e = m[x] + m[x + 2] + u[x + 1] + d[x + 1];
+            let k = u[x] + u[x + 2] + d[x] + d[x + 2];
+            let v = c[x] * m[x + 1] + we * e + wc * k;
+            o[x] = v;
+            n += (v > cutoff) as u32;
+        }
+        *count += n;
+        x0 += w;
+    }
 }
 
 /// Cloud-in-cell weights of a point at lattice position (x, y) over the up

@@ -17,6 +17,7 @@
 //! replicates may run in any order, on any thread or machine, and give the
 //! same bytes.
 
+pub mod bench;
 pub mod contact;
 pub mod engine;
 pub mod field;

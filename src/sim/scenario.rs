@@ -45,7 +45,7 @@ fn soma(id: u32, x: f64, y: f64, a0: f64, kind: SomaKind) -> Soma {
 }
 
 /// Uniform random positions in a `w` x `h` (a0) field, at least `min_sep` apart.
-fn random_layout(n: usize, w: f64, h: f64, min_sep: f64, seed: u64) -> Vec<(f64, f64)> {
+pub fn random_layout(n: usize, w: f64, h: f64, min_sep: f64, seed: u64) -> Vec<(f64, f64)> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5e1f_0001);
     let mut pts: Vec<(f64, f64)> = Vec::with_capacity(n);
     let mut tries = 0;
