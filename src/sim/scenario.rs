@@ -104,7 +104,7 @@ pub fn setup(name: &str, variant: &str, seed: u64, base: &Params) -> Result<(Cul
             c
         }
         ("micro-pipette", _) => {
-            p.max_neurites = 6.0;
+            p.max_neurites = 10.0;
             let mut c = Culture::new(100.0 * a0, 60.0 * a0);
             c.somata = vec![soma(0, 35.0, 30.0, a0, n)];
             c.sources.push(Source { x_um: 60.0 * a0, y_um: 30.0 * a0, agent: crate::culture::Agent::A, rate: 300.0 });
@@ -182,7 +182,9 @@ pub fn setup(name: &str, variant: &str, seed: u64, base: &Params) -> Result<(Cul
                 p.chemotaxis = 0.0;
             }
             let mut c = Culture::new(200.0 * a0, 200.0 * a0);
-            for (k, (x, y)) in random_layout(100, 200.0, 200.0, 5.0, seed).into_iter().enumerate() {
+            // 30 random cells on 200 x 200 a0: mean nearest-neighbour distance
+            // about 18 a0, the paper's "inter-cellular distance of about 20 a0".
+            for (k, (x, y)) in random_layout(30, 200.0, 200.0, 5.0, seed).into_iter().enumerate() {
                 c.somata.push(soma(k as u32, x, y, a0, n));
             }
             c
@@ -247,6 +249,24 @@ pub fn length_peaks(lengths: &[f64], bin: f64) -> Vec<f64> {
         }
     }
     peaks
+}
+
+/// Mean distance from each soma to its nearest neighbour, um.
+pub fn mean_nn_distance(net: &Network) -> f64 {
+    let s = &net.culture.somata;
+    if s.len() < 2 {
+        return f64::NAN;
+    }
+    let total: f64 = s
+        .iter()
+        .map(|a| {
+            s.iter()
+                .filter(|b| b.id != a.id)
+                .map(|b| (a.x_um - b.x_um).hypot(a.y_um - b.y_um))
+                .fold(f64::INFINITY, f64::min)
+        })
+        .sum();
+    total / s.len() as f64
 }
 
 fn quantile(sorted: &[f64], q: f64) -> f64 {
@@ -353,6 +373,7 @@ pub fn summarize(name: &str, net: &Network) -> Value {
             m.insert("length_peaks_um".into(), json!(length_peaks(&l, a0 * 2.5)));
             m.insert("length_iqr_um".into(), json!(quantile(&l, 0.75) - quantile(&l, 0.25)));
             m.insert("length_median_um".into(), json!(quantile(&l, 0.5)));
+            m.insert("inter_cell_distance_um".into(), json!(mean_nn_distance(net)));
         }
         "correlated-activity" => {
             let group: Vec<u32> = net.culture.activity.as_ref().and_then(|a| a.groups.first().cloned()).unwrap_or_default();
