@@ -45,7 +45,7 @@ fn soma(id: u32, x: f64, y: f64, a0: f64, kind: SomaKind) -> Soma {
 }
 
 /// Uniform random positions in a `w` x `h` (a0) field, at least `min_sep` apart.
-fn random_layout(n: usize, w: f64, h: f64, min_sep: f64, seed: u64) -> Vec<(f64, f64)> {
+pub fn random_layout(n: usize, w: f64, h: f64, min_sep: f64, seed: u64) -> Vec<(f64, f64)> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5e1f_0001);
     let mut pts: Vec<(f64, f64)> = Vec::with_capacity(n);
     let mut tries = 0;
@@ -90,9 +90,9 @@ pub fn setup(name: &str, variant: &str, seed: u64, base: &Params) -> Result<(Cul
                 p.q_t = 0.0;
             }
             let mut c = two(v);
-            // A wall across the line between the cells, 20 a0 long and 2 a0 thick.
+            // A wall across the line between the cells, 16 a0 long and 2 a0 thick.
             c.barriers.push(Barrier {
-                polygon_um: vec![[49.0 * a0, 20.0 * a0], [51.0 * a0, 20.0 * a0], [51.0 * a0, 40.0 * a0], [49.0 * a0, 40.0 * a0]],
+                polygon_um: vec![[49.0 * a0, 22.0 * a0], [51.0 * a0, 22.0 * a0], [51.0 * a0, 38.0 * a0], [49.0 * a0, 38.0 * a0]],
             });
             c
         }
@@ -104,7 +104,7 @@ pub fn setup(name: &str, variant: &str, seed: u64, base: &Params) -> Result<(Cul
             c
         }
         ("micro-pipette", _) => {
-            p.max_neurites = 6.0;
+            p.max_neurites = 10.0;
             let mut c = Culture::new(100.0 * a0, 60.0 * a0);
             c.somata = vec![soma(0, 35.0, 30.0, a0, n)];
             c.sources.push(Source { x_um: 60.0 * a0, y_um: 30.0 * a0, agent: crate::culture::Agent::A, rate: 300.0 });
@@ -182,7 +182,9 @@ pub fn setup(name: &str, variant: &str, seed: u64, base: &Params) -> Result<(Cul
                 p.chemotaxis = 0.0;
             }
             let mut c = Culture::new(200.0 * a0, 200.0 * a0);
-            for (k, (x, y)) in random_layout(100, 200.0, 200.0, 5.0, seed).into_iter().enumerate() {
+            // 30 random cells on 200 x 200 a0: mean nearest-neighbour distance
+            // about 18 a0, the paper's "inter-cellular distance of about 20 a0".
+            for (k, (x, y)) in random_layout(30, 200.0, 200.0, 5.0, seed).into_iter().enumerate() {
                 c.somata.push(soma(k as u32, x, y, a0, n));
             }
             c
@@ -247,6 +249,24 @@ pub fn length_peaks(lengths: &[f64], bin: f64) -> Vec<f64> {
         }
     }
     peaks
+}
+
+/// Mean distance from each soma to its nearest neighbour, um.
+pub fn mean_nn_distance(net: &Network) -> f64 {
+    let s = &net.culture.somata;
+    if s.len() < 2 {
+        return f64::NAN;
+    }
+    let total: f64 = s
+        .iter()
+        .map(|a| {
+            s.iter()
+                .filter(|b| b.id != a.id)
+                .map(|b| (a.x_um - b.x_um).hypot(a.y_um - b.y_um))
+                .fold(f64::INFINITY, f64::min)
+        })
+        .sum();
+    total / s.len() as f64
 }
 
 fn quantile(sorted: &[f64], q: f64) -> f64 {
@@ -353,6 +373,7 @@ pub fn summarize(name: &str, net: &Network) -> Value {
             m.insert("length_peaks_um".into(), json!(length_peaks(&l, a0 * 2.5)));
             m.insert("length_iqr_um".into(), json!(quantile(&l, 0.75) - quantile(&l, 0.25)));
             m.insert("length_median_um".into(), json!(quantile(&l, 0.5)));
+            m.insert("inter_cell_distance_um".into(), json!(mean_nn_distance(net)));
         }
         "correlated-activity" => {
             let group: Vec<u32> = net.culture.activity.as_ref().and_then(|a| a.groups.first().cloned()).unwrap_or_default();
