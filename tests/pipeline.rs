@@ -177,19 +177,19 @@ fn plan_is_identical_at_any_thread_count() {
 }
 
 /// Recovery on a simulated observation: calibrate finds L_c within 25 %.
-/// The observation is one replicate of 80 cells at the paper's density
-/// (about 130 connections), as one image would give, at the default
-/// L_c = 10 a0. There the mean connection length responds to L_c (50 um:
-/// 167 um, 150 um: 213 um); above 30 a0 it barely moves (300 um: 222 um,
-/// 600 um: 244 um), so one image cannot pin a large L_c to 25 %.
-/// Measured on a layout like this one: 115 um for 100 um.
+/// The observation is three fields of 80 cells at the paper's density (a
+/// net.json of 3 replicates, pooled: about 400 connections) at the default
+/// L_c = 10 a0, where the connection lengths respond to L_c (mean length
+/// 167 um at 50 um, 213 um at 150 um; above 30 a0 it barely moves). One field
+/// alone pins L_c to about +-25 % (one standard deviation, from the bootstrap),
+/// so a single-image test at 25 % would fail one seed in three; three fields
+/// bring that to about +-14 %.
 #[test]
 fn calibrate_recovers_lc_of_a_simulated_culture() {
     let d = tempfile::tempdir().unwrap();
     let c = random_culture(80, 2000.0, 3);
     let truth = 100.0;
-    let net = simulate(&c, &params_lc(truth), 10, 1);
-    write(d.path(), "obs.json", &observed_from(&net, 0));
+    write(d.path(), "obs.json", &simulate(&c, &params_lc(truth), 10, 3));
     let out = selfwire(
         d.path(),
         &["calibrate", "obs.json", "--fit", "lc", "--lc-grid", "40:250:6", "--replicates", "3", "-o", "fit.json", "--plot", "fit.png", "--quiet"],
