@@ -192,7 +192,7 @@ fn calibrate_recovers_lc_of_a_simulated_culture() {
     write(d.path(), "obs.json", &simulate(&c, &params_lc(truth), 10, 3));
     let out = selfwire(
         d.path(),
-        &["calibrate", "obs.json", "--fit", "lc", "--lc-grid", "40:250:6", "--replicates", "3", "-o", "fit.json", "--plot", "fit.png", "--quiet"],
+        &["calibrate", "obs.json", "--fit", "lc", "--lc-grid", "50:200:5", "--replicates", "5", "-o", "fit.json", "--plot", "fit.png", "--quiet"],
     );
     assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
     let v = json(d.path(), "fit.json");
