@@ -1,1 +1,1 @@
-//! Integration tests: compare.
+//! Integration tests: compare (filled by its issue).

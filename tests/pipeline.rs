@@ -1,1 +1,1 @@
-//! Integration tests: pipeline.
+//! Integration tests: pipeline (filled by its issue).

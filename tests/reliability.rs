@@ -1,1 +1,1 @@
-//! Integration tests: reliability.
+//! Integration tests: reliability (filled by its issue).

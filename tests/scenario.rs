@@ -35,3 +35,105 @@ fn scenario_list_names_every_experiment() {
     let o = selfwire(dir.path(), &["scenario", "run", "nope", "-o", "x"]);
     crate::common::assert_bad_input(&o, "unknown scenario \"nope\"");
 }
+
+#[test]
+fn two_cell_wires_efficiently() {
+    // Paper, figure 8: five of six walkers connect. Bound: >= 70%.
+    let v = scenario("two-cell", 16);
+    assert!(f(&v, "default", "connected_fraction") >= 0.7, "{v}");
+}
+
+#[test]
+fn two_cell_variance_needs_chemotaxis() {
+    // Figure 9: >= 70% connect; random walkers at most half of that.
+    let v = scenario("two-cell-variance", 16);
+    let chemo = f(&v, "chemotaxis", "connected_fraction");
+    assert!(chemo >= 0.7, "{v}");
+    assert!(f(&v, "random-walk", "connected_fraction") <= chemo / 2.0, "{v}");
+}
+
+#[test]
+fn barrier_is_overcome_only_with_communication() {
+    // Figure 10: without communication <= 10% connect; with it >= 50%.
+    let v = scenario("barrier", 16);
+    assert!(f(&v, "no-communication", "connected_fraction") <= 0.1, "{v}");
+    assert!(f(&v, "communication", "connected_fraction") >= 0.5, "{v}");
+}
+
+#[test]
+fn saturated_medium_suppresses_triggering() {
+    // Figure 13: no T quantum while dE/dt > 0; wiring at least halved.
+    let v = scenario("saturated-medium", 12);
+    for var in ["saturated", "control"] {
+        assert_eq!(f(&v, var, "t_quanta_while_rising"), 0.0, "{v}");
+    }
+    assert!(f(&v, "saturated", "connected_fraction") <= 0.5 * f(&v, "control", "connected_fraction"), "{v}");
+    assert!(f(&v, "saturated", "t_quanta_per_walker") < f(&v, "control", "t_quanta_per_walker"), "{v}");
+}
+
+#[test]
+fn micro_pipette_steers_only_after_lc() {
+    // Figure 14: headings before L_c ignore the source (|cos| <= 0.15); after, they turn to it.
+    let v = scenario("micro-pipette", 12);
+    assert!(f(&v, "default", "early_heading_cos").abs() <= 0.15, "{v}");
+    assert!(f(&v, "default", "late_heading_cos") >= 0.5, "{v}");
+}
+
+#[test]
+fn five_cell_feeding_sets_the_degree() {
+    // Figure 11: low feeding wires the centre to <= 2.5 corners, high feeding to >= 3.5.
+    let v = scenario("five-cell", 12);
+    assert!(f(&v, "low-feeding", "center_degree") <= 2.5, "{v}");
+    assert!(f(&v, "high-feeding", "center_degree") >= 3.5, "{v}");
+}
+
+#[test]
+fn regulation_reaches_next_nearest_neighbours() {
+    // Figure 12: the first two connections go to NN cells (>= 0.7); after the
+    // feeding doubles, later ones to NNN cells (>= 0.5).
+    let v = scenario("regulation-29", 16);
+    assert!(f(&v, "default", "first_two_nn_fraction") >= 0.7, "{v}");
+    assert!(f(&v, "default", "later_nnn_fraction") >= 0.5, "{v}");
+    assert!(f(&v, "default", "later_connections") >= 16.0, "{v}");
+}
+
+#[test]
+fn stripes_parallel_to_the_pair_help() {
+    // Figure 15: parallel stripes connect more walkers than perpendicular ones.
+    let v = scenario("stripes-two-cell", 24);
+    assert!(f(&v, "parallel", "connected_fraction") > f(&v, "perpendicular", "connected_fraction"), "{v}");
+    assert!(f(&v, "parallel", "alignment") > 0.2, "{v}");
+}
+
+#[test]
+fn stripe_spacing_sets_alignment() {
+    // Figures 16-17: spacing-5 > spacing-30 + 0.1; spacing-30 >= none - 0.03; |none| <= 0.05.
+    let v = scenario("stripes-80", 2);
+    let (s5, s30, none) = (f(&v, "spacing-5", "alignment"), f(&v, "spacing-30", "alignment"), f(&v, "none", "alignment"));
+    assert!(s5 > s30 + 0.1, "{v}");
+    assert!(s30 >= none - 0.03, "{v}");
+    assert!(none.abs() <= 0.05, "{v}");
+}
+
+#[test]
+fn connection_length_histograms() {
+    // Figure 18: one peak near the inter-cell distance at L_c = 1.25 and 5 a0;
+    // two peaks at 50 a0; random walkers spread wider than L_c = 5 a0.
+    let v = scenario("histogram", 4);
+    let d = f(&v, "lc-5", "inter_cell_distance_um");
+    for var in ["lc-1.25", "lc-5"] {
+        let peaks = v[var]["length_peaks_um"].as_array().unwrap();
+        assert_eq!(peaks.len(), 1, "{var}: {v}");
+        let p = peaks[0].as_f64().unwrap();
+        assert!((p - d).abs() <= 0.5 * d, "{var}: peak {p} vs inter-cell distance {d}");
+    }
+    assert_eq!(v["lc-50"]["length_peaks_um"].as_array().unwrap().len(), 2, "{v}");
+    assert!(f(&v, "random-walk", "length_iqr_um") > f(&v, "lc-5", "length_iqr_um"), "{v}");
+}
+
+#[test]
+fn correlated_activity_wires_cofiring_cells_first() {
+    // Figure 19: first connections go to cells firing with the centre more often than chance.
+    let v = scenario("correlated-activity", 12);
+    assert!(f(&v, "default", "cofiring_first_fraction") > f(&v, "default", "cofiring_chance"), "{v}");
+}

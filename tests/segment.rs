@@ -1,1 +1,1 @@
-//! Integration tests: segment.
+//! Integration tests: segment (filled by its issue).
