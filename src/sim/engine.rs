@@ -183,6 +183,50 @@ struct SomaState {
     a_quanta: Vec<(f64, f64, [f64; 2])>,
 }
 
+/// Bucket edge for recent T quanta. Contributions from farther than one
+/// bucket are below 1e-3 of the soma threshold for the default parameters
+/// (r^2 / 4 D tau > 5 for every age that still matters), so a soma reads only
+/// the 3 x 3 buckets around it.
+const QUANTA_CELL_UM: f64 = 1500.0;
+
+/// Recent trigger quanta `(time, position, soma of the walker)` in a coarse grid.
+struct QuantaGrid {
+    cell: f64,
+    nx: usize,
+    ny: usize,
+    buckets: Vec<Vec<(f64, [f64; 2], usize)>>,
+}
+
+impl QuantaGrid {
+    fn new(w: f64, h: f64, cell: f64) -> Self {
+        let nx = ((w / cell).ceil() as usize).max(1);
+        let ny = ((h / cell).ceil() as usize).max(1);
+        QuantaGrid { cell, nx, ny, buckets: vec![Vec::new(); nx * ny] }
+    }
+
+    fn bucket(&self, p: [f64; 2]) -> (usize, usize) {
+        (((p[0] / self.cell) as usize).min(self.nx - 1), ((p[1] / self.cell) as usize).min(self.ny - 1))
+    }
+
+    fn push(&mut self, q: (f64, [f64; 2], usize)) {
+        let (i, j) = self.bucket(q.1);
+        self.buckets[j * self.nx + i].push(q);
+    }
+
+    fn retain(&mut self, t: f64, life: f64) {
+        for b in &mut self.buckets {
+            b.retain(|q| t - q.0 < life);
+        }
+    }
+
+    /// Quanta in the 3 x 3 buckets around `p`, in a fixed order.
+    fn near(&self, p: [f64; 2]) -> impl Iterator<Item = &(f64, [f64; 2], usize)> {
+        let (i, j) = self.bucket(p);
+        let (i0, i1, j0, j1) = (i.saturating_sub(1), (i + 1).min(self.nx - 1), j.saturating_sub(1), (j + 1).min(self.ny - 1));
+        (j0..=j1).flat_map(move |jj| (i0..=i1).flat_map(move |ii| self.buckets[jj * self.nx + ii].iter()))
+    }
+}
+
 /// Free-space concentration at distance^2 `r2` (um^2), time `tau` (s) after a
 /// quantum `q`, with diffusion `d` and decay `lambda`.
 fn green(q: f64, d: f64, lambda: f64, r2: f64, tau: f64) -> f64 {
@@ -237,8 +281,9 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
     let mut burst_end: Vec<f64> = vec![f64::NEG_INFINITY; prep.n_burst_units];
 
     let mut walkers: Vec<Walker> = Vec::new();
-    // Recent T quanta of all walkers: (time, position, soma of the walker).
-    let mut t_quanta: Vec<(f64, [f64; 2], usize)> = Vec::new();
+    // Recent T quanta of all walkers, bucketed in space for the somata's
+    // self-avoidance estimate.
+    let mut t_quanta = QuantaGrid::new(w_um, h_um, QUANTA_CELL_UM);
     let mut grid = NeuriteGrid::new(w_um, h_um, a0);
     let mut connections: Vec<Connection> = Vec::new();
     let steps_per_tick = (p.tick_s / p.dt_s).round().max(1.0) as u64;
@@ -260,7 +305,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                     burst_next[u] = burst_end[u] + gap;
                 }
             }
-            t_quanta.retain(|q| t - q.0 < quantum_life);
+            t_quanta.retain(t, quantum_life);
             let bursting = |k: usize| prep.n_burst_units > 0 && t < burst_end[prep.burst_unit[k]];
 
             // --- Somata: answer triggers, burst, sprout.
@@ -281,11 +326,11 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                             let r2 = (q.1[0] - site.pos[0]).powi(2) + (q.1[1] - site.pos[1]).powi(2);
                             if tau > 0.0 && r2 < 64.0 * p.d_t * tau { green(p.q_t, p.d_t, p.lambda_t, r2, tau) } else { 0.0 }
                         };
-                        let own: f64 = t_quanta.iter().filter(|q| q.2 == k).map(near).sum();
+                        let own: f64 = t_quanta.near(site.pos).filter(|q| q.2 == k).map(near).sum();
                         let foreign_share = if own <= 0.3 * sensed {
                             sensed - own
                         } else {
-                            let foreign: f64 = t_quanta.iter().filter(|q| q.2 != k).map(near).sum();
+                            let foreign: f64 = t_quanta.near(site.pos).filter(|q| q.2 != k).map(near).sum();
                             sensed * foreign / (foreign + own)
                         };
                         if foreign_share > p.t_threshold {

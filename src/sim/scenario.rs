@@ -128,6 +128,8 @@ pub fn setup(name: &str, variant: &str, seed: u64, base: &Params) -> Result<(Cul
             p.lc_um = 11.0 * a0;
             p.regulation_after = 2.0;
             p.regulation_factor = 2.0;
+            // Figure 12's schedule is the whole feeding rule: low, then doubled.
+            p.feeding_decay = 0.0;
             let mut c = Culture::new(120.0 * a0, 120.0 * a0);
             let mut id = 0;
             let mut cells: Vec<(i32, i32)> = Vec::new();
