@@ -1,6 +1,129 @@
-//! `selfwire synth` (placeholder until its issue lands).
+//! `selfwire synth`: render a culture, a simulated network or a random scene
+//! as a micrograph with its truth JSON.
+
+use selfwire::culture::Stripes;
+use selfwire::synth::{self, Look, RenderParams, SceneSpec};
+use std::path::PathBuf;
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+pub enum LookArg {
+    Phase,
+    Dhm,
+    Fluorescence,
+    Brightfield,
+}
+
 #[derive(clap::Args)]
-pub struct Args {}
-pub fn run(_a: Args) -> anyhow::Result<i32> {
-    anyhow::bail!("selfwire synth: not available in this build")
+pub struct Args {
+    /// Culture JSON to render (neurites are grown on it).
+    #[arg(long, conflicts_with_all = ["network", "random"])]
+    pub culture: Option<PathBuf>,
+    /// Network JSON to render (replicate 0's neurites and connections).
+    #[arg(long, conflicts_with = "random")]
+    pub network: Option<PathBuf>,
+    /// Generate a random culture with this many somata.
+    #[arg(long)]
+    pub random: Option<usize>,
+    /// Field size of a random culture, um: W,H.
+    #[arg(long, default_value = "600,600", value_delimiter = ',', num_args = 2)]
+    pub size: Vec<f64>,
+    /// Stripes of a random culture: ANGLE,PERIOD,WIDTH[,PHASE] (deg, um).
+    #[arg(long, value_delimiter = ',', num_args = 3..=4)]
+    pub stripes: Option<Vec<f64>>,
+    #[arg(long, value_enum, default_value = "phase")]
+    pub look: LookArg,
+    #[arg(long = "um-per-px", default_value_t = 1.0)]
+    pub um_per_px: f64,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Output image (.tif: 16-bit with ImageJ calibration; .png: 8 or 16-bit).
+    #[arg(short = 'o', long = "output")]
+    pub output: PathBuf,
+    /// Output truth JSON.
+    #[arg(long)]
+    pub truth: PathBuf,
+    #[arg(long = "bit-depth", default_value_t = 16)]
+    pub bit_depth: u8,
+    #[arg(long = "debris-per-mm2")]
+    pub debris_per_mm2: Option<f64>,
+    #[arg(long = "touching-fraction", default_value_t = 0.15)]
+    pub touching_fraction: f64,
+    #[arg(long)]
+    pub photons: Option<f64>,
+    #[arg(long)]
+    pub illumination: Option<f64>,
+    #[arg(long = "stripe-contrast")]
+    pub stripe_contrast: Option<f64>,
+}
+
+pub fn run(a: Args) -> anyhow::Result<i32> {
+    let mut rp = RenderParams {
+        look: match a.look {
+            LookArg::Phase => Look::Phase,
+            LookArg::Dhm => Look::Dhm,
+            LookArg::Fluorescence => Look::Fluorescence,
+            LookArg::Brightfield => Look::Brightfield,
+        },
+        um_per_px: a.um_per_px,
+        bit_depth: a.bit_depth,
+        ..RenderParams::default()
+    };
+    if let Some(v) = a.debris_per_mm2 {
+        rp.debris_per_mm2 = v;
+    }
+    if let Some(v) = a.photons {
+        rp.photons = v;
+    }
+    if let Some(v) = a.illumination {
+        rp.illumination = v;
+    }
+    if let Some(v) = a.stripe_contrast {
+        rp.stripe_contrast = v;
+    }
+    rp.validate()?;
+    let stripes = match &a.stripes {
+        Some(v) => {
+            let st = Stripes { angle_deg: v[0], period_um: v[1], width_um: v[2], phase_um: v.get(3).copied().unwrap_or(0.0) };
+            let mut c = selfwire::Culture::new(1.0, 1.0);
+            c.stripes = Some(st);
+            c.validate(std::path::Path::new("--stripes"))?;
+            Some(st)
+        }
+        None => None,
+    };
+    let [w, h] = [a.size[0], a.size[1]];
+    if !(w.is_finite() && h.is_finite() && w >= 20.0 && h >= 20.0 && w <= 1.0e5 && h <= 1.0e5) {
+        return Err(selfwire::Error::invalid("--size", "size", format!("{w},{h}"), "each edge must be in [20, 100000] um").into());
+    }
+    if !(0.0..=1.0).contains(&a.touching_fraction) {
+        return Err(selfwire::Error::invalid("--touching-fraction", "touching_fraction", a.touching_fraction, "must be in [0, 1]").into());
+    }
+    let spec = SceneSpec { somata: a.random.unwrap_or(0), size_um: [w, h], stripes, touching_fraction: a.touching_fraction, ..SceneSpec::default() };
+    let (scene, source) = if let Some(p) = &a.network {
+        let n: selfwire::Network = selfwire::io::read_json(p)?;
+        n.culture.validate(p)?;
+        (synth::scene_from_network(&n), format!("network:{}", p.display()))
+    } else if let Some(p) = &a.culture {
+        let c = selfwire::Culture::load(p)?;
+        (synth::scene_from_culture(c, &spec, a.seed), format!("culture:{}", p.display()))
+    } else if let Some(n) = a.random {
+        if n > 100_000 {
+            return Err(selfwire::Error::invalid("--random", "random", n, "at most 100000 somata").into());
+        }
+        (synth::random_scene(&spec, a.seed), "random".to_string())
+    } else {
+        return Err(selfwire::Error::Usage("give one of --culture FILE, --network FILE or --random N".into()).into());
+    };
+    let img = synth::render(&scene, &rp, a.seed)?;
+    let bytes = synth::encode(&img, &rp, &a.output)?;
+    let params = serde_json::json!({
+        "source": source,
+        "image": a.output.file_name().map(|s| s.to_string_lossy().to_string()),
+        "render": rp,
+        "scene": spec,
+    });
+    let truth = synth::truth(&scene, a.seed, params);
+    selfwire::io::write_atomic(&a.output, &bytes)?;
+    selfwire::io::write_json(&a.truth, &truth)?;
+    Ok(0)
 }

@@ -1,1 +1,436 @@
-//! (placeholder: owned by the segment work; replaced when it lands)
+//! Segmentation: a culture micrograph in, a [`Culture`] out (somata in um,
+//! stripes or null, field size) with what was observed in it (connections,
+//! their length histogram, alignment with the stripes, neurite length).
+//!
+//! Stages, each a module with its own tests:
+//! `load` (decode, header limits, pixel size) -> `preprocess` (flat-field,
+//! background, denoise, foreground-bright z-scores) -> `soma` (threshold,
+//! opening, distance transform + watershed, size limits) -> `neurite`
+//! (multi-scale Hessian ridge, hysteresis, thinning, spur pruning) -> `graph`
+//! (segments, connections, alignment) and `stripes` (spectral). `overlay` and
+//! `swc` draw and export; `score` matches detections to truth.
+//!
+//! Everything here is deterministic: no randomness, no parallel reductions.
+
+pub mod bench;
+pub mod cv;
+pub mod graph;
+pub mod load;
+pub mod neurite;
+pub mod overlay;
+pub mod preprocess;
+pub mod score;
+pub mod soma;
+pub mod stripes;
+pub mod swc;
+
+use crate::culture::{Alignment, Culture, Histogram, Observed, ObservedConnection, Provenance, Soma, SomaKind, Stripes};
+use crate::error::{Error, Result};
+use load::Gray;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Imaging modality; decides inversion, flat-field and denoising.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Modality {
+    /// Phase contrast: bright somata with halos on a mid-grey background.
+    Phase,
+    /// Digital holographic microscopy phase: bright somata, no halo.
+    Dhm,
+    /// Brightfield: dark objects on a light background (inverted first).
+    Brightfield,
+    /// Fluorescence: bright objects on a dark, additive background.
+    Fluorescence,
+    /// Decide from the grey-level distribution.
+    Auto,
+}
+
+/// Segmentation parameters. Lengths in micrometres; thresholds in units of
+/// the background noise of the stage's own response. Defaults are chosen
+/// for cultured rat/mouse neurons (soma diameters 8-25 um, neurites 0.5-3 um).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Params {
+    /// Smallest soma radius, um (3: the smallest neuronal somata are ~6-8 um
+    /// across; anything smaller is debris).
+    pub soma_radius_min_um: f64,
+    /// Largest soma radius, um (20: larger regions are clumps or glia).
+    pub soma_radius_max_um: f64,
+    /// Soma mask threshold above the background, in noise sigmas of the
+    /// soma-scale smoothed image (5).
+    pub soma_threshold_z: f64,
+    /// Background window radius, um (30: well above a soma, below the
+    /// illumination's scale).
+    pub background_radius_um: f64,
+    /// Ridge filter scales (Gaussian sigma), um; neurites 0.5-3 um wide.
+    pub neurite_scales_um: [f64; 3],
+    /// Hysteresis thresholds on the ridge response, in robust sigmas.
+    pub neurite_high_z: f64,
+    pub neurite_low_z: f64,
+    /// Neurite pieces shorter than this are dropped, um.
+    pub neurite_min_length_um: f64,
+    /// Skeleton end branches shorter than this are pruned, um.
+    pub spur_length_um: f64,
+    /// Skeleton within this distance of a soma attaches to it, um.
+    pub attach_um: f64,
+    /// Largest turn that still counts as going straight on at a junction, degrees.
+    pub straight_deg: f64,
+    /// Chord length for measuring neurite length and angle, um.
+    pub chord_um: f64,
+    /// Smallest stripe period searched, um.
+    pub stripe_min_period_um: f64,
+    /// Spectral peak over ring median needed to report stripes (60: pure
+    /// noise peaks stay below ~20).
+    pub stripe_min_snr: f64,
+    /// Bin width of the connection length histogram, um.
+    pub histogram_bin_um: f64,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Params {
+            soma_radius_min_um: 3.0,
+            soma_radius_max_um: 20.0,
+            soma_threshold_z: 5.0,
+            background_radius_um: 30.0,
+            neurite_scales_um: [0.8, 1.3, 2.0],
+            neurite_high_z: 8.0,
+            neurite_low_z: 3.5,
+            neurite_min_length_um: 12.0,
+            spur_length_um: 6.0,
+            attach_um: 3.0,
+            straight_deg: 45.0,
+            chord_um: 8.0,
+            stripe_min_period_um: 8.0,
+            stripe_min_snr: 60.0,
+            histogram_bin_um: 25.0,
+        }
+    }
+}
+
+impl Params {
+    /// Check every field; `path` names the parameter source in errors.
+    pub fn validate(&self, path: &Path) -> Result<()> {
+        let pos = |f: &str, v: f64, max: f64| -> Result<()> {
+            if !(v.is_finite() && v > 0.0 && v <= max) {
+                return Err(Error::invalid(path, f, v, format!("must be in (0, {max}]")));
+            }
+            Ok(())
+        };
+        pos("soma_radius_min_um", self.soma_radius_min_um, 1000.0)?;
+        pos("soma_radius_max_um", self.soma_radius_max_um, 1000.0)?;
+        if self.soma_radius_max_um < self.soma_radius_min_um {
+            return Err(Error::invalid(path, "soma_radius_max_um", self.soma_radius_max_um, "must be >= soma_radius_min_um"));
+        }
+        pos("soma_threshold_z", self.soma_threshold_z, 1000.0)?;
+        pos("background_radius_um", self.background_radius_um, 1.0e4)?;
+        for (i, s) in self.neurite_scales_um.iter().enumerate() {
+            pos(&format!("neurite_scales_um[{i}]"), *s, 100.0)?;
+        }
+        pos("neurite_high_z", self.neurite_high_z, 1000.0)?;
+        pos("neurite_low_z", self.neurite_low_z, 1000.0)?;
+        if self.neurite_low_z > self.neurite_high_z {
+            return Err(Error::invalid(path, "neurite_low_z", self.neurite_low_z, "must be <= neurite_high_z"));
+        }
+        pos("neurite_min_length_um", self.neurite_min_length_um, 1.0e4)?;
+        pos("spur_length_um", self.spur_length_um, 1.0e4)?;
+        pos("attach_um", self.attach_um, 1000.0)?;
+        pos("straight_deg", self.straight_deg, 90.0)?;
+        pos("chord_um", self.chord_um, 1000.0)?;
+        pos("stripe_min_period_um", self.stripe_min_period_um, 1.0e5)?;
+        pos("stripe_min_snr", self.stripe_min_snr, 1.0e12)?;
+        pos("histogram_bin_um", self.histogram_bin_um, 1.0e5)?;
+        Ok(())
+    }
+}
+
+/// Where the stripes come from.
+pub enum PatternSource<'a> {
+    /// Detect in the culture image itself.
+    Image,
+    /// A separately imaged pattern (same field and pixel size).
+    Pattern(&'a Gray),
+}
+
+/// Everything segmentation produced, for the culture file, overlay and SWC.
+pub struct Segmentation {
+    pub culture: Culture,
+    pub soma_labels: Vec<u32>,
+    pub skeleton: Vec<u8>,
+    pub graph: graph::Graph,
+    pub modality: Modality,
+    /// Spectral significance of the best stripe candidate (0 when none).
+    pub stripe_snr: f64,
+    pub w: usize,
+    pub h: usize,
+    pub um_per_px: f64,
+    /// Time spent per stage, seconds (load excluded), in pipeline order.
+    pub timings: Vec<(&'static str, f64)>,
+}
+
+fn px(um: f64, um_per_px: f64) -> f64 {
+    um / um_per_px
+}
+
+/// Run the pipeline on a decoded image.
+pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, pattern: PatternSource) -> Result<Segmentation> {
+    let (w, h) = (img.w, img.h);
+    let mut timings = Vec::new();
+    let mut t = std::time::Instant::now();
+    let mut lap = |name: &'static str, timings: &mut Vec<(&'static str, f64)>| {
+        timings.push((name, t.elapsed().as_secs_f64()));
+        t = std::time::Instant::now();
+    };
+    let prep = preprocess::prepare(img, modality, px(p.background_radius_um, um_per_px))?;
+    lap("preprocess", &mut timings);
+    let som = soma::detect(
+        &prep.z,
+        soma::SomaPx {
+            r_min: px(p.soma_radius_min_um, um_per_px),
+            r_max: px(p.soma_radius_max_um, um_per_px),
+            threshold_z: p.soma_threshold_z,
+        },
+    )?;
+    lap("somata", &mut timings);
+    // Ridge response, with somata (grown by a pixel) cut out.
+    let scales: Vec<f64> = p.neurite_scales_um.iter().map(|s| px(*s, um_per_px).max(0.7)).collect();
+    let mut r = neurite::ridge(&prep.z, &scales)?;
+    let grown = graph::territory(&som.labels, w, h, 1);
+    for i in 0..w * h {
+        if grown[i] != 0 {
+            r.data[i] = 0.0;
+        }
+    }
+    let (rm, rs) = cv::robust_stats(&r.data);
+    let rs = rs.max(1e-6);
+    let min_px = (px(p.neurite_min_length_um, um_per_px) * 2.0).ceil() as usize;
+    let mask = neurite::hysteresis(&r, rm + p.neurite_low_z as f32 * rs, rm + p.neurite_high_z as f32 * rs, min_px)?;
+    lap("ridge+hysteresis", &mut timings);
+    let mut sk = neurite::thin(&mask, w, h);
+    neurite::prune(&mut sk, w, h, px(p.spur_length_um, um_per_px).ceil() as usize);
+    lap("thin+prune", &mut timings);
+    let attach = px(p.attach_um, um_per_px).ceil().max(1.0) as usize;
+    let terr = graph::territory(&som.labels, w, h, attach);
+    let g = graph::build(&sk, w, h, &terr, 4.0);
+    let chord = px(p.chord_um, um_per_px).round().max(3.0) as usize;
+    let pairs = graph::connections(&g, p.straight_deg, chord.min(8));
+    lap("graph+connections", &mut timings);
+
+    // Stripes.
+    let min_period_px = px(p.stripe_min_period_um, um_per_px);
+    let sp = stripes::StripePx { min_period_px, min_snr: p.stripe_min_snr };
+    let det = match pattern {
+        PatternSource::Pattern(pat) => {
+            if (pat.w, pat.h) != (w, h) {
+                return Err(Error::Usage(format!(
+                    "the pattern image is {} x {} px but the culture image is {w} x {h} px; they must show the same field",
+                    pat.w, pat.h
+                )));
+            }
+            let pp = preprocess::prepare(pat, Modality::Auto, px(p.background_radius_um, um_per_px))?;
+            stripes::detect(&pp.flat, None, um_per_px, sp)?
+        }
+        PatternSource::Image => {
+            // Mask somata and neurites (grown by a few pixels) so only the substrate speaks.
+            let mut ex = vec![0u8; w * h];
+            let grow = graph::territory(&som.labels, w, h, (attach * 2).max(3));
+            for i in 0..w * h {
+                ex[i] = u8::from(grow[i] != 0 || mask[i] != 0);
+            }
+            let ex = dilate(&ex, w, h, 2)?;
+            stripes::detect(&prep.flat, Some(&ex), um_per_px, sp)?
+        }
+    };
+    let stripe_snr = det.map_or(0.0, |d| d.snr);
+    let stripes: Option<Stripes> = det.filter(|d| d.snr >= p.stripe_min_snr).map(|d| d.stripes);
+    lap("stripes", &mut timings);
+
+    // The culture.
+    let mut c = Culture::new(w as f64 * um_per_px, h as f64 * um_per_px);
+    for b in &som.blobs {
+        c.somata.push(Soma {
+            id: b.label - 1,
+            x_um: (b.x_px * um_per_px).clamp(0.0, c.size_um[0]),
+            y_um: (b.y_px * um_per_px).clamp(0.0, c.size_um[1]),
+            radius_um: (b.area_px as f64 / std::f64::consts::PI).sqrt() * um_per_px,
+            kind: SomaKind::Normal,
+        });
+    }
+    c.stripes = stripes;
+    let connections: Vec<ObservedConnection> = pairs
+        .iter()
+        .map(|&(a, b)| {
+            let (sa, sb) = (&c.somata[a as usize - 1], &c.somata[b as usize - 1]);
+            ObservedConnection { a: sa.id, b: sb.id, length_um: ((sa.x_um - sb.x_um).powi(2) + (sa.y_um - sb.y_um).powi(2)).sqrt() }
+        })
+        .collect();
+    let lengths: Vec<f64> = connections.iter().map(|c| c.length_um).collect();
+    let alignment = stripes.and_then(|st| {
+        let pieces = g.edges.iter().flat_map(|e| graph::chords(&e.pts, chord)).map(|(a, b)| {
+            ([a[0] as f64, a[1] as f64], [b[0] as f64, b[1] as f64])
+        });
+        graph::alignment(pieces, st.angle_deg).map(|(o, f)| Alignment { order_parameter: o, fraction_within_10deg: f })
+    });
+    c.observed = Some(Observed {
+        connections,
+        connection_length_histogram: histogram(&lengths, p.histogram_bin_um),
+        alignment,
+        neurite_length_um: graph::total_length(&g, chord) * um_per_px,
+        soma_count: c.somata.len(),
+    });
+    lap("culture", &mut timings);
+    Ok(Segmentation { culture: c, soma_labels: som.labels, skeleton: sk, graph: g, modality: prep.modality, stripe_snr, w, h, um_per_px, timings })
+}
+
+fn dilate(m: &[u8], w: usize, h: usize, r: i32) -> Result<Vec<u8>> {
+    let src = cv::mask_to_mat(m, w, h)?;
+    let mut dst = opencv::core::Mat::default();
+    opencv::imgproc::dilate_def(&src, &mut dst, &cv::disc(r)?).map_err(cv::cv_err)?;
+    cv::mat_u8(&dst)
+}
+
+/// Histogram with bins `[i*bin, (i+1)*bin)`, as many as the longest value needs.
+pub fn histogram(v: &[f64], bin: f64) -> Histogram {
+    let n = v.iter().map(|x| (x / bin).floor() as usize + 1).max().unwrap_or(0);
+    let mut counts = vec![0u64; n];
+    for x in v {
+        counts[(x / bin).floor() as usize] += 1;
+    }
+    Histogram { bin_um: bin, counts }
+}
+
+/// How the pixel size was given on the command line.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PixelSizeArg {
+    None,
+    Microscope(String),
+    UmPerPx(f64),
+}
+
+/// One microscope entry of `calibration/microscopes.toml`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Microscope {
+    pub objective: String,
+    pub camera: String,
+    pub um_per_px: f64,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MicroscopeFile {
+    microscope: std::collections::BTreeMap<String, Microscope>,
+}
+
+/// Look a microscope up in a calibration file.
+pub fn microscope(file: &Path, name: &str) -> Result<Microscope> {
+    let f: MicroscopeFile = crate::io::read_toml(file)?;
+    let m = f.microscope.get(name).cloned().ok_or_else(|| {
+        let known: Vec<&str> = f.microscope.keys().map(String::as_str).collect();
+        Error::Usage(format!("{}: no microscope named {name:?} (known: {})", file.display(), known.join(", ")))
+    })?;
+    if !(m.um_per_px.is_finite() && m.um_per_px > 0.0 && m.um_per_px < 1000.0) {
+        return Err(Error::invalid(file, format!("microscope.{name}.um_per_px"), m.um_per_px, "must be in (0, 1000)"));
+    }
+    Ok(m)
+}
+
+/// Pixel size by priority: the file's own calibration, then the named
+/// microscope, then the explicit value.
+pub fn resolve_pixel_size(image: &Path, from_file: Option<(f64, &'static str)>, arg: &PixelSizeArg, calib: &Path) -> Result<(f64, String)> {
+    if let Some((v, src)) = from_file {
+        return Ok((v, src.to_string()));
+    }
+    match arg {
+        PixelSizeArg::Microscope(name) => Ok((microscope(calib, name)?.um_per_px, format!("microscope:{name}"))),
+        PixelSizeArg::UmPerPx(v) => Ok((*v, "cli".into())),
+        PixelSizeArg::None => Err(Error::Image {
+            path: image.to_path_buf(),
+            msg: "the file states no pixel size; give one with --um-per-px F or --microscope NAME (see calibration/microscopes.toml)".into(),
+        }),
+    }
+}
+
+/// Hex SHA-256 of the file's bytes.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    let d = sha2::Sha256::digest(bytes);
+    d.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Checked inputs of a segmentation run from a file.
+#[derive(Debug, Clone)]
+pub struct FileJob {
+    pub image: std::path::PathBuf,
+    pub pixel_size: PixelSizeArg,
+    pub calibration: std::path::PathBuf,
+    pub modality: Modality,
+    pub channel: load::Channel,
+    pub page: usize,
+    pub pattern: Option<std::path::PathBuf>,
+    pub params: Params,
+}
+
+/// Load, segment and fill in provenance.
+pub fn segment_file(job: &FileJob) -> Result<Segmentation> {
+    let bytes = crate::io::read_bytes(&job.image)?;
+    let loaded = load::decode(&job.image, &bytes, job.channel, job.page)?;
+    let (um, src) = resolve_pixel_size(&job.image, loaded.pixel_size, &job.pixel_size, &job.calibration)?;
+    let pat = match &job.pattern {
+        Some(pp) => {
+            let b = crate::io::read_bytes(pp)?;
+            Some(load::decode(pp, &b, job.channel, 0)?.image)
+        }
+        None => None,
+    };
+    let source = match &pat {
+        Some(g) => PatternSource::Pattern(g),
+        None => PatternSource::Image,
+    };
+    let mut seg = segment(&loaded.image, um, job.modality, &job.params, source)?;
+    seg.culture.provenance = Some(Provenance {
+        image: job.image.display().to_string(),
+        image_sha256: sha256_hex(&bytes),
+        um_per_px: um,
+        pixel_size_source: src,
+        params: serde_json::json!({
+            "schema": "selfwire.segment-params/1",
+            "modality_requested": job.modality,
+            "modality_used": seg.modality,
+            "channel": job.channel,
+            "page": job.page,
+            "bit_depth": loaded.bit_depth,
+            "pattern": job.pattern.as_ref().map(|p| p.display().to_string()),
+            "stripe_snr": (seg.stripe_snr * 1000.0).round() / 1000.0,
+            "segment": job.params,
+        }),
+    });
+    Ok(seg)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn histogram_bins() {
+        let h = histogram(&[0.0, 24.9, 25.0, 80.0], 25.0);
+        assert_eq!(h.counts, vec![2, 1, 0, 1]);
+        assert!(histogram(&[], 25.0).counts.is_empty());
+    }
+
+    #[test]
+    fn params_are_checked() {
+        let mut p = Params::default();
+        p.validate(Path::new("p")).unwrap();
+        p.soma_radius_max_um = 1.0;
+        let e = p.validate(Path::new("p")).unwrap_err().to_string();
+        assert!(e.contains("soma_radius_max_um"), "{e}");
+    }
+
+    #[test]
+    fn sha256_known_vector() {
+        assert_eq!(sha256_hex(b"abc"), "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
+    }
+}

@@ -1,0 +1,459 @@
+//! The neurite graph and what is read from it: segments between junctions,
+//! ends and somata; observed connections (soma pairs joined through the
+//! graph, following the straightest continuation through crossings); the
+//! alignment of neurite segments with the stripe axis; total length.
+
+use super::neurite::{crossing, OFFS};
+use std::collections::{BTreeSet, HashSet, VecDeque};
+
+/// A node: a junction, an end, or a place where the skeleton touches a soma.
+#[derive(Debug, Clone)]
+pub struct Node {
+    pub x: f32,
+    pub y: f32,
+    /// Soma label (1-based) when the node touches a soma.
+    pub soma: Option<u32>,
+}
+
+/// A segment between two nodes, as pixel-centre points from `a` to `b`.
+#[derive(Debug, Clone)]
+pub struct Edge {
+    pub a: usize,
+    pub b: usize,
+    pub pts: Vec<[f32; 2]>,
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct Graph {
+    pub nodes: Vec<Node>,
+    pub edges: Vec<Edge>,
+}
+
+/// Grow soma labels outwards by up to `r` pixels (8-neighbour steps).
+pub fn territory(labels: &[u32], w: usize, h: usize, r: usize) -> Vec<u32> {
+    let mut t = labels.to_vec();
+    let mut dist = vec![u32::MAX; w * h];
+    let mut q = VecDeque::new();
+    for i in 0..w * h {
+        if t[i] != 0 {
+            dist[i] = 0;
+            q.push_back(i);
+        }
+    }
+    while let Some(i) = q.pop_front() {
+        if dist[i] as usize >= r {
+            continue;
+        }
+        let (x, y) = (i % w, i / w);
+        for (dx, dy) in OFFS {
+            let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+            if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
+                continue;
+            }
+            let j = ny as usize * w + nx as usize;
+            if dist[j] == u32::MAX {
+                dist[j] = dist[i] + 1;
+                t[j] = t[i];
+                q.push_back(j);
+            }
+        }
+    }
+    t
+}
+
+/// Build the graph from a one-pixel skeleton (border pixels must be 0) and the
+/// soma territory. Skeleton inside a territory is dropped; skeleton pixels
+/// next to one become soma nodes. Junction clusters joined by a segment
+/// shorter than `merge_px` are merged, so a shallow crossing (two junctions
+/// a few pixels apart) reads as one crossing.
+pub fn build(sk_in: &[u8], w: usize, h: usize, terr: &[u32], merge_px: f32) -> Graph {
+    let mut sk = sk_in.to_vec();
+    for i in 0..w * h {
+        if terr[i] != 0 {
+            sk[i] = 0;
+        }
+    }
+    let inside = |x: i64, y: i64| x > 0 && y > 0 && x < w as i64 - 1 && y < h as i64 - 1;
+    let mut attached = vec![0u32; w * h];
+    let mut is_node = vec![false; w * h];
+    for y in 1..h.saturating_sub(1) {
+        for x in 1..w.saturating_sub(1) {
+            let i = y * w + x;
+            if sk[i] == 0 {
+                continue;
+            }
+            for (dx, dy) in OFFS {
+                let j = ((y as i64 + dy) as usize) * w + (x as i64 + dx) as usize;
+                if terr[j] != 0 {
+                    attached[i] = terr[j];
+                    break;
+                }
+            }
+            is_node[i] = attached[i] != 0 || crossing(&sk, w, x, y) != 2;
+        }
+    }
+    // Node clusters.
+    let mut cluster = vec![usize::MAX; w * h];
+    let mut nodes: Vec<Node> = Vec::new();
+    for i in 0..w * h {
+        if !is_node[i] || cluster[i] != usize::MAX {
+            continue;
+        }
+        let id = nodes.len();
+        let (mut sx, mut sy, mut n) = (0f64, 0f64, 0f64);
+        let mut soma = None;
+        let mut q = vec![i];
+        cluster[i] = id;
+        while let Some(p) = q.pop() {
+            let (x, y) = (p % w, p / w);
+            sx += x as f64 + 0.5;
+            sy += y as f64 + 0.5;
+            n += 1.0;
+            if attached[p] != 0 && soma.is_none() {
+                soma = Some(attached[p]);
+            }
+            for (dx, dy) in OFFS {
+                let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+                if !inside(nx, ny) {
+                    continue;
+                }
+                let j = ny as usize * w + nx as usize;
+                if is_node[j] && cluster[j] == usize::MAX {
+                    cluster[j] = id;
+                    q.push(j);
+                }
+            }
+        }
+        nodes.push(Node { x: (sx / n) as f32, y: (sy / n) as f32, soma });
+    }
+    // Trace segments from every node pixel.
+    let mut used = vec![false; w * h];
+    let mut edges = Vec::new();
+    let pt = |p: usize| [(p % w) as f32 + 0.5, (p / w) as f32 + 0.5];
+    for s in 0..w * h {
+        if !is_node[s] {
+            continue;
+        }
+        let (sx, sy) = (s % w, s / w);
+        for (dx, dy) in OFFS {
+            let (nx, ny) = (sx as i64 + dx, sy as i64 + dy);
+            if !inside(nx, ny) {
+                continue;
+            }
+            let first = ny as usize * w + nx as usize;
+            if sk[first] == 0 || is_node[first] || used[first] {
+                continue;
+            }
+            let mut path = vec![s, first];
+            used[first] = true;
+            let mut prev = s;
+            let mut cur = first;
+            let end;
+            loop {
+                let (cx, cy) = (cur % w, cur / w);
+                let mut node_next = None;
+                let mut line_next = None;
+                for (k, (dx, dy)) in OFFS.iter().enumerate() {
+                    let (nx, ny) = (cx as i64 + dx, cy as i64 + dy);
+                    if !inside(nx, ny) {
+                        continue;
+                    }
+                    let j = ny as usize * w + nx as usize;
+                    if sk[j] == 0 || j == prev {
+                        continue;
+                    }
+                    if is_node[j] {
+                        if cluster[j] != cluster[s] || path.len() > 3 {
+                            node_next.get_or_insert(j);
+                        }
+                    } else if !used[j] {
+                        // Prefer 4-neighbours (even offsets) so diagonal
+                        // shortcuts do not skip a staircase pixel.
+                        match line_next {
+                            None => line_next = Some((k % 2, j)),
+                            Some((odd, _)) if odd == 1 && k % 2 == 0 => line_next = Some((0, j)),
+                            _ => {}
+                        }
+                    }
+                }
+                if let Some(j) = node_next {
+                    path.push(j);
+                    end = cluster[j];
+                    break;
+                }
+                if let Some((_, j)) = line_next {
+                    used[j] = true;
+                    prev = cur;
+                    cur = j;
+                    path.push(j);
+                    continue;
+                }
+                // A dead end without an end pixel (a broken staircase): make it a node.
+                let id = nodes.len();
+                let p = pt(cur);
+                nodes.push(Node { x: p[0], y: p[1], soma: None });
+                end = id;
+                break;
+            }
+            edges.push(Edge { a: cluster[s], b: end, pts: path.iter().map(|&p| pt(p)).collect() });
+        }
+    }
+    merge_short(Graph { nodes, edges }, merge_px)
+}
+
+/// Merge nodes joined by edges shorter than `merge_px` (union-find), unless
+/// both are soma nodes of different somata, and drop those edges.
+fn merge_short(g: Graph, merge_px: f32) -> Graph {
+    let n = g.nodes.len();
+    let mut parent: Vec<usize> = (0..n).collect();
+    fn find(p: &mut [usize], mut i: usize) -> usize {
+        while p[i] != i {
+            p[i] = p[p[i]];
+            i = p[i];
+        }
+        i
+    }
+    let mut soma: Vec<Option<u32>> = g.nodes.iter().map(|n| n.soma).collect();
+    let mut keep = Vec::new();
+    for e in g.edges {
+        let len = polyline_len(&e.pts);
+        let (ra, rb) = (find(&mut parent, e.a), find(&mut parent, e.b));
+        let conflict = matches!((soma[ra], soma[rb]), (Some(x), Some(y)) if x != y);
+        if len < merge_px && ra != rb && !conflict {
+            let (lo, hi) = (ra.min(rb), ra.max(rb));
+            parent[hi] = lo;
+            soma[lo] = soma[lo].or(soma[hi]);
+        } else if len >= merge_px || ra != rb {
+            keep.push(e);
+        }
+    }
+    // Renumber roots.
+    let mut idx = vec![usize::MAX; n];
+    let mut nodes = Vec::new();
+    let mut acc: Vec<(f64, f64, f64)> = Vec::new();
+    for i in 0..n {
+        let r = find(&mut parent, i);
+        if idx[r] == usize::MAX {
+            idx[r] = nodes.len();
+            nodes.push(Node { x: 0.0, y: 0.0, soma: soma[r] });
+            acc.push((0.0, 0.0, 0.0));
+        }
+        let k = idx[r];
+        acc[k].0 += g.nodes[i].x as f64;
+        acc[k].1 += g.nodes[i].y as f64;
+        acc[k].2 += 1.0;
+    }
+    for (k, nd) in nodes.iter_mut().enumerate() {
+        nd.x = (acc[k].0 / acc[k].2) as f32;
+        nd.y = (acc[k].1 / acc[k].2) as f32;
+    }
+    let edges = keep
+        .into_iter()
+        .map(|e| Edge { a: idx[find(&mut parent, e.a)], b: idx[find(&mut parent, e.b)], pts: e.pts })
+        .filter(|e| e.a != e.b || e.pts.len() > 8)
+        .collect();
+    Graph { nodes, edges }
+}
+
+pub fn polyline_len(p: &[[f32; 2]]) -> f32 {
+    p.windows(2).map(|s| ((s[1][0] - s[0][0]).powi(2) + (s[1][1] - s[0][1]).powi(2)).sqrt()).sum()
+}
+
+/// Chords of about `k` points along a pixel path: the pixel staircase is
+/// smoothed out, so lengths and angles are not biased by 8-connectivity.
+pub fn chords(p: &[[f32; 2]], k: usize) -> Vec<([f32; 2], [f32; 2])> {
+    let k = k.max(1);
+    let mut out = Vec::new();
+    if p.len() < 2 {
+        return out;
+    }
+    let mut i = 0;
+    while i + 1 < p.len() {
+        let j = (i + k).min(p.len() - 1);
+        out.push((p[i], p[j]));
+        i = j;
+    }
+    out
+}
+
+/// Total length of the graph in pixels, measured over chords.
+pub fn total_length(g: &Graph, k: usize) -> f64 {
+    g.edges
+        .iter()
+        .flat_map(|e| chords(&e.pts, k))
+        .map(|(a, b)| (((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)) as f64).sqrt())
+        .sum()
+}
+
+/// Length-weighted `<cos 2(theta - axis)>` and the fraction of length within
+/// 10 degrees of the axis, over straight pieces `(a, b)`; None without length.
+pub fn alignment(pieces: impl Iterator<Item = ([f64; 2], [f64; 2])>, axis_deg: f64) -> Option<(f64, f64)> {
+    let ax = axis_deg.to_radians();
+    let (mut sw, mut sc, mut sn) = (0.0, 0.0, 0.0);
+    for (a, b) in pieces {
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let l = (dx * dx + dy * dy).sqrt();
+        if l <= 0.0 {
+            continue;
+        }
+        let d = dy.atan2(dx) - ax;
+        sw += l;
+        sc += l * (2.0 * d).cos();
+        // Axial difference folded into [0, 90] degrees.
+        let mut deg = d.to_degrees().rem_euclid(180.0);
+        if deg > 90.0 {
+            deg = 180.0 - deg;
+        }
+        if deg <= 10.0 {
+            sn += l;
+        }
+    }
+    (sw > 0.0).then(|| (sc / sw, sn / sw))
+}
+
+fn unit(v: [f32; 2]) -> [f32; 2] {
+    let l = (v[0] * v[0] + v[1] * v[1]).sqrt().max(1e-6);
+    [v[0] / l, v[1] / l]
+}
+
+/// Direction of travel when leaving node `from` along edge `e` (over `k` points).
+fn out_dir(e: &Edge, from_a: bool, k: usize) -> [f32; 2] {
+    let n = e.pts.len();
+    let k = k.min(n - 1).max(1);
+    if from_a {
+        unit([e.pts[k][0] - e.pts[0][0], e.pts[k][1] - e.pts[0][1]])
+    } else {
+        unit([e.pts[n - 1 - k][0] - e.pts[n - 1][0], e.pts[n - 1 - k][1] - e.pts[n - 1][1]])
+    }
+}
+
+/// Soma pairs (labels, low first) joined through the graph. A front leaves
+/// every soma along each of its segments; at a junction it continues into
+/// the segments within `straight_deg` of straight ahead, or into all of them
+/// when none is (a branch point or a neurite ending on another). Fronts stop
+/// at somata, so a path that runs on past a crossing pairs its own two ends
+/// and nothing it merely crosses.
+pub fn connections(g: &Graph, straight_deg: f64, k: usize) -> Vec<(u32, u32)> {
+    let cos_max = (straight_deg.to_radians().cos()) as f32;
+    // Incidence: for each node, (edge, leaving from end a?).
+    let mut inc: Vec<Vec<(usize, bool)>> = vec![Vec::new(); g.nodes.len()];
+    for (i, e) in g.edges.iter().enumerate() {
+        inc[e.a].push((i, true));
+        inc[e.b].push((i, false));
+    }
+    let mut pairs = BTreeSet::new();
+    let mut seen: HashSet<(usize, bool, u32)> = HashSet::new();
+    let mut q: VecDeque<(usize, bool, u32)> = VecDeque::new();
+    for (n, node) in g.nodes.iter().enumerate() {
+        if let Some(l) = node.soma {
+            for &(e, fa) in &inc[n] {
+                if seen.insert((e, fa, l)) {
+                    q.push_back((e, fa, l));
+                }
+            }
+        }
+    }
+    while let Some((e, fa, l)) = q.pop_front() {
+        let edge = &g.edges[e];
+        let far = if fa { edge.b } else { edge.a };
+        if let Some(m) = g.nodes[far].soma {
+            if m != l {
+                pairs.insert((l.min(m), l.max(m)));
+            }
+            continue;
+        }
+        // Direction of travel on arrival = reverse of leaving `far` along e.
+        let back = out_dir(edge, !fa, k);
+        let din = [-back[0], -back[1]];
+        let opts: Vec<(usize, bool, f32)> = inc[far]
+            .iter()
+            .filter(|&&(e2, fa2)| !(e2 == e && fa2 != fa))
+            .map(|&(e2, fa2)| {
+                let d = out_dir(&g.edges[e2], fa2, k);
+                (e2, fa2, d[0] * din[0] + d[1] * din[1])
+            })
+            .collect();
+        let straight: Vec<_> = opts.iter().filter(|o| o.2 >= cos_max).collect();
+        let chosen: Vec<_> = if straight.is_empty() { opts.iter().collect() } else { straight };
+        for &&(e2, fa2, _) in &chosen {
+            if seen.insert((e2, fa2, l)) {
+                q.push_back((e2, fa2, l));
+            }
+        }
+    }
+    pairs.into_iter().collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn draw(m: &mut [u8], w: usize, a: (i64, i64), b: (i64, i64)) {
+        let n = (b.0 - a.0).abs().max((b.1 - a.1).abs());
+        for k in 0..=n {
+            let x = a.0 + (b.0 - a.0) * k / n.max(1);
+            let y = a.1 + (b.1 - a.1) * k / n.max(1);
+            m[y as usize * w + x as usize] = 1;
+        }
+    }
+
+    fn soma(l: &mut [u32], w: usize, c: (i64, i64), r: i64, id: u32) {
+        for y in c.1 - r..=c.1 + r {
+            for x in c.0 - r..=c.0 + r {
+                if (x - c.0).pow(2) + (y - c.1).pow(2) <= r * r {
+                    l[y as usize * w + x as usize] = id;
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn crossing_does_not_pair_the_crossed() {
+        // A-B horizontal, C-D vertical, crossing in the middle; plus a
+        // neurite from E that ends at the crossing's junction-free middle of A-B? no: E is alone.
+        let (w, h) = (200, 200);
+        let mut sk = vec![0u8; w * h];
+        let mut lab = vec![0u32; w * h];
+        soma(&mut lab, w, (20, 100), 6, 1);
+        soma(&mut lab, w, (180, 100), 6, 2);
+        soma(&mut lab, w, (100, 20), 6, 3);
+        soma(&mut lab, w, (100, 180), 6, 4);
+        soma(&mut lab, w, (40, 160), 6, 5);
+        draw(&mut sk, w, (27, 100), (173, 100));
+        draw(&mut sk, w, (100, 27), (100, 173));
+        // A dangling neurite from soma 5 that ends free.
+        draw(&mut sk, w, (46, 155), (70, 140));
+        let t = territory(&lab, w, h, 2);
+        let g = build(&sk, w, h, &t, 4.0);
+        let c = connections(&g, 45.0, 6);
+        assert_eq!(c, vec![(1, 2), (3, 4)]);
+        let len = total_length(&g, 6);
+        assert!((len - (2.0 * 146.0 + 29.0)).abs() < 25.0, "{len}");
+    }
+
+    #[test]
+    fn t_junction_pairs_with_both_ends() {
+        let (w, h) = (200, 120);
+        let mut sk = vec![0u8; w * h];
+        let mut lab = vec![0u32; w * h];
+        soma(&mut lab, w, (20, 30), 6, 1);
+        soma(&mut lab, w, (180, 30), 6, 2);
+        soma(&mut lab, w, (100, 100), 6, 3);
+        draw(&mut sk, w, (27, 30), (173, 30));
+        draw(&mut sk, w, (100, 31), (100, 93));
+        let t = territory(&lab, w, h, 2);
+        let g = build(&sk, w, h, &t, 4.0);
+        let c = connections(&g, 45.0, 6);
+        assert_eq!(c, vec![(1, 2), (1, 3), (2, 3)]);
+    }
+
+    #[test]
+    fn alignment_of_known_pieces() {
+        let p = vec![([0.0, 0.0], [10.0, 0.0]), ([0.0, 0.0], [0.0, 10.0])];
+        let (s, f) = alignment(p.into_iter(), 0.0).unwrap();
+        assert!(s.abs() < 1e-12 && (f - 0.5).abs() < 1e-12);
+        let p = vec![([0.0, 0.0], [-10.0, -0.1])];
+        let (s, f) = alignment(p.into_iter(), 180.0).unwrap();
+        assert!(s > 0.99 && f == 1.0);
+    }
+}

@@ -1,0 +1,321 @@
+//! Decoding micrographs into a normalised grayscale plane, with the header
+//! checked against size limits before any pixel is decoded, and the pixel
+//! size read from the file where it carries one (ImageJ, OME-XML, TIFF
+//! resolution in centimetres).
+
+use crate::error::{Error, Result};
+use std::io::Cursor;
+use std::path::Path;
+
+/// Largest image edge accepted, pixels. Checked from the header.
+pub const MAX_EDGE_PX: u32 = 16_384;
+/// Largest pixel count accepted (64 Mpx: ~1.5 GB of working planes at most).
+pub const MAX_PIXELS: u64 = 64 * 1024 * 1024;
+
+/// How an RGB image is reduced to one plane.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Channel {
+    /// Mean of the channels.
+    Mean,
+    R,
+    G,
+    B,
+}
+
+/// A grayscale image, row-major, values in [0, 1] (divided by the bit depth's maximum).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gray {
+    pub w: usize,
+    pub h: usize,
+    pub data: Vec<f32>,
+}
+
+impl Gray {
+    pub fn new(w: usize, h: usize) -> Self {
+        Gray { w, h, data: vec![0.0; w * h] }
+    }
+    #[inline]
+    pub fn at(&self, x: usize, y: usize) -> f32 {
+        self.data[y * self.w + x]
+    }
+}
+
+/// A decoded image and what its file says about pixel size.
+#[derive(Debug, Clone)]
+pub struct Loaded {
+    pub image: Gray,
+    /// Bits per sample of the file (8 or 16).
+    pub bit_depth: u8,
+    /// Pixel size from the file and its source tag, if any.
+    pub pixel_size: Option<(f64, &'static str)>,
+}
+
+fn img_err(path: &Path, msg: impl Into<String>) -> Error {
+    Error::Image { path: path.to_path_buf(), msg: msg.into() }
+}
+
+fn check_dims(path: &Path, w: u32, h: u32) -> Result<()> {
+    if w == 0 || h == 0 {
+        return Err(img_err(path, format!("zero-size image ({w} x {h} px)")));
+    }
+    if w > MAX_EDGE_PX || h > MAX_EDGE_PX || (w as u64) * (h as u64) > MAX_PIXELS {
+        return Err(img_err(
+            path,
+            format!("image is {w} x {h} px; the limit is {MAX_EDGE_PX} px per edge and {MAX_PIXELS} px in all"),
+        ));
+    }
+    Ok(())
+}
+
+/// Decode `bytes` (the content of `path`). TIFF, PNG and JPEG are told apart
+/// by their magic bytes, not by the file name.
+pub fn decode(path: &Path, bytes: &[u8], channel: Channel, page: usize) -> Result<Loaded> {
+    if bytes.is_empty() {
+        return Err(img_err(path, "empty file"));
+    }
+    if bytes.starts_with(b"II*\0") || bytes.starts_with(b"MM\0*") || bytes.starts_with(b"II+\0") || bytes.starts_with(b"MM\0+") {
+        decode_tiff(path, bytes, channel, page)
+    } else if bytes.starts_with(b"\x89PNG\r\n\x1a\n") || bytes.starts_with(&[0xFF, 0xD8, 0xFF]) {
+        if page != 0 {
+            return Err(img_err(path, format!("--page {page}: PNG and JPEG files have one page")));
+        }
+        decode_other(path, bytes, channel)
+    } else {
+        Err(img_err(path, "not a TIFF, PNG or JPEG image (unrecognised file signature)"))
+    }
+}
+
+fn tiff_err(path: &Path, e: tiff::TiffError) -> Error {
+    let m = crate::io::one_line(&e.to_string());
+    img_err(path, format!("cannot decode TIFF: {m}"))
+}
+
+fn decode_tiff(path: &Path, bytes: &[u8], channel: Channel, page: usize) -> Result<Loaded> {
+    use tiff::decoder::{Decoder, DecodingResult};
+    use tiff::tags::Tag;
+    let mut d = Decoder::new(Cursor::new(bytes)).map_err(|e| tiff_err(path, e))?;
+    if page > 0 {
+        d.seek_to_image(page).map_err(|_| img_err(path, format!("--page {page}: the file has fewer pages")))?;
+    }
+    let (w, h) = d.dimensions().map_err(|e| tiff_err(path, e))?;
+    check_dims(path, w, h)?;
+    let ct = d.colortype().map_err(|e| tiff_err(path, e))?;
+    let (bits, nch) = match ct {
+        tiff::ColorType::Gray(b) => (b, 1usize),
+        tiff::ColorType::GrayA(b) => (b, 2),
+        tiff::ColorType::RGB(b) => (b, 3),
+        tiff::ColorType::RGBA(b) => (b, 4),
+        other => return Err(img_err(path, format!("unsupported TIFF colour type {other:?} (grayscale or RGB expected)"))),
+    };
+    if bits != 8 && bits != 16 {
+        return Err(img_err(path, format!("unsupported bit depth {bits} (8 or 16 bits per sample expected)")));
+    }
+    let desc = d.get_tag_ascii_string(Tag::ImageDescription).ok();
+    let pixel_size = tiff_pixel_size(&mut d, desc.as_deref());
+    let min_is_white = matches!(d.find_tag_unsigned::<u16>(Tag::PhotometricInterpretation), Ok(Some(0)));
+    let img = d.read_image().map_err(|e| tiff_err(path, e))?;
+    let n = (w as usize) * (h as usize);
+    let (raw, max): (Vec<f32>, f32) = match img {
+        DecodingResult::U8(v) => (v.into_iter().map(f32::from).collect(), 255.0),
+        DecodingResult::U16(v) => (v.into_iter().map(f32::from).collect(), 65535.0),
+        _ => return Err(img_err(path, format!("unsupported sample format ({bits}-bit non-integer samples)"))),
+    };
+    if raw.len() < n * nch {
+        return Err(img_err(path, "truncated TIFF: fewer samples than the header declares"));
+    }
+    let mut g = reduce(&raw, w as usize, h as usize, nch, channel, max);
+    if min_is_white {
+        g.data.iter_mut().for_each(|v| *v = 1.0 - *v);
+    }
+    Ok(Loaded { image: g, bit_depth: bits, pixel_size })
+}
+
+/// Reduce interleaved samples to one normalised plane. Alpha is ignored.
+fn reduce(raw: &[f32], w: usize, h: usize, nch: usize, channel: Channel, max: f32) -> Gray {
+    let mut g = Gray::new(w, h);
+    let colour = nch >= 3;
+    for (i, out) in g.data.iter_mut().enumerate() {
+        let p = &raw[i * nch..i * nch + nch];
+        let v = if !colour {
+            p[0]
+        } else {
+            match channel {
+                Channel::Mean => (p[0] + p[1] + p[2]) / 3.0,
+                Channel::R => p[0],
+                Channel::G => p[1],
+                Channel::B => p[2],
+            }
+        };
+        *out = v / max;
+    }
+    g
+}
+
+/// Pixel size from ImageJ description + resolution, OME-XML, or a
+/// centimetre resolution unit. Inch resolutions are ignored on purpose: most
+/// writers put a meaningless 72 dpi there.
+fn tiff_pixel_size<R: std::io::Read + std::io::Seek>(
+    d: &mut tiff::decoder::Decoder<R>,
+    desc: Option<&str>,
+) -> Option<(f64, &'static str)> {
+    use tiff::tags::Tag;
+    if let Some(desc) = desc {
+        if let Some(v) = ome_physical_size_x(desc) {
+            return Some((v, "tiff-ome"));
+        }
+    }
+    let xres = match d.find_tag(Tag::XResolution) {
+        Ok(Some(tiff::decoder::ifd::Value::Rational(n, den))) if n > 0 && den > 0 => Some(n as f64 / den as f64),
+        _ => None,
+    };
+    if let (Some(desc), Some(px_per_unit)) = (desc, xres) {
+        if desc.starts_with("ImageJ=") {
+            let unit = desc.lines().find_map(|l| l.strip_prefix("unit=")).map(str::trim);
+            if let Some(f) = unit.and_then(unit_to_um) {
+                let v = f / px_per_unit;
+                if v.is_finite() && v > 0.0 {
+                    return Some((v, "tiff-imagej"));
+                }
+            }
+        }
+    }
+    let unit = d.find_tag_unsigned::<u16>(Tag::ResolutionUnit).ok().flatten();
+    if let (Some(3), Some(px_per_cm)) = (unit, xres) {
+        let v = 1.0e4 / px_per_cm;
+        if v.is_finite() && v > 0.0 && v < 1.0e3 {
+            return Some((v, "tiff-resolution"));
+        }
+    }
+    None
+}
+
+/// Micrometres per unit for ImageJ/OME unit names.
+fn unit_to_um(u: &str) -> Option<f64> {
+    let u = u.trim().trim_matches('"');
+    match u {
+        "micron" | "microns" | "um" | "µm" | "μm" | "\\u00B5m" | "micrometer" | "micrometre" => Some(1.0),
+        "nm" | "nanometer" => Some(1.0e-3),
+        "mm" | "millimeter" => Some(1.0e3),
+        "cm" => Some(1.0e4),
+        _ => None,
+    }
+}
+
+/// `PhysicalSizeX` (and its unit) of the first `Pixels` element of an OME-XML description.
+pub fn ome_physical_size_x(desc: &str) -> Option<f64> {
+    if !desc.contains("<OME") {
+        return None;
+    }
+    let attr = |name: &str| -> Option<&str> {
+        let key = format!("{name}=\"");
+        let i = desc.find(&key)? + key.len();
+        let j = desc[i..].find('"')? + i;
+        Some(&desc[i..j])
+    };
+    let v: f64 = attr("PhysicalSizeX")?.parse().ok()?;
+    let unit = attr("PhysicalSizeXUnit").unwrap_or("µm");
+    let v = v * unit_to_um(unit)?;
+    (v.is_finite() && v > 0.0).then_some(v)
+}
+
+fn decode_other(path: &Path, bytes: &[u8], channel: Channel) -> Result<Loaded> {
+    use image::{DynamicImage, ImageReader};
+    let reader = ImageReader::new(Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| img_err(path, format!("cannot read: {e}")))?;
+    let (w, h) = reader
+        .into_dimensions()
+        .map_err(|e| img_err(path, format!("cannot decode: {}", crate::io::one_line(&e.to_string()))))?;
+    check_dims(path, w, h)?;
+    let reader = ImageReader::new(Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| img_err(path, format!("cannot read: {e}")))?;
+    let img = reader
+        .decode()
+        .map_err(|e| img_err(path, format!("cannot decode: {}", crate::io::one_line(&e.to_string()))))?;
+    let (w, h) = (w as usize, h as usize);
+    let (raw, nch, max, bits): (Vec<f32>, usize, f32, u8) = match img {
+        DynamicImage::ImageLuma8(b) => (b.into_raw().into_iter().map(f32::from).collect(), 1, 255.0, 8),
+        DynamicImage::ImageLumaA8(b) => (b.into_raw().into_iter().map(f32::from).collect(), 2, 255.0, 8),
+        DynamicImage::ImageRgb8(b) => (b.into_raw().into_iter().map(f32::from).collect(), 3, 255.0, 8),
+        DynamicImage::ImageRgba8(b) => (b.into_raw().into_iter().map(f32::from).collect(), 4, 255.0, 8),
+        DynamicImage::ImageLuma16(b) => (b.into_raw().into_iter().map(f32::from).collect(), 1, 65535.0, 16),
+        DynamicImage::ImageLumaA16(b) => (b.into_raw().into_iter().map(f32::from).collect(), 2, 65535.0, 16),
+        DynamicImage::ImageRgb16(b) => (b.into_raw().into_iter().map(f32::from).collect(), 3, 65535.0, 16),
+        DynamicImage::ImageRgba16(b) => (b.into_raw().into_iter().map(f32::from).collect(), 4, 65535.0, 16),
+        _ => return Err(img_err(path, "unsupported pixel format (8- or 16-bit grayscale or RGB expected)")),
+    };
+    if raw.len() < w * h * nch {
+        return Err(img_err(path, "truncated image"));
+    }
+    Ok(Loaded { image: reduce(&raw, w, h, nch, channel, max), bit_depth: bits, pixel_size: None })
+}
+
+/// Encode a 16-bit grayscale TIFF with ImageJ calibration (used by `synth`).
+pub fn encode_tiff16(w: u32, h: u32, data: &[u16], um_per_px: f64) -> Result<Vec<u8>> {
+    use tiff::encoder::{colortype, Rational, TiffEncoder};
+    use tiff::tags::{ResolutionUnit, Tag};
+    let err = |e: tiff::TiffError| Error::Usage(format!("cannot encode TIFF: {e}"));
+    let mut buf = Cursor::new(Vec::new());
+    {
+        let mut enc = TiffEncoder::new(&mut buf).map_err(err)?;
+        let mut im = enc.new_image::<colortype::Gray16>(w, h).map_err(err)?;
+        let desc = format!("ImageJ=1.54f\nunit=micron\nspacing={um_per_px}\n");
+        im.encoder().write_tag(Tag::ImageDescription, desc.as_str()).map_err(err)?;
+        // Pixels per micrometre as a rational with a fixed denominator keeps
+        // the calibration exact to 1e-6 relative.
+        let den = 1_000_000u32;
+        let n = ((1.0 / um_per_px) * den as f64).round().max(1.0) as u32;
+        im.resolution(ResolutionUnit::None, Rational { n, d: den });
+        im.write_data(data).map_err(err)?;
+    }
+    Ok(buf.into_inner())
+}
+
+/// Decode an instance-label image (8/16-bit grayscale PNG or TIFF; each
+/// non-zero value one instance) into labels and width.
+pub fn decode_labels(path: &Path, bytes: &[u8]) -> Result<(Vec<u32>, usize)> {
+    let img = image::load_from_memory(bytes)
+        .map_err(|e| img_err(path, format!("cannot decode label image: {}", crate::io::one_line(&e.to_string()))))?;
+    let (w, h) = (img.width(), img.height());
+    check_dims(path, w, h)?;
+    let l = img.into_luma16();
+    Ok((l.into_raw().into_iter().map(u32::from).collect(), w as usize))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ome_size_and_units() {
+        let d = r#"<?xml version="1.0"?><OME><Image><Pixels PhysicalSizeX="0.65" PhysicalSizeXUnit="µm"/></Image></OME>"#;
+        assert_eq!(ome_physical_size_x(d), Some(0.65));
+        let d = r#"<OME><Pixels PhysicalSizeX="650" PhysicalSizeXUnit="nm"/></OME>"#;
+        assert!((ome_physical_size_x(d).unwrap() - 0.65).abs() < 1e-12);
+        assert_eq!(ome_physical_size_x("ImageJ=1.5\nunit=micron"), None);
+    }
+
+    #[test]
+    fn tiff_roundtrip_keeps_calibration() {
+        let data: Vec<u16> = (0..12u16).map(|v| v * 1000).collect();
+        let bytes = encode_tiff16(4, 3, &data, 0.65).unwrap();
+        let l = decode(Path::new("t.tif"), &bytes, Channel::Mean, 0).unwrap();
+        assert_eq!((l.image.w, l.image.h, l.bit_depth), (4, 3, 16));
+        let (px, src) = l.pixel_size.unwrap();
+        assert!((px - 0.65).abs() < 1e-5, "{px}");
+        assert_eq!(src, "tiff-imagej");
+        assert!((l.image.at(3, 2) - 11000.0 / 65535.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn garbage_and_truncation_are_errors() {
+        let e = decode(Path::new("a.tif"), b"hello world", Channel::Mean, 0).unwrap_err().to_string();
+        assert!(e.contains("a.tif") && e.contains("not a TIFF"), "{e}");
+        let data = vec![7u16; 64 * 64];
+        let bytes = encode_tiff16(64, 64, &data, 1.0).unwrap();
+        let e = decode(Path::new("t.tif"), &bytes[..bytes.len() / 2], Channel::Mean, 0);
+        assert!(e.is_err());
+    }
+}

@@ -1,0 +1,270 @@
+//! Neurite tracing: a multi-scale Hessian ridge filter (bright, elongated
+//! structure; blobs score zero), hysteresis thresholding in noise units,
+//! Zhang-Suen thinning and spur pruning. The graph of segments is built from
+//! the pruned skeleton in `graph`.
+
+use super::cv::{self, cv_err};
+use super::load::Gray;
+use crate::error::Result;
+use opencv::core::Mat;
+
+
+/// Ridge strength: max over scales of sigma^2 * (-l2 - |l1|)+, where l2 <= l1
+/// are the Hessian eigenvalues. A bright line has l2 << 0 and l1 ~ 0; a
+/// bright blob has l1 ~ l2 and scores about zero, which keeps somata and
+/// debris out of the neurite mask.
+pub fn ridge(z: &Gray, scales_px: &[f64]) -> Result<Gray> {
+    let mut best = Gray::new(z.w, z.h);
+    for &s in scales_px {
+        let g = cv::gauss(z, s)?;
+        let src = cv::to_mat(&g)?;
+        let d = |dx: i32, dy: i32| -> Result<Gray> {
+            let mut out = Mat::default();
+            // Sobel's 3x3 second derivative carries a smoothing weight of 4.
+            opencv::imgproc::sobel(&src, &mut out, opencv::core::CV_32F, dx, dy, 3, 0.25, 0.0, opencv::core::BORDER_REFLECT)
+                .map_err(cv_err)?;
+            cv::from_mat(&out)
+        };
+        let (xx, yy) = (d(2, 0)?, d(0, 2)?);
+        let xy = {
+            let mut out = Mat::default();
+            opencv::imgproc::sobel(&src, &mut out, opencv::core::CV_32F, 1, 1, 3, 0.25, 0.0, opencv::core::BORDER_REFLECT)
+                .map_err(cv_err)?;
+            cv::from_mat(&out)?
+        };
+        let s2 = (s * s) as f32;
+        for i in 0..best.data.len() {
+            let (a, b, c) = (xx.data[i], yy.data[i], xy.data[i]);
+            let mean = 0.5 * (a + b);
+            let rad = (0.25 * (a - b) * (a - b) + c * c).sqrt();
+            let l1 = mean + rad;
+            let l2 = mean - rad;
+            let r = s2 * (-l2 - l1.abs()).max(0.0);
+            if r > best.data[i] {
+                best.data[i] = r;
+            }
+        }
+    }
+    Ok(best)
+}
+
+/// Hysteresis: keep 8-connected components of `r > low` that contain a pixel
+/// `r > high` and at least `min_px` pixels.
+pub fn hysteresis(r: &Gray, low: f32, high: f32, min_px: usize) -> Result<Vec<u8>> {
+    let (w, h) = (r.w, r.h);
+    let lowm: Vec<u8> = r.data.iter().map(|&v| u8::from(v > low)).collect();
+    let m = cv::mask_to_mat(&lowm, w, h)?;
+    let mut lab = Mat::default();
+    let n = opencv::imgproc::connected_components(&m, &mut lab, 8, opencv::core::CV_32S).map_err(cv_err)? as usize;
+    let lab = cv::mat_i32(&lab)?;
+    let mut strong = vec![false; n];
+    let mut count = vec![0usize; n];
+    for i in 0..lab.len() {
+        let l = lab[i] as usize;
+        if l > 0 {
+            count[l] += 1;
+            if r.data[i] > high {
+                strong[l] = true;
+            }
+        }
+    }
+    Ok(lab
+        .iter()
+        .map(|&l| {
+            let l = l as usize;
+            u8::from(l > 0 && strong[l] && count[l] >= min_px)
+        })
+        .collect())
+}
+
+/// Neighbours of p in the order P2..P9 (N, NE, E, SE, S, SW, W, NW).
+#[inline]
+fn nbrs(m: &[u8], w: usize, x: usize, y: usize) -> [u8; 8] {
+    let g = |dx: i64, dy: i64| m[((y as i64 + dy) as usize) * w + (x as i64 + dx) as usize];
+    [g(0, -1), g(1, -1), g(1, 0), g(1, 1), g(0, 1), g(-1, 1), g(-1, 0), g(-1, -1)]
+}
+
+/// Zhang-Suen thinning (1984). The one-pixel border is cleared first so the
+/// neighbourhood reads never leave the image.
+pub fn thin(mask: &[u8], w: usize, h: usize) -> Vec<u8> {
+    let mut m = mask.to_vec();
+    if w < 3 || h < 3 {
+        return vec![0; w * h];
+    }
+    for x in 0..w {
+        m[x] = 0;
+        m[(h - 1) * w + x] = 0;
+    }
+    for y in 0..h {
+        m[y * w] = 0;
+        m[y * w + w - 1] = 0;
+    }
+    let mut active: Vec<usize> = (0..w * h).filter(|&i| m[i] != 0).collect();
+    let mut del = Vec::new();
+    loop {
+        let mut changed = false;
+        for step in 0..2 {
+            del.clear();
+            for &i in &active {
+                if m[i] == 0 {
+                    continue;
+                }
+                let (x, y) = (i % w, i / w);
+                let p = nbrs(&m, w, x, y);
+                let b: u8 = p.iter().sum();
+                if !(2..=6).contains(&b) {
+                    continue;
+                }
+                let mut a = 0;
+                for k in 0..8 {
+                    if p[k] == 0 && p[(k + 1) % 8] == 1 {
+                        a += 1;
+                    }
+                }
+                if a != 1 {
+                    continue;
+                }
+                let (p2, p4, p6, p8) = (p[0], p[2], p[4], p[6]);
+                let ok = if step == 0 { p2 * p4 * p6 == 0 && p4 * p6 * p8 == 0 } else { p2 * p4 * p8 == 0 && p2 * p6 * p8 == 0 };
+                if ok {
+                    del.push(i);
+                }
+            }
+            for &i in &del {
+                m[i] = 0;
+            }
+            changed |= !del.is_empty();
+        }
+        active.retain(|&i| m[i] != 0);
+        if !changed {
+            break;
+        }
+    }
+    m
+}
+
+/// Crossing number: 0->1 transitions around the 8-neighbourhood. 1 is an
+/// end, 2 a line pixel, 3 or more a junction; robust to staircase corners
+/// that a plain neighbour count would call junctions.
+#[inline]
+pub fn crossing(m: &[u8], w: usize, x: usize, y: usize) -> u8 {
+    let p = nbrs(m, w, x, y);
+    let mut a = 0;
+    for k in 0..8 {
+        if p[k] == 0 && p[(k + 1) % 8] == 1 {
+            a += 1;
+        }
+    }
+    if a == 0 && p.iter().all(|&v| v == 1) {
+        return 0;
+    }
+    a
+}
+
+pub const OFFS: [(i64, i64); 8] = [(0, -1), (1, -1), (1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1)];
+
+/// Remove end branches shorter than `spur_px` that end on a junction, twice
+/// (pruning can expose new short spurs). Isolated short pieces are left for
+/// the length filter, so pruning never deletes a whole neurite.
+pub fn prune(sk: &mut [u8], w: usize, h: usize, spur_px: usize) {
+    for _ in 0..2 {
+        let ends: Vec<usize> = (0..w * h)
+            .filter(|&i| {
+                let (x, y) = (i % w, i / w);
+                sk[i] != 0 && x > 0 && y > 0 && x + 1 < w && y + 1 < h && crossing(sk, w, x, y) == 1
+            })
+            .collect();
+        for e in ends {
+            if sk[e] == 0 {
+                continue;
+            }
+            let mut path = vec![e];
+            let mut prev = usize::MAX;
+            let mut cur = e;
+            let mut hit_junction = false;
+            while path.len() <= spur_px {
+                let (x, y) = (cur % w, cur / w);
+                // Any junction next to the current pixel ends the spur; this
+                // must be checked before stepping on, or the trace would turn
+                // into the main line diagonally and miss the junction.
+                let mut next = None;
+                for (k, (dx, dy)) in OFFS.iter().enumerate() {
+                    let (nx, ny) = ((x as i64 + dx) as usize, (y as i64 + dy) as usize);
+                    let j = ny * w + nx;
+                    if sk[j] == 0 || j == prev || path.contains(&j) {
+                        continue;
+                    }
+                    if nx > 0 && ny > 0 && nx + 1 < w && ny + 1 < h && crossing(sk, w, nx, ny) >= 3 {
+                        hit_junction = true;
+                    }
+                    if next.is_none() || k % 2 == 0 {
+                        next = Some(j);
+                    }
+                }
+                if hit_junction {
+                    break;
+                }
+                let Some(n) = next else { break };
+                let (nx, ny) = (n % w, n / w);
+                if nx == 0 || ny == 0 || nx + 1 >= w || ny + 1 >= h {
+                    break;
+                }
+                prev = cur;
+                cur = n;
+                path.push(n);
+            }
+            if hit_junction && path.len() < spur_px {
+                for &p in &path {
+                    sk[p] = 0;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ridge_prefers_lines_to_blobs() {
+        let (w, h) = (80, 60);
+        let mut g = Gray::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let line = (-(y as f32 - 15.0).powi(2) / 2.0).exp();
+                let d2 = (x as f32 - 40.0).powi(2) + (y as f32 - 42.0).powi(2);
+                let blob = if d2 < 49.0 { 1.0 } else { 0.0 };
+                g.data[y * w + x] = line + blob;
+            }
+        }
+        let r = ridge(&g, &[1.0, 2.0]).unwrap();
+        assert!(r.at(40, 15) > 5.0 * r.at(40, 42).max(1e-3), "{} {}", r.at(40, 15), r.at(40, 42));
+    }
+
+    #[test]
+    fn thinning_gives_one_pixel_line_and_prune_drops_spur() {
+        let (w, h) = (60, 30);
+        let mut m = vec![0u8; w * h];
+        for y in 13..17 {
+            for x in 5..55 {
+                m[y * w + x] = 1;
+            }
+        }
+        // A short side branch.
+        for y in 8..13 {
+            m[y * w + 30] = 1;
+            m[y * w + 31] = 1;
+        }
+        let mut sk = thin(&m, w, h);
+        for x in 10..50 {
+            let col: u8 = (0..h).map(|y| sk[y * w + x]).sum();
+            assert!(col >= 1, "column {x} empty");
+        }
+        prune(&mut sk, w, h, 8);
+        let above: u8 = (0..12).map(|y| sk[y * w + 30] + sk[y * w + 31]).sum();
+        assert_eq!(above, 0);
+        let n: usize = sk.iter().map(|&v| v as usize).sum();
+        assert!(n > 35 && n < 55, "{n}");
+    }
+}

@@ -1,0 +1,246 @@
+//! Soma detection: threshold the noise-normalised image at soma scale, open
+//! with a disc narrower than the smallest soma (neurites and debris vanish),
+//! split touching somata by a marker-controlled watershed on the distance
+//! transform, and keep regions whose area lies within the soma size limits.
+
+use super::cv::{self, cv_err};
+use super::load::Gray;
+use crate::error::Result;
+use opencv::core::Mat;
+
+use std::cmp::Ordering;
+use std::collections::BinaryHeap;
+
+/// A detected soma, in pixel units (centre at pixel-centre coordinates + 0.5).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Blob {
+    /// Label in the label image (1-based).
+    pub label: u32,
+    pub x_px: f64,
+    pub y_px: f64,
+    pub area_px: usize,
+}
+
+/// Soma labels (0 = background, 1.. = somata in `blobs` order) and the blobs.
+pub struct Somata {
+    pub labels: Vec<u32>,
+    pub blobs: Vec<Blob>,
+}
+
+/// Parameters already converted to pixels.
+#[derive(Debug, Clone, Copy)]
+pub struct SomaPx {
+    pub r_min: f64,
+    pub r_max: f64,
+    pub threshold_z: f64,
+}
+
+pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
+    let (w, h) = (z.w, z.h);
+    // Smoothing at a quarter of the smallest radius suppresses pixel noise
+    // without rounding off the necks between touching somata.
+    let s = cv::gauss(z, (0.25 * p.r_min).max(1.0))?;
+    let (m, sd) = cv::robust_stats(&s.data);
+    let thr = m + p.threshold_z as f32 * sd.max(1e-6);
+    let mask: Vec<u8> = s.data.iter().map(|&v| u8::from(v > thr)).collect();
+    let mm = cv::mask_to_mat(&mask, w, h)?;
+    let mut opened = Mat::default();
+    let r_open = (0.6 * p.r_min).round().max(1.0) as i32;
+    opencv::imgproc::morphology_ex_def(&mm, &mut opened, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?).map_err(cv_err)?;
+    let mut dt = Mat::default();
+    opencv::imgproc::distance_transform(&opened, &mut dt, opencv::imgproc::DIST_L2, opencv::imgproc::DIST_MASK_PRECISE, opencv::core::CV_32F)
+        .map_err(cv_err)?;
+    let dt = cv::from_mat(&dt)?;
+    let mask = cv::mat_u8(&opened)?;
+    let markers = find_markers(&dt, &mask, p.r_min);
+    let labels = watershed(&dt, &mask, &markers);
+    // Region statistics.
+    let n = markers.len();
+    let mut sx = vec![0f64; n + 1];
+    let mut sy = vec![0f64; n + 1];
+    let mut area = vec![0usize; n + 1];
+    for y in 0..h {
+        for x in 0..w {
+            let l = labels[y * w + x] as usize;
+            if l > 0 {
+                sx[l] += x as f64 + 0.5;
+                sy[l] += y as f64 + 0.5;
+                area[l] += 1;
+            }
+        }
+    }
+    let a_min = std::f64::consts::PI * p.r_min * p.r_min;
+    let a_max = std::f64::consts::PI * p.r_max * p.r_max;
+    let mut remap = vec![0u32; n + 1];
+    let mut blobs = Vec::new();
+    for l in 1..=n {
+        let a = area[l] as f64;
+        if a >= a_min && a <= a_max {
+            let new = blobs.len() as u32 + 1;
+            remap[l] = new;
+            blobs.push(Blob { label: new, x_px: sx[l] / a, y_px: sy[l] / a, area_px: area[l] });
+        }
+    }
+    let labels = labels.into_iter().map(|l| remap[l as usize]).collect();
+    Ok(Somata { labels, blobs })
+}
+
+/// Markers: local maxima of the distance transform, strongest first; a
+/// candidate joins an accepted marker when the straight line between them
+/// never dips more than `h` below the candidate (no neck between them).
+pub fn find_markers(dt: &Gray, mask: &[u8], r_min: f64) -> Vec<(usize, usize)> {
+    let (w, h) = (dt.w, dt.h);
+    let floor = (0.5 * r_min) as f32;
+    let mut cand = Vec::new();
+    for y in 1..h.saturating_sub(1) {
+        for x in 1..w.saturating_sub(1) {
+            let i = y * w + x;
+            let v = dt.data[i];
+            if mask[i] == 0 || v < floor {
+                continue;
+            }
+            let mut is_max = true;
+            'n: for dy in -1i64..=1 {
+                for dx in -1i64..=1 {
+                    let j = ((y as i64 + dy) as usize) * w + (x as i64 + dx) as usize;
+                    if dt.data[j] > v {
+                        is_max = false;
+                        break 'n;
+                    }
+                }
+            }
+            if is_max {
+                cand.push((v, x, y));
+            }
+        }
+    }
+    cand.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.2.cmp(&b.2)).then(a.1.cmp(&b.1)));
+    // Accepted markers in a coarse grid so each test looks only nearby.
+    let cell = (2.0 * r_min).max(4.0);
+    let gw = (w as f64 / cell).ceil() as usize + 1;
+    let gh = (h as f64 / cell).ceil() as usize + 1;
+    let mut grid: Vec<Vec<usize>> = vec![Vec::new(); gw * gh];
+    let mut acc: Vec<(f32, usize, usize)> = Vec::new();
+    for &(v, x, y) in &cand {
+        let hdrop = (0.25 * v).max(1.0);
+        let reach = 2.0 * v as f64 + 2.0 * r_min;
+        let (gx, gy) = ((x as f64 / cell) as i64, (y as f64 / cell) as i64);
+        let k = (reach / cell).ceil() as i64;
+        let mut merged = false;
+        'outer: for cy in (gy - k).max(0)..=(gy + k).min(gh as i64 - 1) {
+            for cx in (gx - k).max(0)..=(gx + k).min(gw as i64 - 1) {
+                for &ai in &grid[cy as usize * gw + cx as usize] {
+                    let (av, ax, ay) = acc[ai];
+                    let d = ((ax as f64 - x as f64).powi(2) + (ay as f64 - y as f64).powi(2)).sqrt();
+                    if d > (av + v) as f64 + 1.0 {
+                        continue;
+                    }
+                    if line_min(dt, (ax, ay), (x, y)) >= v - hdrop {
+                        merged = true;
+                        break 'outer;
+                    }
+                }
+            }
+        }
+        if !merged {
+            let ci = (gy as usize).min(gh - 1) * gw + (gx as usize).min(gw - 1);
+            grid[ci].push(acc.len());
+            acc.push((v, x, y));
+        }
+    }
+    acc.into_iter().map(|(_, x, y)| (x, y)).collect()
+}
+
+/// Smallest distance-transform value sampled along a straight line.
+fn line_min(dt: &Gray, a: (usize, usize), b: (usize, usize)) -> f32 {
+    let (dx, dy) = (b.0 as f64 - a.0 as f64, b.1 as f64 - a.1 as f64);
+    let n = dx.abs().max(dy.abs()).ceil().max(1.0) as usize;
+    let mut m = f32::INFINITY;
+    for k in 0..=n {
+        let t = k as f64 / n as f64;
+        let x = (a.0 as f64 + t * dx).round() as usize;
+        let y = (a.1 as f64 + t * dy).round() as usize;
+        m = m.min(dt.at(x.min(dt.w - 1), y.min(dt.h - 1)));
+    }
+    m
+}
+
+#[derive(PartialEq)]
+struct Item(f32, u64, usize);
+impl Eq for Item {}
+impl PartialOrd for Item {
+    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
+        Some(self.cmp(o))
+    }
+}
+impl Ord for Item {
+    // Highest distance first; ties go to the earliest queued (deterministic).
+    fn cmp(&self, o: &Self) -> Ordering {
+        self.0.total_cmp(&o.0).then(o.1.cmp(&self.1))
+    }
+}
+
+/// Priority flooding from the markers over the mask, highest distance first:
+/// the watershed of the negated distance transform.
+pub fn watershed(dt: &Gray, mask: &[u8], markers: &[(usize, usize)]) -> Vec<u32> {
+    let (w, h) = (dt.w, dt.h);
+    let mut lab = vec![0u32; w * h];
+    let mut heap = BinaryHeap::new();
+    let mut seq = 0u64;
+    for (k, &(x, y)) in markers.iter().enumerate() {
+        let i = y * w + x;
+        lab[i] = k as u32 + 1;
+        heap.push(Item(dt.data[i], seq, i));
+        seq += 1;
+    }
+    while let Some(Item(_, _, i)) = heap.pop() {
+        let (x, y) = (i % w, i / w);
+        let l = lab[i];
+        for (dx, dy) in [(-1i64, 0i64), (1, 0), (0, -1), (0, 1)] {
+            let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+            if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
+                continue;
+            }
+            let j = ny as usize * w + nx as usize;
+            if mask[j] != 0 && lab[j] == 0 {
+                lab[j] = l;
+                heap.push(Item(dt.data[j], seq, j));
+                seq += 1;
+            }
+        }
+    }
+    lab
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn disc_image(w: usize, h: usize, discs: &[(f32, f32, f32)]) -> Gray {
+        let mut g = Gray::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let mut v = (((x * 31 + y * 17) % 13) as f32 - 6.0) / 6.0;
+                for &(cx, cy, r) in discs {
+                    let d = ((x as f32 + 0.5 - cx).powi(2) + (y as f32 + 0.5 - cy).powi(2)).sqrt();
+                    if d < r {
+                        v += 30.0;
+                    }
+                }
+                g.data[y * w + x] = v;
+            }
+        }
+        g
+    }
+
+    #[test]
+    fn touching_discs_are_split_and_debris_dropped() {
+        // Two touching discs (centre distance 1.8 r), one lone disc, one speck.
+        let g = disc_image(120, 80, &[(30.0, 40.0, 8.0), (44.4, 40.0, 8.0), (90.0, 40.0, 8.0), (60.0, 10.0, 1.5)]);
+        let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 4.0 }).unwrap();
+        assert_eq!(s.blobs.len(), 3, "{:?}", s.blobs);
+        let mut xs: Vec<f64> = s.blobs.iter().map(|b| b.x_px).collect();
+        xs.sort_by(f64::total_cmp);
+        assert!((xs[0] - 30.0).abs() < 2.0 && (xs[1] - 44.4).abs() < 2.0 && (xs[2] - 90.0).abs() < 1.0, "{xs:?}");
+    }
+}

@@ -1,0 +1,350 @@
+//! Stripe detection by spectral analysis. Somata and neurites are masked out
+//! (their pixels take the mean of the rest), the image is block-averaged to
+//! at most ~512 px, Hann-windowed and Fourier transformed; the strongest
+//! spectral peak relative to the median power of its frequency ring is the
+//! candidate. It is accepted only above a significance ratio, so a plain
+//! culture yields none. Period and angle are refined by maximising the
+//! continuous Fourier amplitude around the peak; width and phase come from
+//! the image folded modulo the period along the stripe normal.
+
+use super::cv::{self, cv_err};
+use super::load::Gray;
+use crate::culture::Stripes;
+use crate::error::Result;
+use opencv::core::{self, Mat};
+use opencv::prelude::*;
+use std::f64::consts::PI;
+
+/// Settings in pixels of the full-resolution image.
+#[derive(Debug, Clone, Copy)]
+pub struct StripePx {
+    pub min_period_px: f64,
+    /// Peak power over its ring's median power needed to report stripes.
+    pub min_snr: f64,
+}
+
+/// What the spectral search found (also reported when below threshold, for
+/// diagnostics).
+#[derive(Debug, Clone, Copy)]
+pub struct Detection {
+    pub stripes: Stripes,
+    pub snr: f64,
+}
+
+/// Detect stripes in `flat` (foreground-bright, flattened), ignoring pixels
+/// where `exclude` is non-zero. Returns the best candidate and its ratio;
+/// the caller compares the ratio with the threshold.
+pub fn detect(flat: &Gray, exclude: Option<&[u8]>, um_per_px: f64, p: StripePx) -> Result<Option<Detection>> {
+    let (w, h) = (flat.w, flat.h);
+    if w < 16 || h < 16 {
+        return Ok(None);
+    }
+    let f = ((w.max(h) as f64 / 512.0).ceil()).min((p.min_period_px / 4.0).floor()).max(1.0) as usize;
+    let (sw, sh) = (w / f, h / f);
+    if sw < 16 || sh < 16 {
+        return Ok(None);
+    }
+    // Block average over unmasked pixels.
+    let mut sum = vec![0f64; sw * sh];
+    let mut cnt = vec![0u32; sw * sh];
+    for y in 0..sh * f {
+        for x in 0..sw * f {
+            let i = y * w + x;
+            if exclude.is_some_and(|m| m[i] != 0) {
+                continue;
+            }
+            let j = (y / f) * sw + x / f;
+            sum[j] += flat.data[i] as f64;
+            cnt[j] += 1;
+        }
+    }
+    let total: u64 = cnt.iter().map(|&c| c as u64).sum();
+    if total < (sw * sh * f * f / 10) as u64 {
+        return Ok(None);
+    }
+    let mean = sum.iter().sum::<f64>() / total as f64;
+    let wx: Vec<f64> = (0..sw).map(|i| 0.5 - 0.5 * (2.0 * PI * (i as f64 + 0.5) / sw as f64).cos()).collect();
+    let wy: Vec<f64> = (0..sh).map(|i| 0.5 - 0.5 * (2.0 * PI * (i as f64 + 0.5) / sh as f64).cos()).collect();
+    let mut g = vec![0f32; sw * sh];
+    for y in 0..sh {
+        for x in 0..sw {
+            let j = y * sw + x;
+            let v = if cnt[j] > 0 { sum[j] / cnt[j] as f64 - mean } else { 0.0 };
+            g[j] = (v * wx[x] * wy[y]) as f32;
+        }
+    }
+    let pw = core::get_optimal_dft_size(sw as i32).map_err(cv_err)? as usize;
+    let ph = core::get_optimal_dft_size(sh as i32).map_err(cv_err)? as usize;
+    let mut padded = vec![0f32; pw * ph];
+    for y in 0..sh {
+        padded[y * pw..y * pw + sw].copy_from_slice(&g[y * sw..(y + 1) * sw]);
+    }
+    let src = cv::to_mat(&Gray { w: pw, h: ph, data: padded })?;
+    let mut spec = Mat::default();
+    core::dft(&src, &mut spec, core::DFT_COMPLEX_OUTPUT, 0).map_err(cv_err)?;
+    let c = spec.data_typed::<core::Vec2f>().map_err(cv_err)?;
+    let power = |u: i64, v: i64| -> f64 {
+        let x = u.rem_euclid(pw as i64) as usize;
+        let y = v.rem_euclid(ph as i64) as usize;
+        let z = c[y * pw + x];
+        (z[0] as f64).powi(2) + (z[1] as f64).powi(2)
+    };
+    // Ring index: radial frequency in units of the larger padded edge.
+    let scale = pw.max(ph) as f64;
+    let ring = |u: i64, v: i64| -> usize {
+        let fx = u as f64 / pw as f64;
+        let fy = v as f64 / ph as f64;
+        ((fx * fx + fy * fy).sqrt() * scale).round() as usize
+    };
+    let (hu, hv) = (pw as i64 / 2, ph as i64 / 2);
+    let nr = ring(hu, hv) + 2;
+    let mut rings: Vec<Vec<f32>> = vec![Vec::new(); nr];
+    for v in 0..=hv {
+        for u in -hu..hu {
+            if v == 0 && u <= 0 {
+                continue;
+            }
+            rings[ring(u, v)].push(power(u, v) as f32);
+        }
+    }
+    let ring_med: Vec<f64> = rings.iter().map(|r| cv::median(r) as f64).collect();
+    // Periods in downsampled pixels allowed: at least min_period, at most a
+    // third of the smaller edge (three periods must be seen).
+    let min_p = p.min_period_px / f as f64;
+    let max_p = sw.min(sh) as f64 / 3.0;
+    let period_of = |u: f64, v: f64| 1.0 / ((u / pw as f64).powi(2) + (v / ph as f64).powi(2)).sqrt();
+    let snr_at = |u: i64, v: i64| -> f64 {
+        let r = ring(u, v);
+        power(u, v) / ring_med[r].max(1e-30)
+    };
+    let is_peak = |u: i64, v: i64| -> bool {
+        let pv = power(u, v);
+        for dv in -1..=1 {
+            for du in -1..=1 {
+                if (du, dv) != (0, 0) && power(u + du, v + dv) > pv {
+                    return false;
+                }
+            }
+        }
+        true
+    };
+    let mut best: Option<(f64, i64, i64)> = None;
+    for v in 0..=hv {
+        for u in -hu..hu {
+            if v == 0 && u <= 0 {
+                continue;
+            }
+            let per = period_of(u as f64, v as f64);
+            if per < min_p || per > max_p {
+                continue;
+            }
+            let s = snr_at(u, v);
+            if best.is_none_or(|b| s > b.0) && is_peak(u, v) {
+                best = Some((s, u, v));
+            }
+        }
+    }
+    let Some((mut snr, mut bu, mut bv)) = best else { return Ok(None) };
+    // A narrow stripe's harmonics can outshine its fundamental against the
+    // rising low-frequency background: prefer a significant sub-harmonic.
+    for n in (2..=4).rev() {
+        let (fu, fv) = ((bu as f64 / n as f64).round() as i64, (bv as f64 / n as f64).round() as i64);
+        if (fu, fv) == (0, 0) || period_of(fu as f64, fv as f64) > max_p {
+            continue;
+        }
+        let mut local: Option<(f64, i64, i64)> = None;
+        for dv in -1..=1 {
+            for du in -1..=1 {
+                let (u, v) = (fu + du, fv + dv);
+                if v < 0 || (v == 0 && u <= 0) {
+                    continue;
+                }
+                let s = snr_at(u, v);
+                if local.is_none_or(|l| s > l.0) {
+                    local = Some((s, u, v));
+                }
+            }
+        }
+        if let Some((s, u, v)) = local {
+            if s >= 0.25 * p.min_snr && s >= 0.05 * snr && is_peak(u, v) {
+                snr = s.max(snr);
+                bu = u;
+                bv = v;
+                break;
+            }
+        }
+    }
+    // Refine on the continuous spectrum of the (unpadded) windowed image.
+    let (mut fx, mut fy) = (bu as f64 / pw as f64, bv as f64 / ph as f64);
+    for (half, step) in [(1.0 / pw.min(ph) as f64, 0.1 / pw.min(ph) as f64), (0.12 / pw.min(ph) as f64, 0.01 / pw.min(ph) as f64)] {
+        let n = (half / step).round() as i64;
+        let fxs: Vec<f64> = (-n..=n).map(|k| fx + k as f64 * step).collect();
+        let fys: Vec<f64> = (-n..=n).map(|k| fy + k as f64 * step).collect();
+        let (bx, by) = dtft_argmax(&g, sw, sh, &fxs, &fys);
+        fx = bx;
+        fy = by;
+    }
+    let fmag = (fx * fx + fy * fy).sqrt();
+    let period_um = f as f64 * um_per_px / fmag;
+    let angle = (fy.atan2(fx).to_degrees() - 90.0).rem_euclid(180.0);
+    let (width_um, phase_um) = width_phase(flat, exclude, um_per_px, angle, period_um);
+    Ok(Some(Detection { stripes: Stripes { angle_deg: angle, period_um, width_um, phase_um }, snr }))
+}
+
+/// The (fx, fy) of largest |sum g(x,y) exp(-2 pi i (fx x + fy y))| on a grid,
+/// computed separably (row sums per fx, then column sums per fy).
+fn dtft_argmax(g: &[f32], w: usize, h: usize, fxs: &[f64], fys: &[f64]) -> (f64, f64) {
+    let mut rows = vec![(0f64, 0f64); fxs.len() * h];
+    for (j, &fx) in fxs.iter().enumerate() {
+        let (cs, sn): (Vec<f64>, Vec<f64>) = (0..w).map(|x| {
+            let a = -2.0 * PI * fx * x as f64;
+            (a.cos(), a.sin())
+        }).unzip();
+        for y in 0..h {
+            let r = &g[y * w..(y + 1) * w];
+            let (mut re, mut im) = (0.0, 0.0);
+            for x in 0..w {
+                re += r[x] as f64 * cs[x];
+                im += r[x] as f64 * sn[x];
+            }
+            rows[j * h + y] = (re, im);
+        }
+    }
+    let mut best = (f64::MIN, fxs[0], fys[0]);
+    for &fy in fys {
+        let (cs, sn): (Vec<f64>, Vec<f64>) = (0..h).map(|y| {
+            let a = -2.0 * PI * fy * y as f64;
+            (a.cos(), a.sin())
+        }).unzip();
+        for (j, &fx) in fxs.iter().enumerate() {
+            let (mut re, mut im) = (0.0, 0.0);
+            for y in 0..h {
+                let (a, b) = rows[j * h + y];
+                re += a * cs[y] - b * sn[y];
+                im += a * sn[y] + b * cs[y];
+            }
+            let p = re * re + im * im;
+            if p > best.0 {
+                best = (p, fx, fy);
+            }
+        }
+    }
+    (best.1, best.2)
+}
+
+/// Width and phase from the image folded modulo the period along the
+/// normal: the stripe is the longest run brighter than the profile's mid level.
+fn width_phase(flat: &Gray, exclude: Option<&[u8]>, um: f64, angle: f64, period: f64) -> (f64, f64) {
+    const NB: usize = 90;
+    let n = Stripes { angle_deg: angle, period_um: period, width_um: period, phase_um: 0.0 }.normal();
+    let mut sum = [0f64; NB];
+    let mut cnt = [0u64; NB];
+    for y in 0..flat.h {
+        for x in 0..flat.w {
+            let i = y * flat.w + x;
+            if exclude.is_some_and(|m| m[i] != 0) {
+                continue;
+            }
+            let s = ((x as f64 + 0.5) * n[0] + (y as f64 + 0.5) * n[1]) * um;
+            let b = ((s.rem_euclid(period) / period) * NB as f64) as usize % NB;
+            sum[b] += flat.data[i] as f64;
+            cnt[b] += 1;
+        }
+    }
+    let raw: Vec<f64> = (0..NB).map(|b| if cnt[b] > 0 { sum[b] / cnt[b] as f64 } else { f64::NAN }).collect();
+    let mean = raw.iter().filter(|v| v.is_finite()).sum::<f64>() / raw.iter().filter(|v| v.is_finite()).count().max(1) as f64;
+    let raw: Vec<f64> = raw.iter().map(|v| if v.is_finite() { *v } else { mean }).collect();
+    let prof: Vec<f64> = (0..NB).map(|b| (raw[(b + NB - 1) % NB] + 2.0 * raw[b] + raw[(b + 1) % NB]) / 4.0).collect();
+    let (lo, hi) = prof.iter().fold((f64::MAX, f64::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+    let thr = 0.5 * (lo + hi);
+    let above: Vec<bool> = prof.iter().map(|&v| v > thr).collect();
+    if above.iter().all(|&a| a) || !above.iter().any(|&a| a) {
+        return (0.5 * period, 0.0);
+    }
+    // Longest circular run of `above`, starting after a below bin.
+    let start0 = (0..NB).find(|&b| !above[b]).unwrap_or(0);
+    let (mut best_len, mut best_start) = (0usize, 0usize);
+    let mut k = 0;
+    while k < NB {
+        let b = (start0 + k) % NB;
+        if above[b] {
+            let s = b;
+            let mut len = 0;
+            while k < NB && above[(start0 + k) % NB] {
+                len += 1;
+                k += 1;
+            }
+            if len > best_len {
+                best_len = len;
+                best_start = s;
+            }
+        } else {
+            k += 1;
+        }
+    }
+    // Sub-bin edges by linear interpolation of the threshold crossing.
+    let cross = |below: usize, abv: usize| -> f64 {
+        let (a, b) = (prof[below], prof[abv]);
+        let t = if (b - a).abs() > 1e-12 { (thr - a) / (b - a) } else { 0.5 };
+        below as f64 + 0.5 + t.clamp(0.0, 1.0) * if abv == (below + 1) % NB { 1.0 } else { -1.0 }
+    };
+    let rise = cross((best_start + NB - 1) % NB, best_start);
+    let last = (best_start + best_len - 1) % NB;
+    let fall = cross((last + 1) % NB, last);
+    let mut len_bins = fall - rise;
+    if len_bins <= 0.0 {
+        len_bins += NB as f64;
+    }
+    let bin = period / NB as f64;
+    let width = (len_bins * bin).clamp(bin, period - bin);
+    let phase = ((rise - 0.5) * bin).rem_euclid(period);
+    (width, phase)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn striped(w: usize, h: usize, st: Stripes, contrast: f32, seed: u64) -> Gray {
+        let mut g = Gray::new(w, h);
+        let mut s = seed;
+        for y in 0..h {
+            for x in 0..w {
+                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                let noise = ((s >> 33) as f32 / (1u64 << 31) as f32) - 0.5;
+                let on = st.contains(x as f64 + 0.5, y as f64 + 0.5);
+                g.data[y * w + x] = if on { contrast } else { 0.0 } + noise;
+            }
+        }
+        g
+    }
+
+    #[test]
+    fn finds_period_angle_width_phase() {
+        let st = Stripes { angle_deg: 27.0, period_um: 37.0, width_um: 12.0, phase_um: 5.0 };
+        let g = striped(400, 300, st, 0.3, 1);
+        let d = detect(&g, None, 1.0, StripePx { min_period_px: 8.0, min_snr: 60.0 }).unwrap().unwrap();
+        let s = d.stripes;
+        assert!(d.snr > 60.0, "{}", d.snr);
+        assert!((s.period_um - 37.0).abs() < 0.37, "{s:?}");
+        let da = ((s.angle_deg - 27.0 + 90.0).rem_euclid(180.0) - 90.0).abs();
+        assert!(da < 1.0, "{s:?}");
+        assert!((s.width_um - 12.0).abs() < 2.0, "{s:?}");
+        // Membership agrees with truth on most of the field.
+        let mut agree = 0;
+        for y in (0..300).step_by(3) {
+            for x in (0..400).step_by(3) {
+                agree += usize::from(s.contains(x as f64 + 0.5, y as f64 + 0.5) == st.contains(x as f64 + 0.5, y as f64 + 0.5));
+            }
+        }
+        assert!(agree as f64 > 0.9 * (134 * 100) as f64, "{agree}");
+    }
+
+    #[test]
+    fn noise_alone_is_not_significant() {
+        let st = Stripes { angle_deg: 0.0, period_um: 30.0, width_um: 10.0, phase_um: 0.0 };
+        let g = striped(300, 300, st, 0.0, 7);
+        let d = detect(&g, None, 1.0, StripePx { min_period_px: 8.0, min_snr: 60.0 }).unwrap();
+        assert!(d.is_none_or(|d| d.snr < 60.0), "{d:?}");
+    }
+}
