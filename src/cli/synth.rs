@@ -25,10 +25,10 @@ pub struct Args {
     #[arg(long)]
     pub random: Option<usize>,
     /// Field size of a random culture, um: W,H.
-    #[arg(long, default_value = "600,600", value_delimiter = ',', num_args = 2)]
+    #[arg(long, default_value = "600,600", value_delimiter = ',')]
     pub size: Vec<f64>,
     /// Stripes of a random culture: ANGLE,PERIOD,WIDTH[,PHASE] (deg, um).
-    #[arg(long, value_delimiter = ',', num_args = 3..=4)]
+    #[arg(long, value_delimiter = ',')]
     pub stripes: Option<Vec<f64>>,
     #[arg(long, value_enum, default_value = "phase")]
     pub look: LookArg,
@@ -82,6 +82,9 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     }
     rp.validate()?;
     let stripes = match &a.stripes {
+        Some(v) if !(3..=4).contains(&v.len()) => {
+            return Err(selfwire::Error::invalid("--stripes", "stripes", format!("{v:?}"), "expected ANGLE,PERIOD,WIDTH[,PHASE]").into());
+        }
         Some(v) => {
             let st = Stripes { angle_deg: v[0], period_um: v[1], width_um: v[2], phase_um: v.get(3).copied().unwrap_or(0.0) };
             let mut c = selfwire::Culture::new(1.0, 1.0);
@@ -91,6 +94,9 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         }
         None => None,
     };
+    if a.size.len() != 2 {
+        return Err(selfwire::Error::invalid("--size", "size", format!("{:?}", a.size), "expected W,H in um").into());
+    }
     let [w, h] = [a.size[0], a.size[1]];
     if !(w.is_finite() && h.is_finite() && w >= 20.0 && h >= 20.0 && w <= 1.0e5 && h <= 1.0e5) {
         return Err(selfwire::Error::invalid("--size", "size", format!("{w},{h}"), "each edge must be in [20, 100000] um").into());

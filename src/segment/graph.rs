@@ -201,6 +201,90 @@ pub fn build(sk_in: &[u8], w: usize, h: usize, terr: &[u32], merge_px: f32) -> G
     merge_short(Graph { nodes, edges }, merge_px)
 }
 
+/// Close gaps at free ends. The ridge filter fades where a neurite widens
+/// into its soma (the Hessian there is blob-like) and where a neurite dims,
+/// so traces stop short of their soma or break in two. A free end whose
+/// forward cone (+-20 degrees) meets a soma within `gap_px` joins it; two
+/// free ends within `gap_px` that face each other (each within 30 degrees
+/// of the line joining them) are joined by a straight segment.
+pub fn bridge_ends(g: &mut Graph, labels: &[u32], w: usize, h: usize, gap_px: f32, k: usize) {
+    let mut degree = vec![0usize; g.nodes.len()];
+    let mut end_edge = vec![(usize::MAX, false); g.nodes.len()];
+    for (i, e) in g.edges.iter().enumerate() {
+        degree[e.a] += 1;
+        degree[e.b] += 1;
+        end_edge[e.a] = (i, true);
+        end_edge[e.b] = (i, false);
+    }
+    let free: Vec<usize> = (0..g.nodes.len()).filter(|&n| degree[n] == 1 && g.nodes[n].soma.is_none()).collect();
+    let fwd: Vec<[f32; 2]> = free
+        .iter()
+        .map(|&n| {
+            let (e, fa) = end_edge[n];
+            let d = out_dir(&g.edges[e], fa, k);
+            [-d[0], -d[1]]
+        })
+        .collect();
+    // Somata first: a trace that points at a soma ends there.
+    let steps = gap_px.ceil() as usize;
+    for (fi, &n) in free.iter().enumerate() {
+        let (x0, y0) = (g.nodes[n].x, g.nodes[n].y);
+        'rays: for t in 1..=steps {
+            for rot in [0.0f32, 0.175, -0.175, 0.35, -0.35] {
+                let (c, s) = (rot.cos(), rot.sin());
+                let d = [fwd[fi][0] * c - fwd[fi][1] * s, fwd[fi][0] * s + fwd[fi][1] * c];
+                let (x, y) = (x0 + d[0] * t as f32, y0 + d[1] * t as f32);
+                if x < 0.0 || y < 0.0 || x >= w as f32 || y >= h as f32 {
+                    continue;
+                }
+                let l = labels[y as usize * w + x as usize];
+                if l != 0 {
+                    g.nodes[n].soma = Some(l);
+                    break 'rays;
+                }
+            }
+        }
+    }
+    // Then end-to-end gaps, closest pairs first.
+    let cos30 = 30f32.to_radians().cos();
+    let mut cand = Vec::new();
+    for i in 0..free.len() {
+        for j in i + 1..free.len() {
+            let (a, b) = (&g.nodes[free[i]], &g.nodes[free[j]]);
+            if a.soma.is_some() || b.soma.is_some() {
+                continue;
+            }
+            let v = [b.x - a.x, b.y - a.y];
+            let d = (v[0] * v[0] + v[1] * v[1]).sqrt();
+            if d > gap_px || d < 1e-3 {
+                continue;
+            }
+            let u = [v[0] / d, v[1] / d];
+            let ca = fwd[i][0] * u[0] + fwd[i][1] * u[1];
+            let cb = -(fwd[j][0] * u[0] + fwd[j][1] * u[1]);
+            if ca >= cos30 && cb >= cos30 {
+                cand.push((d, free[i], free[j]));
+            }
+        }
+    }
+    cand.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)).then(x.2.cmp(&y.2)));
+    let mut used = vec![false; g.nodes.len()];
+    for (d, a, b) in cand {
+        if used[a] || used[b] {
+            continue;
+        }
+        used[a] = true;
+        used[b] = true;
+        let (pa, pb) = ([g.nodes[a].x, g.nodes[a].y], [g.nodes[b].x, g.nodes[b].y]);
+        let n = d.ceil().max(1.0) as usize;
+        let pts = (0..=n).map(|t| {
+            let f = t as f32 / n as f32;
+            [pa[0] + f * (pb[0] - pa[0]), pa[1] + f * (pb[1] - pa[1])]
+        });
+        g.edges.push(Edge { a, b, pts: pts.collect() });
+    }
+}
+
 /// Merge nodes joined by edges shorter than `merge_px` (union-find), unless
 /// both are soma nodes of different somata, and drop those edges.
 fn merge_short(g: Graph, merge_px: f32) -> Graph {
@@ -327,12 +411,16 @@ fn out_dir(e: &Edge, from_a: bool, k: usize) -> [f32; 2] {
     }
 }
 
-/// Soma pairs (labels, low first) joined through the graph. A front leaves
-/// every soma along each of its segments; at a junction it continues into
-/// the segments within `straight_deg` of straight ahead, or into all of them
-/// when none is (a branch point or a neurite ending on another). Fronts stop
-/// at somata, so a path that runs on past a crossing pairs its own two ends
-/// and nothing it merely crosses.
+/// Soma pairs (labels, low first) joined through the graph.
+///
+/// At every junction the incident segments are first paired into
+/// through-paths, straightest pair first, when they continue each other
+/// within `straight_deg` (a crossing gives two pairs, a smooth branch one).
+/// A front leaves every soma along each of its segments; arriving at a
+/// junction on a paired segment it continues only into the partner, so a
+/// path that runs on past a crossing pairs its own two ends and nothing it
+/// merely crosses. On an unpaired segment (a neurite ending on another, a
+/// side branch) it continues into all the others. Fronts stop at somata.
 pub fn connections(g: &Graph, straight_deg: f64, k: usize) -> Vec<(u32, u32)> {
     let cos_max = (straight_deg.to_radians().cos()) as f32;
     // Incidence: for each node, (edge, leaving from end a?).
@@ -340,6 +428,29 @@ pub fn connections(g: &Graph, straight_deg: f64, k: usize) -> Vec<(u32, u32)> {
     for (i, e) in g.edges.iter().enumerate() {
         inc[e.a].push((i, true));
         inc[e.b].push((i, false));
+    }
+    // partner[node][slot] = slot of the through-path partner.
+    let mut partner: Vec<Vec<Option<usize>>> = Vec::with_capacity(g.nodes.len());
+    for ends in &inc {
+        let dirs: Vec<[f32; 2]> = ends.iter().map(|&(e, fa)| out_dir(&g.edges[e], fa, k)).collect();
+        let mut cand = Vec::new();
+        for i in 0..ends.len() {
+            for j in i + 1..ends.len() {
+                let through = -(dirs[i][0] * dirs[j][0] + dirs[i][1] * dirs[j][1]);
+                if through >= cos_max {
+                    cand.push((through, i, j));
+                }
+            }
+        }
+        cand.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
+        let mut p = vec![None; ends.len()];
+        for (_, i, j) in cand {
+            if p[i].is_none() && p[j].is_none() {
+                p[i] = Some(j);
+                p[j] = Some(i);
+            }
+        }
+        partner.push(p);
     }
     let mut pairs = BTreeSet::new();
     let mut seen: HashSet<(usize, bool, u32)> = HashSet::new();
@@ -362,20 +473,14 @@ pub fn connections(g: &Graph, straight_deg: f64, k: usize) -> Vec<(u32, u32)> {
             }
             continue;
         }
-        // Direction of travel on arrival = reverse of leaving `far` along e.
-        let back = out_dir(edge, !fa, k);
-        let din = [-back[0], -back[1]];
-        let opts: Vec<(usize, bool, f32)> = inc[far]
-            .iter()
-            .filter(|&&(e2, fa2)| !(e2 == e && fa2 != fa))
-            .map(|&(e2, fa2)| {
-                let d = out_dir(&g.edges[e2], fa2, k);
-                (e2, fa2, d[0] * din[0] + d[1] * din[1])
-            })
-            .collect();
-        let straight: Vec<_> = opts.iter().filter(|o| o.2 >= cos_max).collect();
-        let chosen: Vec<_> = if straight.is_empty() { opts.iter().collect() } else { straight };
-        for &&(e2, fa2, _) in &chosen {
+        // The slot by which the front arrives at `far`.
+        let Some(slot) = inc[far].iter().position(|&(e2, fa2)| e2 == e && fa2 != fa) else { continue };
+        let next: Vec<usize> = match partner[far][slot] {
+            Some(p) => vec![p],
+            None => if std::env::var("SW_STOP").is_ok() { vec![] } else { (0..inc[far].len()).filter(|&i| i != slot).collect() },
+        };
+        for i in next {
+            let (e2, fa2) = inc[far][i];
             if seen.insert((e2, fa2, l)) {
                 q.push_back((e2, fa2, l));
             }

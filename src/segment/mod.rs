@@ -74,6 +74,12 @@ pub struct Params {
     pub spur_length_um: f64,
     /// Skeleton within this distance of a soma attaches to it, um.
     pub attach_um: f64,
+    /// Junctions joined by a segment shorter than this are one crossing, um
+    /// (a shallow crossing of two blurred neurites splits into two
+    /// junctions up to ~3 neurite widths apart).
+    pub junction_merge_um: f64,
+    /// A free neurite end pointing at a soma this close joins it, um.
+    pub bridge_um: f64,
     /// Largest turn that still counts as going straight on at a junction, degrees.
     pub straight_deg: f64,
     /// Chord length for measuring neurite length and angle, um.
@@ -95,11 +101,13 @@ impl Default for Params {
             soma_threshold_z: 5.0,
             background_radius_um: 30.0,
             neurite_scales_um: [0.8, 1.3, 2.0],
-            neurite_high_z: 8.0,
-            neurite_low_z: 3.5,
-            neurite_min_length_um: 12.0,
+            neurite_high_z: 12.0,
+            neurite_low_z: 3.0,
+            neurite_min_length_um: 15.0,
             spur_length_um: 6.0,
             attach_um: 3.0,
+            junction_merge_um: 10.0,
+            bridge_um: 10.0,
             straight_deg: 45.0,
             chord_um: 8.0,
             stripe_min_period_um: 8.0,
@@ -136,6 +144,8 @@ impl Params {
         pos("neurite_min_length_um", self.neurite_min_length_um, 1.0e4)?;
         pos("spur_length_um", self.spur_length_um, 1.0e4)?;
         pos("attach_um", self.attach_um, 1000.0)?;
+        pos("junction_merge_um", self.junction_merge_um, 1000.0)?;
+        pos("bridge_um", self.bridge_um, 1000.0)?;
         pos("straight_deg", self.straight_deg, 90.0)?;
         pos("chord_um", self.chord_um, 1000.0)?;
         pos("stripe_min_period_um", self.stripe_min_period_um, 1.0e5)?;
@@ -209,11 +219,13 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
     lap("ridge+hysteresis", &mut timings);
     let mut sk = neurite::thin(&mask, w, h);
     neurite::prune(&mut sk, w, h, px(p.spur_length_um, um_per_px).ceil() as usize);
+    neurite::drop_short(&mut sk, w, h, px(p.neurite_min_length_um, um_per_px).ceil() as usize)?;
     lap("thin+prune", &mut timings);
     let attach = px(p.attach_um, um_per_px).ceil().max(1.0) as usize;
     let terr = graph::territory(&som.labels, w, h, attach);
-    let g = graph::build(&sk, w, h, &terr, 4.0);
+    let mut g = graph::build(&sk, w, h, &terr, px(p.junction_merge_um, um_per_px) as f32);
     let chord = px(p.chord_um, um_per_px).round().max(3.0) as usize;
+    graph::bridge_ends(&mut g, &terr, w, h, px(p.bridge_um, um_per_px) as f32, chord.min(8));
     let pairs = graph::connections(&g, p.straight_deg, chord.min(8));
     lap("graph+connections", &mut timings);
 

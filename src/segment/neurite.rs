@@ -222,6 +222,25 @@ pub fn prune(sk: &mut [u8], w: usize, h: usize, spur_px: usize) {
     }
 }
 
+/// Remove skeleton pieces (8-connected) with fewer than `min_px` pixels:
+/// noise ridges survive hysteresis as short isolated strokes.
+pub fn drop_short(sk: &mut [u8], w: usize, h: usize, min_px: usize) -> Result<()> {
+    let m = cv::mask_to_mat(sk, w, h)?;
+    let mut lab = Mat::default();
+    let n = opencv::imgproc::connected_components(&m, &mut lab, 8, opencv::core::CV_32S).map_err(cv_err)? as usize;
+    let lab = cv::mat_i32(&lab)?;
+    let mut count = vec![0usize; n];
+    for &l in &lab {
+        count[l as usize] += 1;
+    }
+    for (v, &l) in sk.iter_mut().zip(&lab) {
+        if l > 0 && count[l as usize] < min_px {
+            *v = 0;
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

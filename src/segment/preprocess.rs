@@ -151,6 +151,12 @@ pub fn prepare(img: &Gray, modality: Modality, bg_radius_px: f64) -> Result<Prep
     if modality == Modality::Brightfield {
         fg.data.iter_mut().for_each(|v| *v = 1.0 - *v);
     }
+    // Fluorescence is shot-noise limited: the square root (Anscombe's
+    // transform up to scale) makes the noise level the same on bright
+    // neurites as on the dark background, so one z threshold fits both.
+    if modality == Modality::Fluorescence {
+        fg.data.iter_mut().for_each(|v| *v = v.max(0.0).sqrt());
+    }
     // Denoising suited to the modality: shot noise and hot pixels in
     // fluorescence call for a median first; phase, DHM and brightfield noise is
     // closer to Gaussian and a light Gaussian suffices.

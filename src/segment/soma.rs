@@ -42,10 +42,27 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     let s = cv::gauss(z, (0.25 * p.r_min).max(1.0))?;
     let (m, sd) = cv::robust_stats(&s.data);
     let thr = m + p.threshold_z as f32 * sd.max(1e-6);
-    let mask: Vec<u8> = s.data.iter().map(|&v| u8::from(v > thr)).collect();
+    // Core: above the noise threshold and above half the local maximum
+    // (within 1.5 r_min). The half-maximum contour is where a soma's edge
+    // is, whatever its brightness, so dim somata keep their size, halos and
+    // blur stay outside, and touching somata keep a neck between them.
+    let local_max = {
+        let src = cv::to_mat(&s)?;
+        let mut dst = Mat::default();
+        opencv::imgproc::dilate_def(&src, &mut dst, &cv::disc((1.5 * p.r_min).round() as i32)?).map_err(cv_err)?;
+        cv::from_mat(&dst)?
+    };
+    let mask: Vec<u8> = s
+        .data
+        .iter()
+        .zip(&local_max.data)
+        .map(|(&v, &lm)| u8::from(v > thr && v >= 0.5 * (lm - m) + m))
+        .collect();
     let mm = cv::mask_to_mat(&mask, w, h)?;
+    // Opening with a disc of ~3/4 the smallest soma radius removes what is
+    // thinner than a soma: neurites, their crossings, debris.
     let mut opened = Mat::default();
-    let r_open = (0.6 * p.r_min).round().max(1.0) as i32;
+    let r_open = (0.75 * p.r_min).ceil().max(1.0) as i32;
     opencv::imgproc::morphology_ex_def(&mm, &mut opened, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?).map_err(cv_err)?;
     let mut dt = Mat::default();
     opencv::imgproc::distance_transform(&opened, &mut dt, opencv::imgproc::DIST_L2, opencv::imgproc::DIST_MASK_PRECISE, opencv::core::CV_32F)
@@ -59,10 +76,12 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     let mut sx = vec![0f64; n + 1];
     let mut sy = vec![0f64; n + 1];
     let mut area = vec![0usize; n + 1];
+    let mut inscribed = vec![0f32; n + 1];
     for y in 0..h {
         for x in 0..w {
             let l = labels[y * w + x] as usize;
             if l > 0 {
+                inscribed[l] = inscribed[l].max(dt.data[y * w + x]);
                 sx[l] += x as f64 + 0.5;
                 sy[l] += y as f64 + 0.5;
                 area[l] += 1;
@@ -75,7 +94,11 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     let mut blobs = Vec::new();
     for l in 1..=n {
         let a = area[l] as f64;
-        if a >= a_min && a <= a_max {
+        // Somata are compact: the inscribed radius of a disc equals its
+        // equivalent radius, of a 4:5 ellipse 0.9 of it; a bundle of
+        // neurites that survived the opening is far thinner than it is long.
+        let compact = inscribed[l] as f64 + 1.0 >= 0.65 * (a / std::f64::consts::PI).sqrt();
+        if a >= a_min && a <= a_max && compact {
             let new = blobs.len() as u32 + 1;
             remap[l] = new;
             blobs.push(Blob { label: new, x_px: sx[l] / a, y_px: sy[l] / a, area_px: area[l] });
