@@ -101,13 +101,13 @@ impl Default for Params {
             soma_threshold_z: 5.0,
             background_radius_um: 30.0,
             neurite_scales_um: [0.8, 1.3, 2.0],
-            neurite_high_z: 12.0,
-            neurite_low_z: 3.0,
+            neurite_high_z: 8.0,
+            neurite_low_z: 2.0,
             neurite_min_length_um: 15.0,
             spur_length_um: 6.0,
             attach_um: 3.0,
             junction_merge_um: 10.0,
-            bridge_um: 10.0,
+            bridge_um: 6.0,
             straight_deg: 45.0,
             chord_um: 8.0,
             stripe_min_period_um: 8.0,
@@ -212,7 +212,11 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
             r.data[i] = 0.0;
         }
     }
-    let (rm, rs) = cv::robust_stats(&r.data);
+    // Noise level of the ridge response from its positive values: where the
+    // background is clean, most pixels score exactly zero and the median
+    // and MAD of all pixels would collapse to zero.
+    let positive: Vec<f32> = r.data.iter().copied().filter(|&v| v > 0.0).collect();
+    let (rm, rs) = cv::robust_stats(&positive);
     let rs = rs.max(1e-6);
     let min_px = (px(p.neurite_min_length_um, um_per_px) * 2.0).ceil() as usize;
     let mask = neurite::hysteresis(&r, rm + p.neurite_low_z as f32 * rs, rm + p.neurite_high_z as f32 * rs, min_px)?;

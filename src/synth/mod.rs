@@ -272,7 +272,7 @@ pub fn grow_neurites(culture: Culture, spec: &SceneSpec, r: &mut ChaCha8Rng) -> 
                 })
                 .filter(|p| dist(*p, a) >= s[i].radius_um - 1.0 && dist(*p, b) >= s[j].radius_um - 1.0)
                 .collect();
-            if pts.len() >= 2 && clear_of_somata(&pts, s, &[i, j], 6.0) {
+            if pts.len() >= 2 && clear_of_somata(&pts, s, &[i, j], 10.0) {
                 neurites.push(pts);
                 conns.push((s[i].id.min(s[j].id), s[i].id.max(s[j].id)));
                 degree[i] += 1;
@@ -299,7 +299,10 @@ pub fn grow_neurites(culture: Culture, spec: &SceneSpec, r: &mut ChaCha8Rng) -> 
                     th += 0.08 * (2.0 * (ax - th)).sin();
                 }
                 let q = [p[0] + 2.0 * th.cos(), p[1] + 2.0 * th.sin()];
-                if q[0] < 2.0 || q[1] < 2.0 || q[0] > w - 2.0 || q[1] > h - 2.0 || !clear_of_somata(&[q], s, &[i], 8.0) {
+                // A growth cone that stops right at another soma would be
+                // a connection to any reader of the image: free neurites
+                // keep 20 um from other somata so the truth is unambiguous.
+                if q[0] < 2.0 || q[1] < 2.0 || q[0] > w - 2.0 || q[1] > h - 2.0 || !clear_of_somata(&[q], s, &[i], 20.0) {
                     break;
                 }
                 p = q;
