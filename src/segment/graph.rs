@@ -419,9 +419,11 @@ fn out_dir(e: &Edge, from_a: bool, k: usize) -> [f32; 2] {
 /// A front leaves every soma along each of its segments; arriving at a
 /// junction on a paired segment it continues only into the partner, so a
 /// path that runs on past a crossing pairs its own two ends and nothing it
-/// merely crosses. On an unpaired segment (a neurite ending on another, a
-/// side branch) it continues into all the others. Fronts stop at somata.
-pub fn connections(g: &Graph, straight_deg: f64, k: usize) -> Vec<(u32, u32)> {
+/// merely crosses. On an unpaired segment (a neurite ending on the side of
+/// another, a side branch) it stops, unless `side_branches`, when it
+/// continues into all the others: the image does not show which soma owns
+/// the neurite it ends on, so both ends would be paired. Fronts stop at somata.
+pub fn connections(g: &Graph, straight_deg: f64, k: usize, side_branches: bool) -> Vec<(u32, u32)> {
     let cos_max = (straight_deg.to_radians().cos()) as f32;
     // Incidence: for each node, (edge, leaving from end a?).
     let mut inc: Vec<Vec<(usize, bool)>> = vec![Vec::new(); g.nodes.len()];
@@ -477,7 +479,8 @@ pub fn connections(g: &Graph, straight_deg: f64, k: usize) -> Vec<(u32, u32)> {
         let Some(slot) = inc[far].iter().position(|&(e2, fa2)| e2 == e && fa2 != fa) else { continue };
         let next: Vec<usize> = match partner[far][slot] {
             Some(p) => vec![p],
-            None => if std::env::var("SW_STOP").is_ok() { vec![] } else { (0..inc[far].len()).filter(|&i| i != slot).collect() },
+            None if side_branches => (0..inc[far].len()).filter(|&i| i != slot).collect(),
+            None => Vec::new(),
         };
         for i in next {
             let (e2, fa2) = inc[far][i];
@@ -530,8 +533,9 @@ mod tests {
         draw(&mut sk, w, (46, 155), (70, 140));
         let t = territory(&lab, w, h, 2);
         let g = build(&sk, w, h, &t, 4.0);
-        let c = connections(&g, 45.0, 6);
+        let c = connections(&g, 45.0, 6, true);
         assert_eq!(c, vec![(1, 2), (3, 4)]);
+        assert_eq!(connections(&g, 45.0, 6, false), vec![(1, 2), (3, 4)]);
         let len = total_length(&g, 6);
         assert!((len - (2.0 * 146.0 + 29.0)).abs() < 25.0, "{len}");
     }
@@ -548,8 +552,9 @@ mod tests {
         draw(&mut sk, w, (100, 31), (100, 93));
         let t = territory(&lab, w, h, 2);
         let g = build(&sk, w, h, &t, 4.0);
-        let c = connections(&g, 45.0, 6);
+        let c = connections(&g, 45.0, 6, true);
         assert_eq!(c, vec![(1, 2), (1, 3), (2, 3)]);
+        assert_eq!(connections(&g, 45.0, 6, false), vec![(1, 2)]);
     }
 
     #[test]

@@ -82,6 +82,10 @@ pub struct Params {
     pub bridge_um: f64,
     /// Largest turn that still counts as going straight on at a junction, degrees.
     pub straight_deg: f64,
+    /// Follow a neurite into both directions where it ends on the side of
+    /// another (false: the image cannot tell which soma owns the other
+    /// neurite, so such contacts are not reported; true reports both ends).
+    pub side_branches: bool,
     /// Chord length for measuring neurite length and angle, um.
     pub chord_um: f64,
     /// Smallest stripe period searched, um.
@@ -109,6 +113,7 @@ impl Default for Params {
             junction_merge_um: 10.0,
             bridge_um: 6.0,
             straight_deg: 45.0,
+            side_branches: false,
             chord_um: 8.0,
             stripe_min_period_um: 8.0,
             stripe_min_snr: 60.0,
@@ -230,7 +235,7 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
     let mut g = graph::build(&sk, w, h, &terr, px(p.junction_merge_um, um_per_px) as f32);
     let chord = px(p.chord_um, um_per_px).round().max(3.0) as usize;
     graph::bridge_ends(&mut g, &terr, w, h, px(p.bridge_um, um_per_px) as f32, chord.min(8));
-    let pairs = graph::connections(&g, p.straight_deg, chord.min(8));
+    let pairs = graph::connections(&g, p.straight_deg, chord.min(8), p.side_branches);
     lap("graph+connections", &mut timings);
 
     // Stripes.
