@@ -58,7 +58,8 @@ pub struct Params {
     /// Largest soma radius, um (20: larger regions are clumps or glia).
     pub soma_radius_max_um: f64,
     /// Soma mask threshold above the background, in noise sigmas of the
-    /// soma-scale smoothed image (5).
+    /// soma-scale smoothed image (3.5: lower admits mesh texture of dense
+    /// cultures as somata, higher loses dim somata).
     pub soma_threshold_z: f64,
     /// Background window radius, um (30: well above a soma, below the
     /// illumination's scale).
@@ -102,7 +103,7 @@ impl Default for Params {
         Params {
             soma_radius_min_um: 3.0,
             soma_radius_max_um: 20.0,
-            soma_threshold_z: 5.0,
+            soma_threshold_z: 3.5,
             background_radius_um: 30.0,
             neurite_scales_um: [0.8, 1.3, 2.0],
             neurite_high_z: 8.0,
