@@ -52,8 +52,8 @@ pub enum Modality {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Params {
-    /// Smallest soma radius, um (3: the smallest neuronal somata are ~6-8 um
-    /// across; anything smaller is debris).
+    /// Smallest soma radius, um (4: neuronal somata are at least ~8 um
+    /// across; smaller bright blobs are debris or neurite junctions).
     pub soma_radius_min_um: f64,
     /// Largest soma radius, um (20: larger regions are clumps or glia).
     pub soma_radius_max_um: f64,
@@ -101,7 +101,7 @@ pub struct Params {
 impl Default for Params {
     fn default() -> Self {
         Params {
-            soma_radius_min_um: 3.0,
+            soma_radius_min_um: 4.0,
             soma_radius_max_um: 20.0,
             soma_threshold_z: 3.5,
             background_radius_um: 30.0,

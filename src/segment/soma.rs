@@ -97,7 +97,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         // Somata are compact: the inscribed radius of a disc equals its
         // equivalent radius, of a 4:5 ellipse 0.9 of it; a bundle of
         // neurites that survived the opening is far thinner than it is long.
-        let compact = inscribed[l] as f64 + 1.0 >= 0.65 * (a / std::f64::consts::PI).sqrt();
+        let compact = inscribed[l] as f64 + 0.5 >= 0.75 * (a / std::f64::consts::PI).sqrt();
         if a >= a_min && a <= a_max && compact {
             let new = blobs.len() as u32 + 1;
             remap[l] = new;

@@ -575,7 +575,9 @@ pub fn truth(scene: &Scene, seed: u64, params: serde_json::Value) -> Truth {
     let mut culture = scene.culture.clone();
     culture.observed = Some(observe(scene, 25.0));
     culture.version = Some(crate::VERSION.into());
-    Truth { schema: TRUTH_SCHEMA.into(), version: crate::VERSION.into(), seed, params, culture, neurites_um: scene.neurites.clone() }
+    // Neurite points to 1 nm keep truth files small without changing any figure.
+    let neurites_um = scene.neurites.iter().map(|n| n.iter().map(|p| [(p[0] * 1e3).round() / 1e3, (p[1] * 1e3).round() / 1e3]).collect()).collect();
+    Truth { schema: TRUTH_SCHEMA.into(), version: crate::VERSION.into(), seed, params, culture, neurites_um }
 }
 
 #[cfg(test)]
