@@ -206,6 +206,7 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
             r_min: px(p.soma_radius_min_um, um_per_px),
             r_max: px(p.soma_radius_max_um, um_per_px),
             threshold_z: p.soma_threshold_z,
+            local_max_factor: 1.5,
         },
     )?;
     lap("somata", &mut timings);

@@ -33,6 +33,8 @@ pub struct SomaPx {
     pub r_min: f64,
     pub r_max: f64,
     pub threshold_z: f64,
+    /// Neighbourhood of the local maximum for the half-maximum cut, in r_min.
+    pub local_max_factor: f64,
 }
 
 pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
@@ -49,7 +51,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     let local_max = {
         let src = cv::to_mat(&s)?;
         let mut dst = Mat::default();
-        opencv::imgproc::dilate_def(&src, &mut dst, &cv::disc((1.5 * p.r_min).round() as i32)?).map_err(cv_err)?;
+        opencv::imgproc::dilate_def(&src, &mut dst, &cv::disc((p.local_max_factor * p.r_min).round() as i32)?).map_err(cv_err)?;
         cv::from_mat(&dst)?
     };
     let mask: Vec<u8> = s
@@ -145,7 +147,7 @@ pub fn find_markers(dt: &Gray, mask: &[u8], r_min: f64) -> Vec<(usize, usize)> {
     let mut grid: Vec<Vec<usize>> = vec![Vec::new(); gw * gh];
     let mut acc: Vec<(f32, usize, usize)> = Vec::new();
     for &(v, x, y) in &cand {
-        let hdrop = (0.25 * v).max(1.0);
+        let hdrop = (0.15 * v).max(0.75);
         let reach = 2.0 * v as f64 + 2.0 * r_min;
         let (gx, gy) = ((x as f64 / cell) as i64, (y as f64 / cell) as i64);
         let k = (reach / cell).ceil() as i64;
@@ -260,10 +262,32 @@ mod tests {
     fn touching_discs_are_split_and_debris_dropped() {
         // Two touching discs (centre distance 1.8 r), one lone disc, one speck.
         let g = disc_image(120, 80, &[(30.0, 40.0, 8.0), (44.4, 40.0, 8.0), (90.0, 40.0, 8.0), (60.0, 10.0, 1.5)]);
-        let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 4.0 }).unwrap();
+        let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 4.0, local_max_factor: 1.0 }).unwrap();
         assert_eq!(s.blobs.len(), 3, "{:?}", s.blobs);
         let mut xs: Vec<f64> = s.blobs.iter().map(|b| b.x_px).collect();
         xs.sort_by(f64::total_cmp);
         assert!((xs[0] - 30.0).abs() < 2.0 && (xs[1] - 44.4).abs() < 2.0 && (xs[2] - 90.0).abs() < 1.0, "{xs:?}");
+    }
+}
+#[cfg(test)]
+mod peanut {
+    use super::*;
+    /// Unequal touching somata (radii 7 and 5 px, centres 11.5 px apart)
+    /// drawn with soft edges: a peanut whose neck is shallow in the distance
+    /// transform. Both must be found.
+    #[test]
+    fn unequal_touching_somata_are_split() {
+        let (w, h) = (60, 40);
+        let mut g = Gray::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let d1 = ((x as f32 - 24.0).powi(2) + (y as f32 - 20.0).powi(2)).sqrt();
+                let d2 = ((x as f32 - 35.5).powi(2) + (y as f32 - 20.0).powi(2)).sqrt();
+                let v = (1.0 / (1.0 + ((d1 - 7.0) / 0.5).exp())).max(1.0 / (1.0 + ((d2 - 5.0) / 0.5).exp()));
+                g.data[y * w + x] = 30.0 * v + (((x * 31 + y * 17) % 13) as f32 - 6.0) / 6.0;
+            }
+        }
+        let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 3.5, local_max_factor: 1.5 }).unwrap();
+        assert_eq!(s.blobs.len(), 2, "{:?}", s.blobs);
     }
 }
