@@ -71,8 +71,17 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         .map_err(cv_err)?;
     let dt = cv::from_mat(&dt)?;
     let mask = cv::mat_u8(&opened)?;
-    let markers = find_markers(&dt, &mask, p.r_min);
-    let labels = watershed(&dt, &mask, &markers);
+    // Marker surface: the distance transform weighted by brightness relative
+    // to the local maximum. Blur and the half-maximum cut fill the neck
+    // between touching somata in the mask, but their brightness still dips
+    // there; a soma's own centre is its brightest part.
+    let mut surf = dt.clone();
+    for i in 0..w * h {
+        let rel = ((s.data[i] - m) / (local_max.data[i] - m).max(1e-6)).clamp(0.0, 1.0);
+        surf.data[i] *= rel;
+    }
+    let markers = find_markers(&surf, &mask, p.r_min);
+    let labels = watershed(&surf, &mask, &markers);
     // Region statistics.
     let n = markers.len();
     let mut sx = vec![0f64; n + 1];
