@@ -58,10 +58,11 @@ pub struct Params {
     /// Largest soma radius, um (20: larger regions are clumps or glia).
     pub soma_radius_max_um: f64,
     /// Soma mask threshold above the background, in noise sigmas of the
-    /// soma-scale smoothed image (3.5: lower admits mesh texture of dense
-    /// cultures as somata, higher loses dim somata).
+    /// soma-scale smoothed image (2.5; the half-maximum cut, opening and
+    /// compactness test reject what noise passes; higher loses dim somata
+    /// in dense cultures).
     pub soma_threshold_z: f64,
-    /// Background window radius, um (30: well above a soma, below the
+    /// Background window radius, um (20: above a soma, well below the
     /// illumination's scale).
     pub background_radius_um: f64,
     /// Ridge filter scales (Gaussian sigma), um; neurites 0.5-3 um wide.
@@ -103,8 +104,8 @@ impl Default for Params {
         Params {
             soma_radius_min_um: 4.0,
             soma_radius_max_um: 20.0,
-            soma_threshold_z: 3.5,
-            background_radius_um: 30.0,
+            soma_threshold_z: 2.5,
+            background_radius_um: 20.0,
             neurite_scales_um: [0.8, 1.3, 2.0],
             neurite_high_z: 8.0,
             neurite_low_z: 2.0,
