@@ -7,6 +7,7 @@ use super::cv::{self, cv_err};
 use super::load::Gray;
 use crate::error::Result;
 use opencv::core::Mat;
+use opencv::prelude::*;
 
 
 /// Ridge strength: max over scales of sigma^2 * (-l2 - |l1|)+, where l2 <= l1
@@ -18,23 +19,23 @@ pub fn ridge(z: &Gray, scales_px: &[f64]) -> Result<Gray> {
     for &s in scales_px {
         let g = cv::gauss(z, s)?;
         let src = cv::to_mat(&g)?;
-        let d = |dx: i32, dy: i32| -> Result<Gray> {
+        let d = |dx: i32, dy: i32| -> Result<Mat> {
             let mut out = Mat::default();
             // Sobel's 3x3 second derivative carries a smoothing weight of 4.
             opencv::imgproc::sobel(&src, &mut out, opencv::core::CV_32F, dx, dy, 3, 0.25, 0.0, opencv::core::BORDER_REFLECT)
                 .map_err(cv_err)?;
-            cv::from_mat(&out)
+            Ok(out)
         };
-        let (xx, yy) = (d(2, 0)?, d(0, 2)?);
-        let xy = {
-            let mut out = Mat::default();
-            opencv::imgproc::sobel(&src, &mut out, opencv::core::CV_32F, 1, 1, 3, 0.25, 0.0, opencv::core::BORDER_REFLECT)
-                .map_err(cv_err)?;
-            cv::from_mat(&out)?
-        };
+        let (xx, yy, xy) = (d(2, 0)?, d(0, 2)?, d(1, 1)?);
         let s2 = (s * s) as f32;
+        // Read the derivative planes in place rather than copying them out.
+        let (xx, yy, xy) = (
+            xx.data_typed::<f32>().map_err(cv_err)?,
+            yy.data_typed::<f32>().map_err(cv_err)?,
+            xy.data_typed::<f32>().map_err(cv_err)?,
+        );
         for i in 0..best.data.len() {
-            let (a, b, c) = (xx.data[i], yy.data[i], xy.data[i]);
+            let (a, b, c) = (xx[i], yy[i], xy[i]);
             let mean = 0.5 * (a + b);
             let rad = (0.25 * (a - b) * (a - b) + c * c).sqrt();
             let l1 = mean + rad;

@@ -51,7 +51,16 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     let local_max = {
         let src = cv::to_mat(&s)?;
         let mut dst = Mat::default();
-        opencv::imgproc::dilate_def(&src, &mut dst, &cv::disc((p.local_max_factor * p.r_min).round() as i32)?).map_err(cv_err)?;
+        // A square window: separable, so fast on large images; the exact
+        // shape of the neighbourhood does not matter for a half-maximum cut.
+        let r = (p.local_max_factor * p.r_min).round().max(1.0) as i32;
+        let k = opencv::imgproc::get_structuring_element(
+            opencv::imgproc::MORPH_RECT,
+            opencv::core::Size::new(2 * r + 1, 2 * r + 1),
+            opencv::core::Point::new(-1, -1),
+        )
+        .map_err(cv_err)?;
+        opencv::imgproc::dilate_def(&src, &mut dst, &k).map_err(cv_err)?;
         cv::from_mat(&dst)?
     };
     let mask: Vec<u8> = s

@@ -146,31 +146,38 @@ pub fn detect(flat: &Gray, exclude: Option<&[u8]>, um_per_px: f64, p: StripePx) 
     }
     let Some((mut snr, mut bu, mut bv)) = best else { return Ok(None) };
     // A narrow stripe's harmonics can outshine its fundamental against the
-    // rising low-frequency background: prefer a significant sub-harmonic.
-    for n in (2..=4).rev() {
-        let (fu, fv) = ((bu as f64 / n as f64).round() as i64, (bv as f64 / n as f64).round() as i64);
-        if (fu, fv) == (0, 0) || period_of(fu as f64, fv as f64) > max_p {
-            continue;
-        }
-        let mut local: Option<(f64, i64, i64)> = None;
-        for dv in -1..=1 {
-            for du in -1..=1 {
-                let (u, v) = (fu + du, fv + dv);
-                if v < 0 || (v == 0 && u <= 0) {
-                    continue;
-                }
-                let s = snr_at(u, v);
-                if local.is_none_or(|l| s > l.0) {
-                    local = Some((s, u, v));
+    // rising low-frequency background: step down to a significant
+    // sub-harmonic (a local power maximum near k/n) for as long as there is one.
+    let mut moved = true;
+    while moved {
+        moved = false;
+        for n in (2..=4).rev() {
+            let (fu, fv) = ((bu as f64 / n as f64).round() as i64, (bv as f64 / n as f64).round() as i64);
+            if (fu, fv) == (0, 0) || period_of(fu as f64, fv as f64) > max_p {
+                continue;
+            }
+            let mut local: Option<(f64, i64, i64)> = None;
+            for dv in -1..=1 {
+                for du in -1..=1 {
+                    let (u, v) = (fu + du, fv + dv);
+                    if v < 0 || (v == 0 && u <= 0) {
+                        continue;
+                    }
+                    let pw = power(u, v);
+                    if local.is_none_or(|l| pw > l.0) {
+                        local = Some((pw, u, v));
+                    }
                 }
             }
-        }
-        if let Some((s, u, v)) = local {
-            if s >= 0.25 * p.min_snr && s >= 0.05 * snr && is_peak(u, v) {
-                snr = s.max(snr);
-                bu = u;
-                bv = v;
-                break;
+            if let Some((_, u, v)) = local {
+                let s = snr_at(u, v);
+                if s >= 0.25 * p.min_snr && is_peak(u, v) && (u, v) != (bu, bv) {
+                    snr = s.max(snr);
+                    bu = u;
+                    bv = v;
+                    moved = true;
+                    break;
+                }
             }
         }
     }
@@ -239,8 +246,11 @@ fn width_phase(flat: &Gray, exclude: Option<&[u8]>, um: f64, angle: f64, period:
     let n = Stripes { angle_deg: angle, period_um: period, width_um: period, phase_um: 0.0 }.normal();
     let mut sum = [0f64; NB];
     let mut cnt = [0u64; NB];
-    for y in 0..flat.h {
-        for x in 0..flat.w {
+    // Every other pixel on large images: a million samples over 90 bins
+    // are plenty, and this loop would otherwise dominate the stage.
+    let step = if flat.w * flat.h > 1 << 20 { 2 } else { 1 };
+    for y in (0..flat.h).step_by(step) {
+        for x in (0..flat.w).step_by(step) {
             let i = y * flat.w + x;
             if exclude.is_some_and(|m| m[i] != 0) {
                 continue;
