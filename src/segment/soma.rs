@@ -69,6 +69,36 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         .zip(&local_max.data)
         .map(|(&v, &lm)| u8::from(v > thr && v >= 0.5 * (lm - m) + m))
         .collect();
+    // A region far larger than any soma is bright substrate (a stripe, a
+    // glial carpet) that the background window could not follow, perhaps
+    // with somata on it: its median becomes the local background and the
+    // noise and half-maximum tests are applied again above it.
+    let mut mask = mask;
+    {
+        let mm = cv::mask_to_mat(&mask, w, h)?;
+        let mut lab = Mat::default();
+        let n = opencv::imgproc::connected_components(&mm, &mut lab, 8, opencv::core::CV_32S).map_err(cv_err)? as usize;
+        let lab = cv::mat_i32(&lab)?;
+        let mut members: Vec<Vec<usize>> = vec![Vec::new(); n];
+        for i in 0..w * h {
+            let l = lab[i] as usize;
+            if l > 0 {
+                members[l].push(i);
+            }
+        }
+        let big = std::f64::consts::PI * p.r_max * p.r_max;
+        for px in members.iter().filter(|v| v.len() as f64 > big) {
+            let vals: Vec<f32> = px.iter().map(|&i| s.data[i]).collect();
+            let base = cv::median(&vals);
+            for &i in px {
+                let v = s.data[i];
+                let keep = v - base > p.threshold_z as f32 * sd && v >= 0.5 * (local_max.data[i] - base) + base;
+                if !keep {
+                    mask[i] = 0;
+                }
+            }
+        }
+    }
     let mm = cv::mask_to_mat(&mask, w, h)?;
     // Opening with a disc of ~3/4 the smallest soma radius removes what is
     // thinner than a soma: neurites, their crossings, debris.

@@ -128,7 +128,13 @@ pub fn detect(flat: &Gray, exclude: Option<&[u8]>, um_per_px: f64, p: StripePx) 
         }
         true
     };
-    let mut best: Option<(f64, i64, i64)> = None;
+    // Among significant local maxima take the most powerful: a square
+    // wave's fundamental carries more power than any harmonic, whereas the
+    // harmonics can have the larger ratio against the ring medians, which
+    // fall with frequency. Without a significant peak, report the best ratio
+    // (for diagnostics; the caller rejects it).
+    let mut best: Option<(f64, f64, i64, i64)> = None; // (power, snr, u, v)
+    let mut best_ratio: Option<(f64, i64, i64)> = None;
     for v in 0..=hv {
         for u in -hu..hu {
             if v == 0 && u <= 0 {
@@ -139,48 +145,19 @@ pub fn detect(flat: &Gray, exclude: Option<&[u8]>, um_per_px: f64, p: StripePx) 
                 continue;
             }
             let s = snr_at(u, v);
-            if best.is_none_or(|b| s > b.0) && is_peak(u, v) {
-                best = Some((s, u, v));
+            if s >= p.min_snr && best.is_none_or(|b| power(u, v) > b.0) && is_peak(u, v) {
+                best = Some((power(u, v), s, u, v));
+            }
+            if best_ratio.is_none_or(|b| s > b.0) && is_peak(u, v) {
+                best_ratio = Some((s, u, v));
             }
         }
     }
-    let Some((mut snr, mut bu, mut bv)) = best else { return Ok(None) };
-    // A narrow stripe's harmonics can outshine its fundamental against the
-    // rising low-frequency background: step down to a significant
-    // sub-harmonic (a local power maximum near k/n) for as long as there is one.
-    let mut moved = true;
-    while moved {
-        moved = false;
-        for n in (2..=4).rev() {
-            let (fu, fv) = ((bu as f64 / n as f64).round() as i64, (bv as f64 / n as f64).round() as i64);
-            if (fu, fv) == (0, 0) || period_of(fu as f64, fv as f64) > max_p {
-                continue;
-            }
-            let mut local: Option<(f64, i64, i64)> = None;
-            for dv in -1..=1 {
-                for du in -1..=1 {
-                    let (u, v) = (fu + du, fv + dv);
-                    if v < 0 || (v == 0 && u <= 0) {
-                        continue;
-                    }
-                    let pw = power(u, v);
-                    if local.is_none_or(|l| pw > l.0) {
-                        local = Some((pw, u, v));
-                    }
-                }
-            }
-            if let Some((_, u, v)) = local {
-                let s = snr_at(u, v);
-                if s >= 0.25 * p.min_snr && is_peak(u, v) && (u, v) != (bu, bv) {
-                    snr = s.max(snr);
-                    bu = u;
-                    bv = v;
-                    moved = true;
-                    break;
-                }
-            }
-        }
-    }
+    let (snr, bu, bv) = match (best, best_ratio) {
+        (Some((_, s, u, v)), _) => (s, u, v),
+        (None, Some(b)) => b,
+        (None, None) => return Ok(None),
+    };
     // Refine on the continuous spectrum of the (unpadded) windowed image.
     let (mut fx, mut fy) = (bu as f64 / pw as f64, bv as f64 / ph as f64);
     for (half, step) in [(1.0 / pw.min(ph) as f64, 0.1 / pw.min(ph) as f64), (0.12 / pw.min(ph) as f64, 0.01 / pw.min(ph) as f64)] {
