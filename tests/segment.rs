@@ -329,3 +329,69 @@ fn validate_real_soma_f1() {
         assert!(s["somata"]["f1"].as_f64().unwrap() > 0.0);
     }
 }
+
+/// The benchmark runner the `bench segment` subcommand calls (slow: a
+/// 2048 x 2048 image; run with `--ignored`). No timing is asserted.
+#[test]
+#[ignore]
+fn bench_runner_reports_both_sides() {
+    let dir = tempfile::tempdir().unwrap();
+    let r = selfwire::segment::bench::run(dir.path(), 2048, 1, None).unwrap();
+    assert_eq!(r.image_px, [2048, 2048]);
+    assert!(r.selfwire_seconds > 0.0 && r.selfwire_soma_f1 > 0.9, "{r:?}");
+    eprintln!("{}", serde_json::to_string(&r).unwrap());
+}
+
+/// `synth --network`: replicate 0's surviving neurites and connections are
+/// the truth; degenerated walkers are not drawn.
+#[test]
+fn synth_renders_a_simulated_network() {
+    use selfwire::network::{Connection, Contact, Fate, LatticeInfo, Network, Replicate, WalkerRecord};
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let mut c = selfwire::Culture::new(300.0, 200.0);
+    for (i, x) in [60.0, 240.0, 150.0].into_iter().enumerate() {
+        c.somata.push(selfwire::culture::Soma { id: i as u32, x_um: x, y_um: 100.0, radius_um: 7.0, kind: Default::default() });
+    }
+    let walker = |soma: u32, fate: Fate, path: Vec<[f64; 2]>| WalkerRecord {
+        soma,
+        fate,
+        t_start: 0.0,
+        t_end: 1.0,
+        path_length_um: 0.0,
+        t_quanta: 0,
+        t_quanta_rising: 0,
+        heading_before_lc: [0.0, 0.0],
+        heading_after_lc: [0.0, 0.0],
+        path_um: path,
+    };
+    let net = Network {
+        schema: selfwire::network::NETWORK_SCHEMA.into(),
+        version: selfwire::VERSION.into(),
+        seed: 1,
+        params: serde_json::json!({}),
+        lattice: LatticeInfo { a0_um: 5.0, sites: [60, 40], max_soma_shift_um: 0.0, merged_somata: vec![] },
+        culture: c,
+        replicates: vec![Replicate {
+            replicate: 0,
+            seed: 1,
+            connections: vec![Connection { from: 0, to: 1, contact: Contact::Soma, t: 1.0, length_um: 180.0, walker: 0 }],
+            walkers: vec![
+                walker(0, Fate::Connected, (0..=83).map(|k| [67.0 + 2.0 * k as f64, 100.0 + 20.0 * (k as f64 / 83.0 * 3.14).sin()]).collect()),
+                walker(2, Fate::Degenerated, vec![[150.0, 107.0], [150.0, 180.0]]),
+            ],
+            alignment: None,
+            t_end_s: 1.0,
+            stop: "quiescent".into(),
+        }],
+    };
+    selfwire::io::write_json(&d.join("n.json"), &net).unwrap();
+    let o = selfwire(d, &["synth", "--network", "n.json", "--seed", "2", "-o", "n.tif", "--truth", "t.json"]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let t = json(&d.join("t.json"));
+    assert_eq!(t["neurites_um"].as_array().unwrap().len(), 1);
+    assert_eq!(t["culture"]["observed"]["connections"].as_array().unwrap().len(), 1);
+    let (s, _) = segment_scored(d, &d.join("n.tif"), &d.join("t.json"), &[]);
+    assert_eq!(s["somata"]["f1"], 1.0, "{s}");
+    assert_eq!(s["connections"]["f1"], 1.0, "{s}");
+}
