@@ -195,7 +195,7 @@ pub fn find_markers(dt: &Gray, mask: &[u8], r_min: f64) -> Vec<(usize, usize)> {
     let mut grid: Vec<Vec<usize>> = vec![Vec::new(); gw * gh];
     let mut acc: Vec<(f32, usize, usize)> = Vec::new();
     for &(v, x, y) in &cand {
-        let hdrop = (0.15 * v).max(0.75);
+        let hdrop = (0.1 * v).max(0.4);
         let reach = 2.0 * v as f64 + 2.0 * r_min;
         let (gx, gy) = ((x as f64 / cell) as i64, (y as f64 / cell) as i64);
         let k = (reach / cell).ceil() as i64;
