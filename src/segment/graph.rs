@@ -204,10 +204,10 @@ pub fn build(sk_in: &[u8], w: usize, h: usize, terr: &[u32], merge_px: f32) -> G
 /// Close gaps at free ends. The ridge filter fades where a neurite widens
 /// into its soma (the Hessian there is blob-like) and where a neurite dims,
 /// so traces stop short of their soma or break in two. A free end whose
-/// forward cone (+-20 degrees) meets a soma within `gap_px` joins it; two
+/// forward cone (+-20 degrees) meets a soma within `soma_gap_px` joins it; two
 /// free ends within `gap_px` that face each other (each within 30 degrees
 /// of the line joining them) are joined by a straight segment.
-pub fn bridge_ends(g: &mut Graph, labels: &[u32], w: usize, h: usize, gap_px: f32, k: usize) {
+pub fn bridge_ends(g: &mut Graph, labels: &[u32], w: usize, h: usize, soma_gap_px: f32, gap_px: f32, k: usize) {
     let mut degree = vec![0usize; g.nodes.len()];
     let mut end_edge = vec![(usize::MAX, false); g.nodes.len()];
     for (i, e) in g.edges.iter().enumerate() {
@@ -226,7 +226,7 @@ pub fn bridge_ends(g: &mut Graph, labels: &[u32], w: usize, h: usize, gap_px: f3
         })
         .collect();
     // Somata first: a trace that points at a soma ends there.
-    let steps = gap_px.ceil() as usize;
+    let steps = soma_gap_px.ceil() as usize;
     for (fi, &n) in free.iter().enumerate() {
         let (x0, y0) = (g.nodes[n].x, g.nodes[n].y);
         'rays: for t in 1..=steps {

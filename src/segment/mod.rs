@@ -80,8 +80,13 @@ pub struct Params {
     /// (a shallow crossing of two blurred neurites splits into two
     /// junctions up to ~3 neurite widths apart).
     pub junction_merge_um: f64,
-    /// A free neurite end pointing at a soma this close joins it, um.
+    /// A free neurite end pointing at a soma this close joins it, um (the
+    /// ridge response fades over about a soma radius where a neurite
+    /// widens into its soma).
     pub bridge_um: f64,
+    /// Two free neurite ends this close that face each other are joined, um
+    /// (traces break where a neurite dims or crosses another).
+    pub gap_um: f64,
     /// Largest turn that still counts as going straight on at a junction, degrees.
     pub straight_deg: f64,
     /// Follow a neurite into both directions where it ends on the side of
@@ -113,7 +118,8 @@ impl Default for Params {
             spur_length_um: 6.0,
             attach_um: 3.0,
             junction_merge_um: 10.0,
-            bridge_um: 6.0,
+            bridge_um: 8.0,
+            gap_um: 15.0,
             straight_deg: 45.0,
             side_branches: false,
             chord_um: 8.0,
@@ -153,6 +159,7 @@ impl Params {
         pos("attach_um", self.attach_um, 1000.0)?;
         pos("junction_merge_um", self.junction_merge_um, 1000.0)?;
         pos("bridge_um", self.bridge_um, 1000.0)?;
+        pos("gap_um", self.gap_um, 1000.0)?;
         pos("straight_deg", self.straight_deg, 90.0)?;
         pos("chord_um", self.chord_um, 1000.0)?;
         pos("stripe_min_period_um", self.stripe_min_period_um, 1.0e5)?;
@@ -237,7 +244,7 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
     let terr = graph::territory(&som.labels, w, h, attach);
     let mut g = graph::build(&sk, w, h, &terr, px(p.junction_merge_um, um_per_px) as f32);
     let chord = px(p.chord_um, um_per_px).round().max(3.0) as usize;
-    graph::bridge_ends(&mut g, &terr, w, h, px(p.bridge_um, um_per_px) as f32, chord.min(8));
+    graph::bridge_ends(&mut g, &terr, w, h, px(p.bridge_um, um_per_px) as f32, px(p.gap_um, um_per_px) as f32, chord.min(8));
     let pairs = graph::connections(&g, p.straight_deg, chord.min(8), p.side_branches);
     lap("graph+connections", &mut timings);
 
