@@ -291,8 +291,11 @@ fn golden_culture_of_phase_plain() {
     let got = json(&d.join("c.json"));
     let golden = root().join("tests/data/truth/phase_plain.culture.json");
     if std::env::var_os("REGENERATE").is_some() {
+        // The image path is machine-specific; the golden file keeps it relative.
+        let mut g = got.clone();
+        g["provenance"]["image"] = Value::from("samples/phase_plain.tif");
         std::fs::create_dir_all(golden.parent().unwrap()).unwrap();
-        std::fs::copy(d.join("c.json"), &golden).unwrap();
+        std::fs::write(&golden, serde_json::to_string_pretty(&g).unwrap() + "\n").unwrap();
     }
     let want = json(&golden);
     let (gs, ws) = (got["somata"].as_array().unwrap(), want["somata"].as_array().unwrap());
