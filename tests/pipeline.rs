@@ -1,1 +1,247 @@
-//! Integration tests: pipeline (filled by its issue).
+//! Integration tests: pipeline (report, plan, validate, calibrate).
+
+use crate::common::{assert_bad_input, selfwire};
+use crate::compare::{hand_culture, hand_network, observed_from, write};
+use std::path::Path;
+
+const CHROMIUM: &str = "/usr/bin/chromium";
+
+#[test]
+fn report_html_is_self_contained_and_shows_its_images_in_chromium() {
+    let d = tempfile::tempdir().unwrap();
+    let c = hand_culture();
+    let net = hand_network(&c, 2, 3, 4);
+    write(d.path(), "obs.json", &observed_from(&hand_network(&c, 1, 3, 1), 0));
+    write(d.path(), "sim.json", &net);
+    let out = selfwire(d.path(), &["compare", "obs.json", "sim.json", "-o", "cmp.json", "--report", "report.html"]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let html = std::fs::read_to_string(d.path().join("report.html")).unwrap();
+    // Self-contained: every image is a data URL, nothing is fetched.
+    assert_eq!(html.matches("<img ").count(), 2);
+    assert_eq!(html.matches("src=\"data:image/png;base64,").count(), 2);
+    assert!(!html.contains("http://") && !html.contains("https://"));
+    assert!(html.contains("Simulation seed 2"));
+    if !Path::new(CHROMIUM).exists() {
+        eprintln!("skipping the browser check: {CHROMIUM} not installed (apt-get install chromium)");
+        return;
+    }
+    let script = crate::common::root().join("tests/peers/report_screenshot.sh");
+    let shot = d.path().join("shot.png");
+    let st = std::process::Command::new("bash")
+        .arg(&script)
+        .arg(d.path().join("report.html"))
+        .arg(&shot)
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let img = image::open(&shot).unwrap().to_rgb8();
+    // The somata of the embedded network render are drawn in (200, 30, 30)
+    // and the simulated bars in a light blue: both must be on the page.
+    let count = |f: &dyn Fn(&image::Rgb<u8>) -> bool| img.pixels().filter(|p| f(p)).count();
+    let red = count(&|p| p[0] > 170 && p[1] < 70 && p[2] < 70);
+    let blue = count(&|p| p[2] > 180 && p[0] < 200 && p[0] + 20 < p[2]);
+    assert!(red > 500, "soma pixels {red}: network image not shown");
+    assert!(blue > 5000, "blue pixels {blue}: plots not shown");
+}
+
+#[test]
+fn plan_and_calibrate_reject_bad_arguments() {
+    let d = tempfile::tempdir().unwrap();
+    let c = hand_culture();
+    write(d.path(), "c.json", &c);
+    write(d.path(), "empty.json", &selfwire::Culture::new(100.0, 100.0));
+    write(d.path(), "obs.json", &observed_from(&hand_network(&c, 1, 3, 1), 0));
+    std::fs::write(d.path().join("m.toml"), "seed = 1\n[[culture]]\npath = \"obs.json\"\n").unwrap();
+    std::fs::write(d.path().join("bad.toml"), "seeds = 1\n").unwrap();
+    let cases: [(&[&str], &str); 8] = [
+        (&["plan", "c.json", "--spacings", "5,10", "--objective", "min-cost", "-o", "p.json"], "unknown objective"),
+        (&["plan", "c.json", "--spacings", "5,abc", "-o", "p.json"], "--spacings"),
+        (&["plan", "empty.json", "--spacings", "5,10", "-o", "p.json"], "no somata"),
+        (&["plan", "missing.json", "--spacings", "5", "-o", "p.json"], "missing.json"),
+        (&["calibrate", "obs.json", "--fit", "lc,colour", "-o", "p.json"], "--fit"),
+        (&["calibrate", "c.json", "-o", "p.json"], "no \"observed\" block"),
+        (&["validate", "m.toml", "-o", "p.json"], "at least two cultures"),
+        (&["validate", "bad.toml", "-o", "p.json"], "bad.toml"),
+    ];
+    for (args, needle) in cases {
+        let out = selfwire(d.path(), args);
+        assert_bad_input(&out, needle);
+        assert!(!d.path().join("p.json").exists(), "{args:?} wrote output");
+    }
+}
+
+// ---- Tests on the real simulator ----
+
+use selfwire::plan::knobs;
+use selfwire::sim::Params;
+
+/// `n` random somata on a `side` x `side` um field (the paper's stripes
+/// figure: 80 cells on 200 x 200 a0), optionally with stripes.
+fn random_culture(n: u32, side: f64, seed: u64) -> selfwire::Culture {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut c = selfwire::Culture::new(side, side);
+    for id in 0..n {
+        c.somata.push(selfwire::culture::Soma {
+            id,
+            x_um: rng.random_range(0.05 * side..0.95 * side),
+            y_um: rng.random_range(0.05 * side..0.95 * side),
+            radius_um: 6.0,
+            kind: selfwire::culture::SomaKind::Normal,
+        });
+    }
+    c
+}
+
+fn params_lc(lc_um: f64) -> Params {
+    let mut p = Params::default();
+    knobs::set_lc_um(&mut p, lc_um);
+    p
+}
+
+fn simulate(c: &selfwire::Culture, p: &Params, seed: u64, reps: u64) -> selfwire::Network {
+    selfwire::sim::simulate(c, p, seed, reps).expect("simulate")
+}
+
+fn json(d: &Path, name: &str) -> serde_json::Value {
+    selfwire::io::read_json(&d.join(name)).unwrap()
+}
+
+/// Self-consistency: one culture, two seeds, alike (KS p > 0.05); L_c = 5 a0
+/// against 50 a0, different (p < 0.01). 40 cells at the paper's density
+/// (80 on 200 x 200 a0), 4 replicates per side: about 300 connections each,
+/// which separates the two L_c by far (measured p < 1e-6) while the same
+/// model gives p = 0.3-0.9 across seed pairs tried.
+#[test]
+fn simulations_compare_alike_across_seeds_and_apart_across_lc() {
+    let d = tempfile::tempdir().unwrap();
+    let c = random_culture(40, 1400.0, 1);
+    let a0 = knobs::a0_um(&Params::default());
+    let p = Params::default();
+    write(d.path(), "s1.json", &simulate(&c, &p, 1, 4));
+    write(d.path(), "s2.json", &simulate(&c, &p, 2, 4));
+    write(d.path(), "lc5.json", &simulate(&c, &params_lc(5.0 * a0), 3, 4));
+    write(d.path(), "lc50.json", &simulate(&c, &params_lc(50.0 * a0), 4, 4));
+    let out = selfwire(d.path(), &["compare", "s1.json", "s2.json", "-o", "same.json"]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = selfwire(d.path(), &["compare", "lc5.json", "lc50.json", "-o", "diff.json"]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let same = json(d.path(), "same.json")["histogram"]["ks_p_value"].as_f64().unwrap();
+    let diff = json(d.path(), "diff.json")["histogram"]["ks_p_value"].as_f64().unwrap();
+    eprintln!("measured: KS p same model two seeds = {same:.4}, L_c 5 a0 vs 50 a0 = {diff:.3e}");
+    assert!(same > 0.05, "same model, two seeds: KS p = {same}");
+    assert!(diff < 0.01, "L_c 5 a0 vs 50 a0: KS p = {diff}");
+}
+
+/// The paper's stripes figure (stripes-80: 80 cells on 200 x 200 a0, stripes
+/// 2 a0 wide): 5 a0 spacing aligns neurites more than 30 a0. 3 replicates per
+/// spacing; the alignment means differ by far more than their spread.
+#[test]
+fn plan_on_stripes_80_aligns_more_on_dense_stripes() {
+    let d = tempfile::tempdir().unwrap();
+    let (c, _) = knobs::scenario("stripes-80", "none", 1).unwrap();
+    write(d.path(), "c.json", &c);
+    let out = selfwire(
+        d.path(),
+        &["plan", "c.json", "--spacings", "5,30", "--replicates", "3", "--seed", "4", "-o", "p.json", "--plot", "p.png", "--quiet"],
+    );
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let v = json(d.path(), "p.json");
+    assert_eq!(v["schema"], "selfwire.plan/1");
+    let rows = v["rows"].as_array().unwrap();
+    let a5 = rows[0]["alignment_mean"].as_f64().unwrap();
+    let a30 = rows[1]["alignment_mean"].as_f64().unwrap();
+    eprintln!("measured: stripes-80 alignment at 5 a0 = {a5:.3}, at 30 a0 = {a30:.3}");
+    assert!(a5 > a30, "alignment at 5 a0 {a5} vs 30 a0 {a30}");
+    assert_eq!(v["recommendation"]["spacing_um"], rows[0]["spacing_um"]);
+    assert!(image::open(d.path().join("p.png")).is_ok());
+}
+
+/// Plan output is byte-identical with one thread and with two.
+#[test]
+fn plan_is_identical_at_any_thread_count() {
+    let d = tempfile::tempdir().unwrap();
+    write(d.path(), "c.json", &random_culture(15, 800.0, 2));
+    let run = |threads: &str, out: &str| {
+        let o = std::process::Command::new(crate::common::bin())
+            .args(["plan", "c.json", "--spacings", "5,30", "--replicates", "2", "--seed", "4", "--quiet", "-o", out])
+            .current_dir(d.path())
+            .env("RAYON_NUM_THREADS", threads)
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    run("1", "p1.json");
+    run("2", "p2.json");
+    assert_eq!(std::fs::read(d.path().join("p1.json")).unwrap(), std::fs::read(d.path().join("p2.json")).unwrap());
+}
+
+/// Recovery on a simulated observation: calibrate finds L_c within 25 %.
+/// The observation is three fields of 80 cells at the paper's density (a
+/// net.json of 3 replicates, pooled: about 400 connections) at the default
+/// L_c = 10 a0, where the connection lengths respond to L_c (mean length
+/// 167 um at 50 um, 213 um at 150 um; above 30 a0 it barely moves). One field
+/// alone pins L_c to about +-25 % (one standard deviation, from the bootstrap),
+/// so a single-image test at 25 % would fail one seed in three; three fields
+/// bring that to about +-14 %.
+#[test]
+fn calibrate_recovers_lc_of_a_simulated_culture() {
+    let d = tempfile::tempdir().unwrap();
+    let c = random_culture(80, 2000.0, 3);
+    let truth = 100.0;
+    write(d.path(), "obs.json", &simulate(&c, &params_lc(truth), 10, 3));
+    let out = selfwire(
+        d.path(),
+        &["calibrate", "obs.json", "--fit", "lc", "--lc-grid", "50:200:5", "--replicates", "5", "-o", "fit.json", "--plot", "fit.png", "--quiet"],
+    );
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let v = json(d.path(), "fit.json");
+    let lc = v["estimate"]["lc_um"].as_f64().unwrap();
+    eprintln!("measured: calibrated L_c = {lc:.1} um for truth {truth} um (95% CI {})", v["estimate"]["lc_ci95_um"]);
+    assert!((lc - truth).abs() <= 0.25 * truth, "L_c {lc} vs truth {truth}: {}", v["grid"]);
+    assert!(image::open(d.path().join("fit.png")).is_ok());
+}
+
+/// Validation over three spacings of simulated "observations".
+#[test]
+fn validate_reports_per_spacing_rows_and_the_trend() {
+    let d = tempfile::tempdir().unwrap();
+    let base = random_culture(25, 1000.0, 5);
+    let mut manifest = String::from("seed = 3\nreplicates = 3\n");
+    for (i, s) in [50.0, 150.0, 400.0].iter().enumerate() {
+        let c = selfwire::plan::with_stripes(&base, *s, 20.0);
+        let net = simulate(&c, &Params::default(), 20 + i as u64, 1);
+        write(d.path(), &format!("c{i}.json"), &observed_from(&net, 0));
+        manifest.push_str(&format!("[[culture]]\npath = \"c{i}.json\"\n"));
+    }
+    std::fs::write(d.path().join("m.toml"), manifest).unwrap();
+    let out = selfwire(d.path(), &["validate", "m.toml", "-o", "v.json", "--quiet"]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let v = json(d.path(), "v.json");
+    assert_eq!(v["schema"], "selfwire.validation/1");
+    assert_eq!(v["rows"].as_array().unwrap().len(), 3);
+    assert!(v["rows"][0]["ks_p_value"].is_number());
+    assert!(v["trend"]["spearman_rho"].is_number(), "{}", v["trend"]);
+}
+
+/// `run --culture`: a whole DIR, or none at all.
+#[test]
+fn run_writes_a_whole_directory_or_nothing() {
+    let d = tempfile::tempdir().unwrap();
+    let c = random_culture(20, 1000.0, 6);
+    let net = simulate(&c, &Params::default(), 1, 1);
+    write(d.path(), "obs.json", &observed_from(&net, 0));
+    let out = selfwire(d.path(), &["run", "--culture", "obs.json", "-o", "out", "--replicates", "3", "--quiet"]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    for f in ["culture.json", "net.json", "comparison.json", "network.png", "histogram.png", "report.html"] {
+        assert!(d.path().join("out").join(f).is_file(), "{f} missing");
+    }
+    write(d.path(), "empty.json", &selfwire::Culture::new(100.0, 100.0));
+    let out = selfwire(d.path(), &["run", "--culture", "empty.json", "-o", "out2"]);
+    assert_bad_input(&out, "no somata");
+    assert!(!d.path().join("out2").exists());
+    let out = selfwire(d.path(), &["run", "--culture", "obs.json", "-o", "out"]);
+    assert_bad_input(&out, "not empty");
+    let left: Vec<_> = std::fs::read_dir(d.path()).unwrap().filter_map(|e| e.ok()).filter(|e| e.file_name().to_string_lossy().contains(".tmp")).collect();
+    assert!(left.is_empty(), "temporary directories left behind");
+}

@@ -1,0 +1,51 @@
+//! The one place where sweeps touch the simulator's parameter names, so a
+//! renamed field in `sim::Params` is fixed here and nowhere else.
+
+use crate::culture::Culture;
+use crate::error::Result;
+use crate::sim::Params;
+
+/// Dotted key of the stripe anisotropy (P0 multiplier along stripes).
+pub const ANISOTROPY_KEY: &str = "stripes.factor";
+/// Dotted key of the critical length L_c, um.
+pub const LC_KEY: &str = "energy.lc_um";
+
+/// Lattice constant a0 of the simulation, um (bare spacings are in a0).
+pub fn a0_um(p: &Params) -> f64 {
+    p.a0_um
+}
+
+/// Set the critical length L_c, um.
+pub fn set_lc_um(p: &mut Params, v: f64) {
+    p.lc_um = v;
+}
+
+/// The critical length L_c, um.
+pub fn lc_um(p: &Params) -> f64 {
+    p.lc_um
+}
+
+/// Set the stripe anisotropy factor (checked by the simulator's ranges).
+pub fn set_anisotropy(p: &mut Params, v: f64) -> Result<()> {
+    p.set(ANISOTROPY_KEY, v)
+}
+
+/// The stripe anisotropy factor.
+pub fn anisotropy(p: &Params) -> Option<f64> {
+    p.value(ANISOTROPY_KEY)
+}
+
+/// The parameters as written into outputs.
+pub fn params_json(p: &Params) -> serde_json::Value {
+    p.to_json()
+}
+
+/// A scenario's culture and parameters (over the calibrated defaults).
+pub fn scenario(name: &str, variant: &str, seed: u64) -> Result<(Culture, Params)> {
+    crate::sim::scenario::setup(name, variant, seed, &Params::default())
+}
+
+/// Load a parameter file (TOML overrides over the defaults).
+pub fn load_params(path: &std::path::Path) -> Result<Params> {
+    Params::load(path)
+}
