@@ -138,6 +138,32 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
             }
         }
     }
+    // Contrast with the surroundings: the brightest pixel of a region against
+    // the median of a 2-pixel ring just outside it (pixels of no region). A
+    // soma stands out from what surrounds it by at least 30% of its height
+    // above the background; a flat patch of bright substrate that passed
+    // the cuts does not.
+    let mut peak = vec![f32::MIN; n + 1];
+    for i in 0..w * h {
+        let l = labels[i] as usize;
+        if l > 0 {
+            peak[l] = peak[l].max(s.data[i]);
+        }
+    }
+    let ring_lab = super::graph::territory(&labels, w, h, 2);
+    let mut ring: Vec<Vec<f32>> = vec![Vec::new(); n + 1];
+    for i in 0..w * h {
+        if labels[i] == 0 && ring_lab[i] != 0 {
+            ring[ring_lab[i] as usize].push(s.data[i]);
+        }
+    }
+    let stands_out = |l: usize| -> bool {
+        if ring[l].is_empty() {
+            return true;
+        }
+        let around = cv::median(&ring[l]);
+        peak[l] - around >= 0.3 * (peak[l] - m)
+    };
     let a_min = std::f64::consts::PI * p.r_min * p.r_min;
     let a_max = std::f64::consts::PI * p.r_max * p.r_max;
     let mut remap = vec![0u32; n + 1];
@@ -148,7 +174,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         // equivalent radius, of a 4:5 ellipse 0.9 of it; a bundle of
         // neurites that survived the opening is far thinner than it is long.
         let compact = inscribed[l] as f64 + 0.5 >= 0.75 * (a / std::f64::consts::PI).sqrt();
-        if a >= a_min && a <= a_max && compact {
+        if a >= a_min && a <= a_max && compact && stands_out(l) {
             let new = blobs.len() as u32 + 1;
             remap[l] = new;
             blobs.push(Blob { label: new, x_px: sx[l] / a, y_px: sy[l] / a, area_px: area[l] });
