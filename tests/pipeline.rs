@@ -245,3 +245,26 @@ fn run_writes_a_whole_directory_or_nothing() {
     let left: Vec<_> = std::fs::read_dir(d.path()).unwrap().filter_map(|e| e.ok()).filter(|e| e.file_name().to_string_lossy().contains(".tmp")).collect();
     assert!(left.is_empty(), "temporary directories left behind");
 }
+
+/// The main job on the bundled sample: segment, simulate, compare, report.
+#[test]
+fn run_on_the_bundled_sample_writes_the_report_with_its_overlay() {
+    let d = tempfile::tempdir().unwrap();
+    let img = crate::common::root().join("samples/phase_stripes.tif");
+    let img = img.to_str().unwrap();
+    let out = selfwire(d.path(), &["run", img, "-o", "job", "--replicates", "2", "--quiet"]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    for f in ["culture.json", "net.json", "comparison.json", "overlay.png", "network.png", "histogram.png", "report.html"] {
+        assert!(d.path().join("job").join(f).is_file(), "{f} missing");
+    }
+    let html = std::fs::read_to_string(d.path().join("job/report.html")).unwrap();
+    assert_eq!(html.matches("src=\"data:image/png;base64,").count(), 3);
+    let v = json(&d.path().join("job"), "comparison.json");
+    assert!(v["histogram"]["ks_p_value"].is_number(), "{}", v["histogram"]);
+    assert!(v["alignment"]["observed"].is_number(), "the sample has stripes: {}", v["alignment"]);
+    // A picture that is not an image: exit 2, nothing written.
+    std::fs::write(d.path().join("junk.tif"), b"not a tiff").unwrap();
+    let out = selfwire(d.path(), &["run", "junk.tif", "-o", "job2"]);
+    assert_bad_input(&out, "junk.tif");
+    assert!(!d.path().join("job2").exists());
+}
