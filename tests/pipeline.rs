@@ -268,3 +268,38 @@ fn run_on_the_bundled_sample_writes_the_report_with_its_overlay() {
     assert_bad_input(&out, "junk.tif");
     assert!(!d.path().join("job2").exists());
 }
+
+/// Recovery through the whole pipeline: simulate at a known L_c, render the
+/// network with `selfwire synth`, segment the picture, calibrate on what the
+/// segmentation saw. Fails today, so it is ignored and the failure is
+/// recorded. Measured on 80 cells at 2 um/px: segmentation found 109 somata
+/// (80 true) and 42 connected pairs (141 true), and missed mostly the long
+/// ones. Calibration then returned 50 um, the edge of the grid, for a truth of
+/// 100 um. The bottleneck is the segmenter's recall of connections on dense
+/// rendered networks, not the calibration.
+#[test]
+#[ignore = "segmentation recall on dense rendered networks (42 of 141 connections) biases L_c low; see comment"]
+fn calibrate_recovers_lc_through_synth_and_segmentation() {
+    let d = tempfile::tempdir().unwrap();
+    let c = random_culture(80, 2000.0, 3);
+    let truth = 100.0;
+    write(d.path(), "net.json", &simulate(&c, &params_lc(truth), 10, 1));
+    let out = selfwire(d.path(), &["synth", "--network", "net.json", "--um-per-px", "2", "-o", "img.tif", "--truth", "truth.json"]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = selfwire(d.path(), &["run", "img.tif", "-o", "job", "--replicates", "2", "--quiet"]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    for f in ["overlay.png", "report.html", "culture.json"] {
+        assert!(d.path().join("job").join(f).is_file(), "{f} missing");
+    }
+    let html = std::fs::read_to_string(d.path().join("job/report.html")).unwrap();
+    assert_eq!(html.matches("src=\"data:image/png;base64,").count(), 3);
+    let out = selfwire(
+        d.path(),
+        &["calibrate", "job/culture.json", "--lc-grid", "50:200:5", "--replicates", "5", "-o", "fit.json", "--quiet"],
+    );
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let v = json(d.path(), "fit.json");
+    let lc = v["estimate"]["lc_um"].as_f64().unwrap();
+    eprintln!("measured: L_c through synth + segment = {lc:.1} um for truth {truth} um");
+    assert!((lc - truth).abs() <= 0.25 * truth, "L_c {lc} vs truth {truth}: {}", v["grid"]);
+}
