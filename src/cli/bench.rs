@@ -14,26 +14,81 @@ pub struct Args {
 enum What {
     /// The simulator: field solver vs a plain stencil, stripes-80, scaling.
     Sim {
-        /// Also run the 10,000-soma, 2000 x 2000 a0 culture (about a minute).
+        /// Also run the 2,500- and 10,000-soma cultures (minutes).
         #[arg(long)]
         large: bool,
+        /// Python interpreter with py-pde installed, to time it on the same field problem
+        /// (see tests/peers/README.md); skipped when absent.
+        #[arg(long)]
+        peer: Option<std::path::PathBuf>,
+    },
+    /// Segmentation of a synthetic 2048 x 2048 16-bit image, against a
+    /// scikit-image + skan peer doing the same steps (tests/peers/segment_peer.py).
+    Segment {
+        /// Python interpreter with scikit-image and skan; skipped when absent.
+        #[arg(long)]
+        peer: Option<std::path::PathBuf>,
+        /// Timed repetitions (best is reported).
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
     },
 }
 
 pub fn run(a: Args) -> anyhow::Result<i32> {
     match a.what {
-        What::Sim { large } => sim_bench(large),
+        What::Sim { large, peer } => sim_bench(large, peer),
+        What::Segment { peer, repeats } => {
+            let dir = tempfile_dir()?;
+            let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers/segment_peer.py");
+            let cmd: Option<Vec<String>> = peer.map(|p| vec![p.display().to_string(), script.display().to_string()]);
+            let report = selfwire::segment::bench::run(&dir, 2048, repeats, cmd.as_deref())?;
+            let _ = std::fs::remove_dir_all(&dir);
+            println!("{}", serde_json::to_string_pretty(&report)?);
+            Ok(0)
+        }
     }
 }
 
-fn sim_bench(large: bool) -> anyhow::Result<i32> {
+/// A fresh scratch directory under the system temp dir.
+fn tempfile_dir() -> anyhow::Result<std::path::PathBuf> {
+    let d = std::env::temp_dir().join(format!("selfwire-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&d)?;
+    Ok(d)
+}
+
+fn sim_bench(large: bool, peer: Option<std::path::PathBuf>) -> anyhow::Result<i32> {
     let n = 200;
-    let ours = bench::field_updates_per_s(n, 400);
-    let plain = bench::plain_stencil_updates_per_s(n, 400);
-    println!("field solver, {n} x {n} sites, all tiles active:");
+    let steps = 400;
+    let ours = bench::field_updates_per_s(n, steps);
+    let plain = bench::plain_stencil_updates_per_s(n, steps);
+    println!("field solver, {n} x {n} sites, D dt/a0^2 = 0.25, lambda dt = 5e-4, {steps} steps, all tiles active:");
     println!("  selfwire nine-point, barriers, decay: {:>8.1} M site-updates/s", ours / 1e6);
     println!("  plain five-point stencil (roofline):  {:>8.1} M site-updates/s", plain / 1e6);
     println!("  ratio: {:.2} (goal >= 0.50)", ours / plain);
+    if let Some(py) = peer {
+        // Same grid, D = 1 a0^2/s, dt = 0.25 s, lambda = 0.002/s, same horizon.
+        let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers/pypde_field.py");
+        let out = std::process::Command::new(&py)
+            .arg(&script)
+            .args(["--n", &n.to_string(), "--d", "1.0", "--lam", "0.002", "--dt", "0.25", "--steps", &steps.to_string(), "--threads", "1", "--repeats", "3"])
+            .output();
+        match out {
+            Ok(o) if o.status.success() => {
+                let v: serde_json::Value = serde_json::from_slice(&o.stdout)?;
+                let theirs = v["site_updates_per_s"].as_f64().unwrap_or(f64::NAN);
+                println!(
+                    "  py-pde {} explicit Euler ({}, {}): {:>8.1} M site-updates/s; selfwire is {:.1}x faster (goal >= 10x)",
+                    v["version"].as_str().unwrap_or("?"),
+                    v["backend"].as_str().unwrap_or("?"),
+                    v["dtype"].as_str().unwrap_or("?"),
+                    theirs / 1e6,
+                    ours / theirs
+                );
+            }
+            Ok(o) => println!("  py-pde peer failed: {}", String::from_utf8_lossy(&o.stderr).lines().last().unwrap_or("")),
+            Err(e) => println!("  py-pde peer not run ({}): {e}", py.display()),
+        }
+    }
 
     let p = Params::default();
     println!("stripes-80 (80 cells, 200 x 200 a0, default parameters), one replicate each, one thread:");
