@@ -17,6 +17,8 @@ fn scenario(name: &str, seeds: u64) -> Value {
     for v in s["variants"].as_object().unwrap().keys() {
         assert!(dir.path().join(format!("out/{v}.net.json")).exists());
     }
+    // Shown with `cargo test --release -- --nocapture`: the measured figures.
+    eprintln!("scenario {name} ({seeds} seeds): {}", s["variants"]);
     s["variants"].clone()
 }
 
