@@ -14,6 +14,19 @@ pub struct Args {
 enum Cmd {
     /// List scenarios and their variants.
     List,
+    /// Write one variant's culture (and nothing else), e.g. to `plan` it.
+    Culture {
+        /// Scenario name.
+        name: String,
+        /// Variant name.
+        variant: String,
+        /// Seed of random layouts.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output culture file.
+        #[arg(short = 'o', long)]
+        output: PathBuf,
+    },
     /// Run every variant of a scenario.
     Run {
         /// Scenario name (see `selfwire scenario list`).
@@ -39,6 +52,11 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             for s in scenario::SCENARIOS {
                 println!("{:<20} {:<45} {}", s.name, s.variants.join(","), s.figure);
             }
+            Ok(0)
+        }
+        Cmd::Culture { name, variant, seed, output } => {
+            let (culture, _) = scenario::setup(&name, &variant, seed, &Params::default())?;
+            io::write_json(&output, &culture)?;
             Ok(0)
         }
         Cmd::Run { name, seeds, seed, params, output } => {
