@@ -7,12 +7,19 @@ fn main() {
     let code = match cli::run() {
         Ok(code) => code,
         Err(e) => {
-            // Library errors are already one line naming the file and the problem.
-            let msg = e
-                .chain()
-                .map(|c| c.to_string())
-                .collect::<Vec<_>>()
-                .join(": ");
+            // Library errors are already one line naming the file and the
+            // problem, and include their source; a cause whose text the
+            // message already holds is not repeated.
+            let mut msg = String::new();
+            for c in e.chain() {
+                let s = c.to_string();
+                if !msg.contains(&s) {
+                    if !msg.is_empty() {
+                        msg.push_str(": ");
+                    }
+                    msg.push_str(&s);
+                }
+            }
             eprintln!("selfwire: error: {msg}");
             2
         }

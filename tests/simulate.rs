@@ -52,10 +52,13 @@ fn same_seed_gives_identical_bytes_at_any_thread_count() {
     assert_eq!(many["seed"], 7);
     assert!(many["version"].is_string());
     assert_eq!(many["params"]["lattice"]["a0_um"], 10.0);
-    // Stripes present: every replicate has an alignment in [-1, 1].
+    // Stripes present: a replicate with surviving neurites has an alignment in [-1, 1].
     for r in many["replicates"].as_array().unwrap() {
-        let a = r["alignment"].as_f64().unwrap();
-        assert!((-1.0..=1.0).contains(&a));
+        let surviving = r["walkers"].as_array().unwrap().iter().any(|w| w["fate"] != "degenerated");
+        match r["alignment"].as_f64() {
+            Some(a) => assert!((-1.0..=1.0).contains(&a)),
+            None => assert!(!surviving, "alignment missing with surviving neurites"),
+        }
     }
 }
 

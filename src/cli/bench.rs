@@ -22,6 +22,12 @@ enum What {
         #[arg(long)]
         peer: Option<std::path::PathBuf>,
     },
+    /// A 10-spacing x 10-replicate plan of the 80-cell stripes-80 culture.
+    Plan {
+        /// Base seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
     /// Segmentation of a synthetic 2048 x 2048 16-bit image, against a
     /// scikit-image + skan peer doing the same steps (tests/peers/segment_peer.py).
     Segment {
@@ -37,6 +43,14 @@ enum What {
 pub fn run(a: Args) -> anyhow::Result<i32> {
     match a.what {
         What::Sim { large, peer } => sim_bench(large, peer),
+        What::Plan { seed } => {
+            let b = selfwire::plan::bench::bench_plan(seed)?;
+            println!(
+                "plan: {} units on {} threads in {:.1} s ({:.2} s per unit); budget 30 s / measured = {:.2} (goal >= 1)",
+                b.units, b.threads, b.seconds, b.seconds_per_unit, b.budget_ratio
+            );
+            Ok(0)
+        }
         What::Segment { peer, repeats } => {
             let dir = tempfile_dir()?;
             let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers/segment_peer.py");

@@ -19,8 +19,8 @@ use base64::Engine;
 use plotters::prelude::*;
 use std::sync::Once;
 
-/// DejaVu Sans (Bitstream Vera licence, see assets/fonts/DejaVuSans.LICENSE.txt).
-static FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
+/// DejaVu Sans (Bitstream Vera licence, see src/report/fonts/DejaVuSans.LICENSE.txt).
+static FONT: &[u8] = include_bytes!("fonts/DejaVuSans.ttf");
 const FAMILY: &str = "sans-serif";
 
 fn init_font() {
