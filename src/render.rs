@@ -1,90 +1,14 @@
-//! Drawing a simulated network: a PNG (white field, neurites coloured by
-//! their soma, somata as discs, barriers grey, stripes pale) and SWC text.
+//! Exporting a simulated network: a PNG file (drawn by the report module,
+//! with axes in um) and SWC text.
 
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::network::{Fate, Network};
-use image::{Rgb, RgbImage};
-use imageproc::drawing::{draw_filled_circle_mut, draw_filled_rect_mut, draw_line_segment_mut};
-use imageproc::rect::Rect;
 use std::path::Path;
 
-fn palette(k: usize) -> Rgb<u8> {
-    // Golden-angle hues, so neighbouring ids differ.
-    let h = (k as f64 * 137.508) % 360.0;
-    let (s, v) = (0.75, 0.8);
-    let c = v * s;
-    let x = c * (1.0 - ((h / 60.0) % 2.0 - 1.0).abs());
-    let (r, g, b) = match (h / 60.0) as u32 {
-        0 => (c, x, 0.0),
-        1 => (x, c, 0.0),
-        2 => (0.0, c, x),
-        3 => (0.0, x, c),
-        4 => (x, 0.0, c),
-        _ => (c, 0.0, x),
-    };
-    let m = v - c;
-    Rgb([((r + m) * 255.0) as u8, ((g + m) * 255.0) as u8, ((b + m) * 255.0) as u8])
-}
-
-/// Render replicate `rep` of `net` as an RGB image `max_px` pixels on its longer side.
-pub fn network_image(net: &Network, rep: usize, max_px: u32) -> Result<RgbImage> {
-    let [w, h] = net.culture.size_um;
-    let scale = max_px as f64 / w.max(h);
-    let (iw, ih) = (((w * scale).ceil() as u32).max(1), ((h * scale).ceil() as u32).max(1));
-    let mut img = RgbImage::from_pixel(iw, ih, Rgb([255, 255, 255]));
-    if let Some(st) = net.culture.stripes {
-        for y in 0..ih {
-            for x in 0..iw {
-                if st.contains((x as f64 + 0.5) / scale, (y as f64 + 0.5) / scale) {
-                    img.put_pixel(x, y, Rgb([226, 236, 250]));
-                }
-            }
-        }
-    }
-    for b in &net.culture.barriers {
-        for y in 0..ih {
-            for x in 0..iw {
-                if b.contains((x as f64 + 0.5) / scale, (y as f64 + 0.5) / scale) {
-                    img.put_pixel(x, y, Rgb([150, 150, 150]));
-                }
-            }
-        }
-    }
-    let r = net
-        .replicates
-        .get(rep)
-        .ok_or_else(|| Error::Usage(format!("network has no replicate {rep}")))?;
-    let index = |id: u32| net.culture.somata.iter().position(|s| s.id == id).unwrap_or(0);
-    for wk in &r.walkers {
-        let col = if wk.fate == Fate::Degenerated { Rgb([200, 200, 200]) } else { palette(index(wk.soma)) };
-        for s in wk.path_um.windows(2) {
-            let a = ((s[0][0] * scale) as f32, (s[0][1] * scale) as f32);
-            let b = ((s[1][0] * scale) as f32, (s[1][1] * scale) as f32);
-            draw_line_segment_mut(&mut img, a, b, col);
-        }
-        if wk.fate == Fate::Growing {
-            if let Some(tip) = wk.path_um.last() {
-                draw_filled_rect_mut(&mut img, Rect::at((tip[0] * scale) as i32 - 1, (tip[1] * scale) as i32 - 1).of_size(3, 3), Rgb([0, 0, 0]));
-            }
-        }
-    }
-    for (k, s) in net.culture.somata.iter().enumerate() {
-        let rad = ((s.radius_um * scale).round() as i32).max(2);
-        let c = (s.x_um * scale) as i32;
-        let d = (s.y_um * scale) as i32;
-        draw_filled_circle_mut(&mut img, (c, d), rad + 1, Rgb([0, 0, 0]));
-        let fill = if s.kind == crate::culture::SomaKind::Variance { Rgb([255, 255, 255]) } else { palette(k) };
-        draw_filled_circle_mut(&mut img, (c, d), rad, fill);
-    }
-    Ok(img)
-}
-
-/// Render and write a PNG atomically.
-pub fn network_png(net: &Network, rep: usize, path: &Path, max_px: u32) -> Result<()> {
-    let img = network_image(net, rep, max_px)?;
-    let mut bytes = Vec::new();
-    img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
-        .map_err(|e| Error::Image { path: path.to_path_buf(), msg: e.to_string() })?;
+/// Render replicate `rep` (axes in um, stripes shaded; see
+/// [`crate::report::network_png`]) and write the PNG atomically.
+pub fn network_png(net: &Network, rep: usize, path: &Path) -> Result<()> {
+    let bytes = crate::report::network_png(net, rep)?;
     crate::io::write_atomic(path, &bytes)
 }
 

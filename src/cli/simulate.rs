@@ -42,7 +42,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     let net = sim::simulate(&culture, &params, a.seed, a.replicates).map_err(|e| e.with_path(&a.culture))?;
     io::write_json(&a.output, &net)?;
     if let Some(png) = &a.render {
-        selfwire::render::network_png(&net, 0, png, 1200).with_context(|| format!("{}", png.display()))?;
+        selfwire::render::network_png(&net, 0, png).with_context(|| format!("{}", png.display()))?;
     }
     if let Some(swc) = &a.swc {
         io::write_atomic(swc, selfwire::render::network_swc(&net, 0).as_bytes())?;

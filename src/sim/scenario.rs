@@ -189,7 +189,7 @@ pub fn setup(name: &str, variant: &str, seed: u64, base: &Params) -> Result<(Cul
             }
             let mut c = Culture::new(200.0 * a0, 200.0 * a0);
             // 30 random cells on 200 x 200 a0: mean nearest-neighbour distance
-            // about 18 a0, the paper's "inter-cellular distance of about 20 a0".
+            // about 21 a0 for the default layout (seed 1), the paper's "inter-cellular distance of about 20 a0".
             for (k, (x, y)) in random_layout(30, 200.0, 200.0, 5.0, seed).into_iter().enumerate() {
                 c.somata.push(soma(k as u32, x, y, a0, n));
             }
