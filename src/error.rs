@@ -20,7 +20,7 @@ pub enum Error {
     Parse { path: PathBuf, msg: String },
     /// A value is out of its allowed range. `field` is a dotted path such as
     /// `somata[3].x_um`.
-    #[error("{path}: {field} = {value}: {msg}")]
+    #[error("{}{field} = {value}: {msg}", prefix(.path))]
     Invalid {
         path: PathBuf,
         field: String,
@@ -41,6 +41,15 @@ pub enum Error {
     /// Anything else the user must fix (bad argument combination, unknown name).
     #[error("{0}")]
     Usage(String),
+}
+
+/// `"path: "`, or nothing for a value that came from the command line.
+fn prefix(path: &std::path::Path) -> String {
+    if path.as_os_str().is_empty() {
+        String::new()
+    } else {
+        format!("{}: ", path.display())
+    }
 }
 
 /// Shorthand result type.
