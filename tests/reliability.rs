@@ -48,7 +48,7 @@ fn mutated_images_decode_or_fail_cleanly() {
     let (mut ok, mut err) = (0, 0);
     for name in ["brightfield_plain.png", "phase_plain.tif"] {
         let bytes = std::fs::read(root.join("samples").join(name)).unwrap();
-        for _ in 0..60 {
+        for _ in 0..300 {
             let m = mutate(&mut rng, &bytes);
             match decode(Path::new(name), &m, Channel::Mean, 0) {
                 Ok(_) => ok += 1,
@@ -73,7 +73,7 @@ fn mutated_cultures_parse_or_fail_cleanly() {
     let dir = tempfile::tempdir().unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(12);
     let (mut ok, mut err) = (0, 0);
-    for k in 0..400 {
+    for k in 0..1000 {
         let p = dir.path().join(format!("c{k}.json"));
         std::fs::write(&p, mutate(&mut rng, &text)).unwrap();
         match selfwire::Culture::load(&p) {
@@ -94,7 +94,7 @@ fn mutated_parameter_files_parse_or_fail_cleanly() {
     let dir = tempfile::tempdir().unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(13);
     let (mut ok, mut err) = (0, 0);
-    for k in 0..400 {
+    for k in 0..1000 {
         let p = dir.path().join(format!("p{k}.toml"));
         std::fs::write(&p, mutate(&mut rng, text)).unwrap();
         match selfwire::sim::Params::load(&p) {
