@@ -38,9 +38,11 @@ pub struct LatticeInfo {
     pub sites: [usize; 2],
     /// Largest distance between a soma's position and its lattice cell centre, um.
     pub max_soma_shift_um: f64,
-    /// Somata that share a lattice cell with another soma and were merged (ids).
+    /// Somata whose lattice cell already holds another soma (ids). They stay
+    /// separate somata and targets: sources are deposited at exact positions,
+    /// but the lattice cannot resolve their fields apart.
     #[serde(default)]
-    pub merged_somata: Vec<u32>,
+    pub shared_cell_somata: Vec<u32>,
 }
 
 /// One replicate's outcome.

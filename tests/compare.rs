@@ -75,7 +75,7 @@ pub fn hand_network(c: &Culture, seed: u64, reach: usize, replicates: u64) -> Ne
         version: selfwire::VERSION.into(),
         seed,
         params: serde_json::json!({"reach": reach}),
-        lattice: LatticeInfo { a0_um: 10.0, sites: [100, 100], max_soma_shift_um: 5.0, merged_somata: vec![] },
+        lattice: LatticeInfo { a0_um: 10.0, sites: [100, 100], max_soma_shift_um: 5.0, shared_cell_somata: vec![] },
         culture: c.clone(),
         replicates: reps,
     }
@@ -211,4 +211,26 @@ fn compare_bad_input_fails_cleanly() {
         assert_bad_input(&out, needle);
         assert!(!d.path().join("x.json").exists(), "{args:?} wrote output");
     }
+}
+
+#[test]
+fn somata_sharing_a_lattice_cell_stay_vertices() {
+    // Two somata 4 um apart share a 10 um cell; the simulator keeps both as
+    // targets, so compare must accept connections to either of them.
+    let dir = tempfile::tempdir().unwrap();
+    let mut c = Culture::new(600.0, 400.0);
+    for (id, x, y) in [(1, 150.0, 200.0), (2, 153.0, 203.0), (3, 400.0, 200.0)] {
+        c.somata.push(Soma { id, x_um: x, y_um: y, radius_um: 2.0, kind: SomaKind::Normal });
+    }
+    std::fs::write(dir.path().join("c.json"), serde_json::to_string(&c).unwrap()).unwrap();
+    let o = selfwire(dir.path(), &["simulate", "--culture", "c.json", "--replicates", "4", "-o", "n.json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let n = read(dir.path(), "n.json");
+    assert_eq!(n["lattice"]["shared_cell_somata"], serde_json::json!([2]));
+    let touches_shared = n["replicates"].as_array().unwrap().iter().flat_map(|r| r["connections"].as_array().unwrap().clone()).any(|c| c["from"] == 2 || c["to"] == 2);
+    assert!(touches_shared, "soma 2 should take part in the wiring");
+    let o = selfwire(dir.path(), &["compare", "n.json", "n.json", "-o", "cmp.json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let cmp = read(dir.path(), "cmp.json");
+    assert!(cmp["degree"]["observed_mean"].as_f64().unwrap() > 0.0, "{cmp}");
 }

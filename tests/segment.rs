@@ -373,7 +373,7 @@ fn synth_renders_a_simulated_network() {
         version: selfwire::VERSION.into(),
         seed: 1,
         params: serde_json::json!({}),
-        lattice: LatticeInfo { a0_um: 5.0, sites: [60, 40], max_soma_shift_um: 0.0, merged_somata: vec![] },
+        lattice: LatticeInfo { a0_um: 5.0, sites: [60, 40], max_soma_shift_um: 0.0, shared_cell_somata: vec![] },
         culture: c,
         replicates: vec![Replicate {
             replicate: 0,

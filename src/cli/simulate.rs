@@ -55,7 +55,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         l.sites[1],
         l.a0_um,
         l.max_soma_shift_um,
-        if l.merged_somata.is_empty() { String::new() } else { format!("; {} somata share a cell with another", l.merged_somata.len()) }
+        if l.shared_cell_somata.is_empty() { String::new() } else { format!("; {} somata share a cell with another", l.shared_cell_somata.len()) }
     );
     Ok(0)
 }

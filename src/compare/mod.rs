@@ -113,16 +113,9 @@ impl Sample {
         })
     }
 
-    /// Every replicate of a simulated network. Somata merged onto another's
-    /// lattice cell are not vertices (they cannot connect).
+    /// Every replicate of a simulated network; every soma is a vertex.
     pub fn from_network(n: &Network, path: &Path) -> Result<Sample> {
-        let mut vertices: Vec<u32> = n
-            .culture
-            .somata
-            .iter()
-            .map(|s| s.id)
-            .filter(|id| !n.lattice.merged_somata.contains(id))
-            .collect();
+        let mut vertices: Vec<u32> = n.culture.somata.iter().map(|s| s.id).collect();
         vertices.sort_unstable();
         let ids: BTreeMap<u32, usize> = vertices.iter().enumerate().map(|(i, &id)| (id, i)).collect();
         let mut graphs = Vec::with_capacity(n.replicates.len());
@@ -411,7 +404,7 @@ pub fn compare(
     let mut notes = Vec::new();
     if obs.vertices.len() != sim.vertices.len() {
         notes.push(format!(
-            "observed has {} somata, the simulation {} (merged or differing somata)",
+            "observed has {} somata, the simulation {} (differing somata)",
             obs.vertices.len(),
             sim.vertices.len()
         ));

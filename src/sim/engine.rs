@@ -81,7 +81,7 @@ impl Prepared {
         let dom = Domain::new(nx, ny, blocked);
         let mut somata = Vec::with_capacity(culture.somata.len());
         let mut max_shift: f64 = 0.0;
-        let mut merged = Vec::new();
+        let mut shared = Vec::new();
         let mut occupied = std::collections::BTreeMap::new();
         for s in &culture.somata {
             let i = ((s.x_um / a0).floor() as usize).min(nx - 1);
@@ -89,9 +89,9 @@ impl Prepared {
             let (cx, cy) = ((i as f64 + 0.5) * a0, (j as f64 + 0.5) * a0);
             max_shift = max_shift.max((s.x_um - cx).hypot(s.y_um - cy));
             if occupied.insert((i, j), s.id).is_some() {
-                // Two somata in one cell emit into the same site; both stay
-                // separate targets, but the lattice cannot tell them apart.
-                merged.push(s.id);
+                // Both stay separate somata and targets; only their fields
+                // are not resolved apart by the lattice.
+                shared.push(s.id);
             }
             if !dom.is_open(i, j) {
                 return Err(Error::invalid("", format!("somata[id={}]", s.id), format!("({}, {})", s.x_um, s.y_um), "lies inside a barrier"));
@@ -138,7 +138,7 @@ impl Prepared {
         Ok(Prepared {
             p: *p,
             culture: culture.clone(),
-            lattice: LatticeInfo { a0_um: a0, sites: [nx, ny], max_soma_shift_um: max_shift, merged_somata: merged },
+            lattice: LatticeInfo { a0_um: a0, sites: [nx, ny], max_soma_shift_um: max_shift, shared_cell_somata: shared },
             dom,
             r_static,
             a_static,
