@@ -114,9 +114,12 @@ pub struct WalkerRecord {
     pub path_length_um: f64,
     /// Triggering-agent quanta it emitted.
     pub t_quanta: u32,
-    /// Quanta emitted while its dE/dt was positive (the model forbids it; kept
-    /// as a checked invariant).
-    pub t_quanta_rising: u32,
+    /// Neurite length when it first emitted T (null if it never did), um.
+    pub first_trigger_length_um: Option<f64>,
+    /// Its critical length L_c = (Gamma - Omega)/lambda at that moment, um.
+    /// With attractant uptake dE/dt turns negative only past it, so the first
+    /// trigger length is never shorter.
+    pub first_trigger_lc_um: Option<f64>,
     /// Unit heading of each move, as `[cos, sin]` sums over the moves made
     /// before and after the switch length L_c (for the pipette experiment).
     pub heading_before_lc: [f64; 2],

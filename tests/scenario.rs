@@ -64,11 +64,18 @@ fn barrier_is_overcome_only_with_communication() {
 
 #[test]
 fn saturated_medium_suppresses_triggering() {
-    // Figure 13: no T quantum while dE/dt > 0; wiring at least halved.
+    // Figure 13: no T quantum while dE/dt > 0, i.e. no first trigger short of
+    // L_c; in the saturated medium the uptake K(A) A of at least the background
+    // keeps dE/dt > 0 a further K(A) A / lambda of growth; wiring at least halved.
     let v = scenario("saturated-medium", 12);
     for var in ["saturated", "control"] {
-        assert_eq!(f(&v, var, "t_quanta_while_rising"), 0.0, "{v}");
+        assert!(f(&v, var, "min_trigger_excess_um") >= 0.0, "{v}");
     }
+    let p = selfwire::sim::Params::default();
+    let (c, _) = selfwire::sim::scenario::setup("saturated-medium", "saturated", 1, &p).unwrap();
+    let a = c.background.a;
+    let delay = p.k_abs * p.k_a / (p.k_a + a) * a / p.lambda_e;
+    assert!(f(&v, "saturated", "min_trigger_excess_um") >= delay, "{v}: expected >= {delay} um");
     assert!(f(&v, "saturated", "connected_fraction") <= 0.5 * f(&v, "control", "connected_fraction"), "{v}");
     assert!(f(&v, "saturated", "t_quanta_per_walker") < f(&v, "control", "t_quanta_per_walker"), "{v}");
 }

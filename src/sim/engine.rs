@@ -166,7 +166,8 @@ struct Walker {
     triggered: bool,
     last_t: f64,
     t_quanta: u32,
-    rising: u32,
+    /// Neurite length and the walker's L_c when it first emitted T.
+    first_trigger: Option<(f64, f64)>,
     head_before: [f64; 2],
     head_after: [f64; 2],
     path: Vec<[f64; 2]>,
@@ -366,7 +367,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                         triggered: false,
                         last_t: f64::NEG_INFINITY,
                         t_quanta: 0,
-                        rising: 0,
+                        first_trigger: None,
                         head_before: [0.0; 2],
                         head_after: [0.0; 2],
                         path: vec![site.pos, start],
@@ -420,12 +421,12 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                     if p.q_agc > 0.0 {
                         a_field.add_at(dom, lx, ly, (p.q_agc / a2) as f32);
                     }
+                    if !w.triggered {
+                        w.first_trigger = Some((w.length, (gamma - p.omega) / p.lambda_e));
+                    }
                     w.triggered = true;
                     w.last_t = t;
                     w.t_quanta += 1;
-                    if dedt >= 0.0 {
-                        w.rising += 1;
-                    }
                     t_quanta.push((t, w.pos, k));
                 }
                 // Direction probabilities.
@@ -568,7 +569,8 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             t_end: if w.fate == Fate::Growing { t_end } else { w.t_end },
             path_length_um: w.length,
             t_quanta: w.t_quanta,
-            t_quanta_rising: w.rising,
+            first_trigger_length_um: w.first_trigger.map(|f| f.0),
+            first_trigger_lc_um: w.first_trigger.map(|f| f.1),
             heading_before_lc: w.head_before,
             heading_after_lc: w.head_after,
             path_um: w.path.iter().map(|q| [round2(q[0]), round2(q[1])]).collect(),

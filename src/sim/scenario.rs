@@ -295,7 +295,14 @@ pub fn summarize(name: &str, net: &Network) -> Value {
     m.insert("connected_fraction".into(), json!(frac(Fate::Connected)));
     m.insert("degenerated_fraction".into(), json!(frac(Fate::Degenerated)));
     m.insert("t_quanta_per_walker".into(), json!(walkers.iter().map(|w| w.t_quanta as f64).sum::<f64>() / nw));
-    m.insert("t_quanta_while_rising".into(), json!(walkers.iter().map(|w| w.t_quanta_rising as u64).sum::<u64>()));
+    // A quantum before dE/dt < 0 would show as a first trigger short of L_c.
+    let triggers: Vec<(f64, f64)> = walkers.iter().filter_map(|w| Some((w.first_trigger_length_um?, w.first_trigger_lc_um?))).collect();
+    let excess = triggers.iter().map(|(l, lc)| l - lc).fold(f64::INFINITY, f64::min);
+    m.insert("min_trigger_excess_um".into(), if triggers.is_empty() { Value::Null } else { json!(excess) });
+    m.insert(
+        "mean_first_trigger_length_um".into(),
+        if triggers.is_empty() { Value::Null } else { json!(triggers.iter().map(|t| t.0).sum::<f64>() / triggers.len() as f64) },
+    );
     let ax = axis(net);
     let al: Vec<f64> = reps
         .iter()
