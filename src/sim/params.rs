@@ -323,12 +323,16 @@ impl Params {
     /// Parameters from the JSON written by [`Params::to_json`].
     pub fn from_json(v: &serde_json::Value) -> Result<Params> {
         let mut p = Params::default();
+        // Range-check each key, but relations only once all are in: a set
+        // such as a larger dt with a smaller D is valid only as a whole.
         for s in SPECS {
             let (sec, name) = s.key.split_once('.').expect("keys are dotted");
             if let Some(x) = v.get(sec).and_then(|t| t.get(name)).and_then(|x| x.as_f64()) {
-                p.set(s.key, x)?;
+                check(Path::new(""), s, x)?;
+                *p.slot(s.key).expect("spec keys have slots") = x;
             }
         }
+        p.check_consistency(Path::new(""))?;
         Ok(p)
     }
 }
@@ -382,6 +386,15 @@ mod tests {
         p.set("energy.lc_um", 123.0).unwrap();
         let back = Params::from_json(&p.to_json()).unwrap();
         assert_eq!(p, back);
+        // Valid only as a whole: dt raised with D lowered (per-key setting in
+        // default order would reject dt first).
+        let mut q = Params::default();
+        q.d_r = 1.0;
+        q.d_a = 1.0;
+        q.d_t = 1.0;
+        q.dt_s = 20.0;
+        q.tick_s = 40.0;
+        assert_eq!(Params::from_json(&q.to_json()).unwrap(), q);
         assert!(p.set("energy.nope", 1.0).is_err());
     }
 }
