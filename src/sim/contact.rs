@@ -6,7 +6,7 @@
 
 use kiddo::{KdTree, SquaredEuclidean};
 
-/// Distance from point `p` to segment `a`-`b`, and the segment parameter.
+/// Distance from point `p` to segment `a`-`b`.
 pub fn point_segment(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
     let l2 = dx * dx + dy * dy;
@@ -55,10 +55,9 @@ impl SomaIndex {
     /// The soma (other than `own`) that segment `a`-`b` comes within its radius
     /// plus `contact` of; the closest one if several.
     pub fn touched(&self, a: [f64; 2], b: [f64; 2], own: usize, contact: f64) -> Option<usize> {
-        let half = point_segment([(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0], a, b);
-        let seg_half = ((b[0] - a[0]).hypot(b[1] - a[1])) / 2.0 + half;
-        let reach = self.max_radius + contact + seg_half;
+        // Every point of the segment is within half its length of the midpoint.
         let mid = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
+        let reach = self.max_radius + contact + (b[0] - a[0]).hypot(b[1] - a[1]) / 2.0;
         let mut best: Option<(f64, usize)> = None;
         for nb in self.tree.within_unsorted::<SquaredEuclidean>(&mid, reach * reach) {
             let k = nb.item as usize;
