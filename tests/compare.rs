@@ -235,3 +235,164 @@ fn somata_sharing_a_lattice_cell_stay_vertices() {
     let cmp = read(dir.path(), "cmp.json");
     assert!(cmp["degree"]["observed_mean"].as_f64().unwrap() > 0.0, "{cmp}");
 }
+
+// ---- Calibration on the real simulator ----
+
+use selfwire::plan::knobs;
+use selfwire::sim::Params;
+
+/// `n` random somata on a `side` x `side` um field. 40 cells on 1400 um is
+/// the paper's density (80 cells on 200 x 200 a0) on half the area, which
+/// keeps a replicate near one CPU-second.
+fn random_culture(n: u32, side: f64, seed: u64) -> Culture {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut c = Culture::new(side, side);
+    for id in 0..n {
+        c.somata.push(Soma {
+            id,
+            x_um: rng.random_range(0.05 * side..0.95 * side),
+            y_um: rng.random_range(0.05 * side..0.95 * side),
+            radius_um: 6.0,
+            kind: SomaKind::Normal,
+        });
+    }
+    c
+}
+
+fn simulate_at(c: &Culture, lc_um: f64, anisotropy: Option<f64>, seed: u64, replicates: u64) -> Network {
+    let mut p = Params::default();
+    knobs::set_lc_um(&mut p, lc_um);
+    if let Some(a) = anisotropy {
+        knobs::set_anisotropy(&mut p, a).unwrap();
+    }
+    selfwire::sim::simulate(c, &p, seed, replicates).expect("simulate")
+}
+
+/// Run `calibrate` in `d` and return fit.json, printing the measured figures.
+fn calibrate(d: &Path, args: &[&str], what: &str) -> serde_json::Value {
+    let mut all = vec!["calibrate"];
+    all.extend_from_slice(args);
+    all.extend_from_slice(&["-o", "fit.json", "--plot", "fit.png", "--quiet"]);
+    let out = selfwire(d, &all);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let v = read(d, "fit.json");
+    let e = &v["estimate"];
+    eprintln!(
+        "measured ({what}): L_c = {:.1} um, 95% profile interval {}, bootstrap sd {:.1} um; anisotropy {} (interval {}, identified {}); chi2 {:.2}; observed {}; warnings {}",
+        e["lc_um"].as_f64().unwrap(),
+        e["lc_ci95_um"],
+        e["lc_sd_um"].as_f64().unwrap(),
+        e["anisotropy"],
+        e["anisotropy_ci95"],
+        e["anisotropy_identified"],
+        e["chi2_min"].as_f64().unwrap(),
+        v["observed"],
+        v["warnings"],
+    );
+    assert!(image::open(d.join("fit.png")).is_ok());
+    assert!(!v["profile_lc"].as_array().unwrap().is_empty());
+    v
+}
+
+/// Check an estimate with its 95 % interval against the truth: within
+/// `tol` (relative), the interval brackets the estimate and is finite.
+fn assert_recovers(v: &serde_json::Value, truth: f64, tol: f64) {
+    let e = &v["estimate"];
+    let lc = e["lc_um"].as_f64().unwrap();
+    let ci = [e["lc_ci95_um"][0].as_f64().unwrap(), e["lc_ci95_um"][1].as_f64().unwrap()];
+    assert!((lc - truth).abs() <= tol * truth, "L_c {lc} vs truth {truth}: {}", v["grid"]);
+    assert!(ci[0] <= lc && lc <= ci[1], "interval {ci:?} around {lc}");
+    assert!(ci[0] <= truth && truth <= ci[1], "the 95% interval {ci:?} misses the truth {truth}");
+    assert!(e["lc_sd_um"].as_f64().unwrap() > 0.0);
+}
+
+/// Recovery on simulated data: three fields of 40 cells at L_c = 100 um
+/// (a net.json of 3 replicates), calibrated on a 40-250 um grid with 4
+/// replicates per point. Measured on observation seeds 10-14 (truth 100 um):
+/// 90, 100, 88, 91, 93 um, each 95 % interval about +-14 %; seeds 21-22 at
+/// 70 um and 31-32 at 150 um recover within 10 % too (see README,
+/// Calibrate). The test asserts 25 %, the bound, and that the
+/// interval covers the truth.
+#[test]
+fn calibrate_recovers_lc_of_a_simulated_culture() {
+    let d = tempfile::tempdir().unwrap();
+    let c = random_culture(40, 1400.0, 3);
+    let truth = 100.0;
+    write(d.path(), "obs.json", &simulate_at(&c, truth, None, 10, 3));
+    let v = calibrate(d.path(), &["obs.json", "--lc-grid", "40:250:5", "--replicates", "4", "--seed", "1"], "simulated");
+    assert_recovers(&v, truth, 0.25);
+    assert_eq!(v["warnings"].as_array().unwrap().len(), 0, "{}", v["warnings"]);
+}
+
+/// The stripe anisotropy (`stripes.factor`, the P0 multiplier along the
+/// stripes) is identified by the alignment: on 40 cells with stripes 20 um
+/// wide every 50 um, the simulated alignment is about 0.10 at a factor of
+/// 1.5, 0.29 at 3 and 0.45 at 6, with a replicate spread of 0.03. Three
+/// fields at a factor of 3 and L_c = 100 um, fitted on a 3 x 3 grid with 3
+/// replicates per point: measured 2.62 (95 % profile interval 2.10-3.23) and
+/// L_c 102 um (82-122 um). Tolerance 25 % on the factor, and the interval
+/// must cover it.
+#[test]
+fn calibrate_recovers_the_stripe_anisotropy_of_a_simulated_culture() {
+    let d = tempfile::tempdir().unwrap();
+    let mut c = random_culture(40, 1400.0, 3);
+    c.stripes = Some(Stripes { angle_deg: 0.0, period_um: 50.0, width_um: 20.0, phase_um: 0.0 });
+    let (truth_lc, truth_an) = (100.0, 3.0);
+    write(d.path(), "obs.json", &simulate_at(&c, truth_lc, Some(truth_an), 40, 3));
+    let v = calibrate(
+        d.path(),
+        &[
+            "obs.json", "--fit", "lc,anisotropy", "--lc-grid", "60:160:3", "--anisotropy-grid", "1.5,3,6", "--replicates", "3",
+            "--seed", "1",
+        ],
+        "anisotropy",
+    );
+    let e = &v["estimate"];
+    assert_eq!(e["anisotropy_identified"], true, "{e}");
+    let a = e["anisotropy"].as_f64().unwrap();
+    let ci = [e["anisotropy_ci95"][0].as_f64().unwrap(), e["anisotropy_ci95"][1].as_f64().unwrap()];
+    assert!((a - truth_an).abs() <= 0.25 * truth_an, "anisotropy {a} vs truth {truth_an}: {e}");
+    assert!(ci[0] <= truth_an && truth_an <= ci[1], "interval {ci:?} misses {truth_an}");
+    assert_eq!(v["profile_anisotropy"].as_array().unwrap().len() > 10, true);
+    assert_recovers(&v, truth_lc, 0.25);
+}
+
+/// Recovery through the pipeline: three cultures of 40 cells at L_c = 100 um
+/// are simulated, rendered with `selfwire synth` (phase contrast, 1 um/px)
+/// and segmented; `calibrate --through-segmentation` fits the three images
+/// together, measuring every simulated replicate the same way.
+///
+/// Why the measurement must be simulated too: segmentation sees a different
+/// network. Measured on the first culture at 2 um/px: 52 somata for 40 (the
+/// 14 false ones, 4.7-7.5 um in radius, sit 29-124 um from any soma, on
+/// neurite crossings), 23 connected pairs for 63 (recall 17 %, precision
+/// 48 %), mean connection length 115 um for 160 um and neurite length 29 %
+/// short. At 1 um/px the false somata go (38 for 40, 1 false) but recall
+/// stays near 20 % and the neurite length is 19 % short, so a direct fit
+/// lands far below the truth. Through segmentation one such image gives
+/// 86 um (95 % interval 60-125 um) and another 117 um (80-156 um): about
+/// +-20 % each, hence three images.
+#[test]
+fn calibrate_recovers_lc_through_synth_and_segmentation() {
+    let d = tempfile::tempdir().unwrap();
+    let truth = 100.0;
+    let mut names = Vec::new();
+    for k in 0..3u64 {
+        let c = random_culture(40, 1400.0, 3 + k);
+        write(d.path(), &format!("net{k}.json"), &simulate_at(&c, truth, None, 10 + k, 1));
+        let (img, t, cul) = (format!("img{k}.tif"), format!("truth{k}.json"), format!("culture{k}.json"));
+        let out = selfwire(
+            d.path(),
+            &["synth", "--network", &format!("net{k}.json"), "--um-per-px", "1", "--seed", &(k + 1).to_string(), "-o", &img, "--truth", &t],
+        );
+        assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+        let out = selfwire(d.path(), &["segment", &img, "-o", &cul]);
+        assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+        names.push(cul);
+    }
+    let mut args: Vec<&str> = names.iter().map(|s| s.as_str()).collect();
+    args.extend_from_slice(&["--through-segmentation", "--lc-grid", "50:200:4", "--replicates", "3", "--seed", "1"]);
+    let v = calibrate(d.path(), &args, "through synth and segmentation");
+    assert_eq!(v["observed"].as_array().unwrap().len(), 3);
+    assert_recovers(&v, truth, 0.25);
+}

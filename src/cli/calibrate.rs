@@ -1,15 +1,17 @@
 //! `selfwire calibrate observed.json --fit lc[,anisotropy] -o fit.json`.
 
 use anyhow::Result;
-use selfwire::compare::{self, Input};
-use selfwire::plan::calibrate::{self, CalibrateSpec};
+use selfwire::compare;
+use selfwire::plan::calibrate::{self, CalibrateSpec, Measurement, Observation, Statistic};
 use selfwire::plan::knobs;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// The observation: a segmented culture.json (with `observed`) or a net.json.
-    pub observed: PathBuf,
+    /// The observation: a segmented culture.json (with `observed`) or a
+    /// net.json; several (images of sister cultures) are fitted together.
+    #[arg(required = true, num_args = 1..)]
+    pub observed: Vec<PathBuf>,
     /// What to fit: `lc` or `lc,anisotropy`.
     #[arg(long, default_value = "lc")]
     pub fit: String,
@@ -19,6 +21,15 @@ pub struct Args {
     /// Anisotropy grid: MIN:MAX:N (linear) or a list (default 1:5:5).
     #[arg(long)]
     pub anisotropy_grid: Option<String>,
+    /// Statistics to match: a list of `length` (mean connection length) and
+    /// `neurite` (total neurite length); `alignment` is added with the anisotropy.
+    #[arg(long, default_value = "length,neurite")]
+    pub statistics: String,
+    /// Render every simulated replicate with synth and segment it like the
+    /// observation (a culture written by `selfwire segment`), so both sides
+    /// pass through the same measurement.
+    #[arg(long)]
+    pub through_segmentation: bool,
     /// Replicates per grid point.
     #[arg(long, default_value_t = 8)]
     pub replicates: u64,
@@ -57,16 +68,25 @@ pub fn run(a: Args) -> Result<i32> {
         (false, Some(_)) => anyhow::bail!("--anisotropy-grid needs --fit lc,anisotropy"),
         (false, None) => None,
     };
-    let input = compare::load_input(&a.observed)?;
-    let sample = input.sample(&a.observed)?;
-    let culture = match &input {
-        Input::Culture(c) => (**c).clone(),
-        Input::Network(n) => n.culture.clone(),
-    };
-    let spec = CalibrateSpec { lc_grid_um: lc_grid, anisotropy_grid, replicates: a.replicates, seed: a.seed, params };
-    let n = (spec.lc_grid_um.len() * spec.anisotropy_grid.as_ref().map_or(1, |g| g.len())) as u64 * spec.replicates;
+    let mut obs = Vec::new();
+    for path in &a.observed {
+        let input = compare::load_input(path)?;
+        let mut o = Observation::from_input(&input, path)?;
+        o.measurement = match (&input, a.through_segmentation) {
+            (_, false) => Measurement::Direct,
+            (compare::Input::Culture(c), true) => Measurement::segmented_like(c, path)?,
+            (compare::Input::Network(_), true) => {
+                anyhow::bail!("{}: --through-segmentation needs a segmented culture.json, not a net.json", path.display())
+            }
+        };
+        obs.push(o);
+    }
+    let paths: Vec<&std::path::Path> = a.observed.iter().map(|p| p.as_path()).collect();
+    let statistics = Statistic::parse_list(&a.statistics)?;
+    let spec = CalibrateSpec { lc_grid_um: lc_grid, anisotropy_grid, replicates: a.replicates, seed: a.seed, params, statistics };
+    let n = (obs.len() * spec.lc_grid_um.len() * spec.anisotropy_grid.as_ref().map_or(1, |g| g.len())) as u64 * spec.replicates;
     let pb = super::plan::progress_bar(n, a.quiet, "calibrate");
-    let cal = calibrate::calibrate(&sample, &culture, &a.observed, &spec, &|| pb.inc(1))?;
+    let cal = calibrate::calibrate(&obs, &paths, &spec, &|| pb.inc(1))?;
     pb.finish_and_clear();
     let png = match &a.plot {
         Some(_) => Some(selfwire::report::calibration_png(&cal)?),

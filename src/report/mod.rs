@@ -179,13 +179,22 @@ pub fn plan_png(p: &Plan) -> Result<Vec<u8>> {
     encode_png(buf, W, H)
 }
 
-/// The calibration objective against L_c (log axis), one curve per anisotropy value.
+/// The calibration objective against L_c (log axis): the smoothed profile
+/// that is minimised as a line, each grid point's raw chi-square as dots (one
+/// colour per anisotropy value), and the 95 % profile interval shaded. The
+/// axis stops 40 above the minimum, where the interval's 3.84 stays visible.
 pub fn calibration_png(c: &Calibration) -> Result<Vec<u8>> {
     init_font();
     let lo = c.grid.iter().map(|g| g.lc_um).fold(f64::INFINITY, f64::min);
     let hi = c.grid.iter().map(|g| g.lc_um).fold(0.0, f64::max);
-    let finite: Vec<f64> = c.grid.iter().map(|g| g.objective).filter(|v| v.is_finite()).collect();
-    let ymax = finite.iter().copied().fold(0.0, f64::max).max(1e-9) * 1.1;
+    let finite: Vec<f64> = c
+        .grid
+        .iter()
+        .map(|g| g.objective)
+        .chain(c.profile_lc.iter().map(|p| p.objective))
+        .filter(|v| v.is_finite())
+        .collect();
+    let ymax = finite.iter().copied().fold(0.0, f64::max).min(c.estimate.chi2_min + 40.0).max(1e-9) * 1.05;
     let mut ans: Vec<Option<f64>> = c.grid.iter().map(|g| g.anisotropy).collect();
     ans.dedup();
     let mut buf = vec![0u8; (W * H * 3) as usize];
@@ -203,29 +212,11 @@ pub fn calibration_png(c: &Calibration) -> Result<Vec<u8>> {
             .configure_mesh()
             .x_desc("critical length L_c, um (log scale)")
             .x_label_formatter(&|x| format!("{x:.0}"))
-            .y_desc(if c.fit.len() > 1 { "objective (dimensionless)" } else { "Wasserstein distance, um" })
+            .y_desc("objective (chi-square)")
             .label_style((FAMILY, 15))
             .axis_desc_style((FAMILY, 17))
             .draw()
             .map_err(plot_err("calibration plot"))?;
-        for (k, an) in ans.iter().enumerate() {
-            let color = Palette99::pick(k).to_rgba();
-            let pts: Vec<(f64, f64)> = c
-                .grid
-                .iter()
-                .filter(|g| g.anisotropy == *an && g.objective.is_finite())
-                .map(|g| (g.lc_um, g.objective))
-                .collect();
-            let label = an.map(|a| format!("anisotropy {a:.2}")).unwrap_or_else(|| "objective".into());
-            chart
-                .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
-                .map_err(plot_err("calibration plot"))?
-                .label(label)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color.stroke_width(2)));
-            chart
-                .draw_series(pts.iter().map(|&p| Circle::new(p, 4, color.filled())))
-                .map_err(plot_err("calibration plot"))?;
-        }
         let e = &c.estimate;
         chart
             .draw_series(std::iter::once(Rectangle::new(
@@ -235,6 +226,28 @@ pub fn calibration_png(c: &Calibration) -> Result<Vec<u8>> {
             .map_err(plot_err("calibration plot"))?
             .label("95% interval of L_c")
             .legend(|(x, y)| Rectangle::new([(x, y - 6), (x + 16, y + 6)], BLACK.mix(0.15).filled()));
+        let prof: Vec<(f64, f64)> =
+            c.profile_lc.iter().filter(|p| p.objective.is_finite()).map(|p| (p.value, p.objective.min(ymax))).collect();
+        chart
+            .draw_series(LineSeries::new(prof, BLACK.stroke_width(2)))
+            .map_err(plot_err("calibration plot"))?
+            .label(if c.fit.len() > 1 { "smoothed, best anisotropy" } else { "smoothed objective" })
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLACK.stroke_width(2)));
+        for (k, an) in ans.iter().enumerate() {
+            let color = Palette99::pick(k).to_rgba();
+            let pts: Vec<(f64, f64)> = c
+                .grid
+                .iter()
+                .filter(|g| g.anisotropy == *an && g.objective.is_finite())
+                .map(|g| (g.lc_um, g.objective.min(ymax)))
+                .collect();
+            let label = an.map(|a| format!("grid, anisotropy {a:.2}")).unwrap_or_else(|| "grid points".into());
+            chart
+                .draw_series(pts.iter().map(|&p| Circle::new(p, 4, color.filled())))
+                .map_err(plot_err("calibration plot"))?
+                .label(label)
+                .legend(move |(x, y)| Circle::new((x + 8, y), 4, color.filled()));
+        }
         chart
             .configure_series_labels()
             .label_font((FAMILY, 16))
