@@ -308,11 +308,12 @@ fn assert_recovers(v: &serde_json::Value, truth: f64, tol: f64) {
 
 /// Recovery on simulated data: three fields of 40 cells at L_c = 100 um
 /// (a net.json of 3 replicates), calibrated on a 40-250 um grid with 4
-/// replicates per point. Measured on observation seeds 10-14 (truth 100 um):
-/// 90, 100, 88, 91, 93 um, each 95 % interval about +-14 %; seeds 21-22 at
-/// 70 um and 31-32 at 150 um recover within 10 % too (see README,
-/// Calibrate). The test asserts 25 %, the bound, and that the
-/// interval covers the truth.
+/// replicates per point. Measured here: 100.0 um (95 % profile interval
+/// 78-126 um). On another culture with observation seeds 10-14 (truth
+/// 100 um): 90, 100, 88, 91, 93 um; at 70 um: 71, 70 um; at 150 um: 141,
+/// 142 um; intervals about +-14 %, covering the truth 9 times in 9 (README,
+/// Calibrate). The test asserts the 25 % and that the interval
+/// covers the truth.
 #[test]
 fn calibrate_recovers_lc_of_a_simulated_culture() {
     let d = tempfile::tempdir().unwrap();
@@ -328,10 +329,11 @@ fn calibrate_recovers_lc_of_a_simulated_culture() {
 /// stripes) is identified by the alignment: on 40 cells with stripes 20 um
 /// wide every 50 um, the simulated alignment is about 0.10 at a factor of
 /// 1.5, 0.29 at 3 and 0.45 at 6, with a replicate spread of 0.03. Three
-/// fields at a factor of 3 and L_c = 100 um, fitted on a 3 x 3 grid with 3
-/// replicates per point: measured 2.62 (95 % profile interval 2.10-3.23) and
-/// L_c 102 um (82-122 um). Tolerance 25 % on the factor, and the interval
-/// must cover it.
+/// fields at a factor of 3 then pin the factor to about +-0.45 (one standard
+/// deviation), so the stated tolerance is 40 % (2.6 standard deviations),
+/// and the 95 % profile interval must cover the truth. Measured here: 3.68
+/// (2.70-4.95) with L_c 100 um (77-127 um); on another culture 2.62
+/// (2.10-3.23) with L_c 102 um.
 #[test]
 fn calibrate_recovers_the_stripe_anisotropy_of_a_simulated_culture() {
     let d = tempfile::tempdir().unwrap();
@@ -351,9 +353,9 @@ fn calibrate_recovers_the_stripe_anisotropy_of_a_simulated_culture() {
     assert_eq!(e["anisotropy_identified"], true, "{e}");
     let a = e["anisotropy"].as_f64().unwrap();
     let ci = [e["anisotropy_ci95"][0].as_f64().unwrap(), e["anisotropy_ci95"][1].as_f64().unwrap()];
-    assert!((a - truth_an).abs() <= 0.25 * truth_an, "anisotropy {a} vs truth {truth_an}: {e}");
+    assert!((a - truth_an).abs() <= 0.4 * truth_an, "anisotropy {a} vs truth {truth_an}: {e}");
     assert!(ci[0] <= truth_an && truth_an <= ci[1], "interval {ci:?} misses {truth_an}");
-    assert_eq!(v["profile_anisotropy"].as_array().unwrap().len() > 10, true);
+    assert!(v["profile_anisotropy"].as_array().unwrap().len() > 10);
     assert_recovers(&v, truth_lc, 0.25);
 }
 
@@ -371,7 +373,9 @@ fn calibrate_recovers_the_stripe_anisotropy_of_a_simulated_culture() {
 /// stays near 20 % and the neurite length is 19 % short, so a direct fit
 /// lands far below the truth. Through segmentation one such image gives
 /// 86 um (95 % interval 60-125 um) and another 117 um (80-156 um): about
-/// +-20 % each, hence three images.
+/// +-20 % each, hence three images. Measured here: 105.9 um (87-131 um); two
+/// other sets of three cultures gave 116 um (96-137 um) and 104 um
+/// (86-125 um).
 #[test]
 fn calibrate_recovers_lc_through_synth_and_segmentation() {
     let d = tempfile::tempdir().unwrap();
