@@ -20,8 +20,9 @@ pub fn field_updates_per_s(n: usize, steps: usize) -> f64 {
             }
         }
         let t0 = Instant::now();
-        for _ in 0..steps {
-            f.step(&dom);
+        // Activity recounted every ninth step, as in a run (nine steps a tick).
+        for k in 0..steps {
+            f.step(&dom, k % 9 == 8);
         }
         let dt = t0.elapsed().as_secs_f64();
         best = best.max(f.updates as f64 / dt);

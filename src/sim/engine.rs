@@ -440,7 +440,6 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                 let gr = [gr[0] / a0, gr[1] / a0];
                 let s_r = p.k_r / (p.k_r + r_val).powi(2);
                 let s_a = p.k_a / (p.k_a + a_here).powi(2);
-                if std::env::var_os("SW_TRACE2").is_some() { eprintln!("W{wi} p={:.0},{:.0} t={t} L={:.0} dedt={:.5} A={:.4} att={:.4} rep={:.4} E={:.1}", w.pos[0], w.pos[1], w.length, dedt, a_here, gain_a*s_a*ga[0].hypot(ga[1]), gain_r*s_r*gr[0].hypot(gr[1]), w.energy); }
                 let on_stripe = stripes.map(|s| s.contains(w.pos[0], w.pos[1])).unwrap_or(false);
                 let mut prob = [0.0f64; 12];
                 let mut total = 0.0;
@@ -555,8 +554,11 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                 break;
             }
         }
-        t_field.step(dom);
-        a_field.step(dom);
+        // Activity is recounted on the last step before a tick, when the
+        // walkers sample the fields and deposit into them.
+        let recount = step % steps_per_tick == steps_per_tick - 1;
+        t_field.step(dom, recount);
+        a_field.step(dom, recount);
         step += 1;
     }
     let t_end = step as f64 * p.dt_s;

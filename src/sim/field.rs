@@ -166,7 +166,14 @@ impl Field {
     }
 
     /// One explicit Euler step on the active tiles and their neighbours.
-    pub fn step(&mut self, dom: &Domain) {
+    ///
+    /// With `recount`, tile activity is re-measured (a tile stays active while
+    /// a value exceeds the cutoff; an inactive tile is zeroed). Without it the
+    /// active set is kept, so the same tiles are stepped again: callers
+    /// recount once per walker tick, when deposits may have changed it. In
+    /// between, a spreading front moves about one site a step, well inside
+    /// the one-tile (32-site) margin stepped around the active tiles.
+    pub fn step(&mut self, dom: &Domain, recount: bool) {
         let (tx, ty) = (dom.tiles_x, dom.tiles_y);
         // Tiles to update: active ones dilated by one tile.
         let mut todo = vec![false; tx * ty];
@@ -226,12 +233,15 @@ impl Field {
                         r,
                         cutoff,
                         &mut above,
+                        recount,
                     );
                 }
                 for (q, tile) in (s0..s).enumerate() {
                     let w = ((tile + 1) * TILE).min(dom.nx) - tile * TILE;
                     n += (w * (j1 - j0)) as u64;
-                    flags.push((t * tx + tile, above[q] > 0));
+                    if recount {
+                        flags.push((t * tx + tile, above[q] > 0));
+                    }
                 }
             }
             (n, flags)
@@ -268,52 +278,120 @@ impl Field {
 
 /// One row of the stencil over a run of tiles: `out[x] = cc[x] mid[x+1] +
 /// r (edges + corners)` with `up`, `mid`, `dn` the rows above, at and below,
-/// one cell wider on each side. Adds to `above[q]` how many outputs of the
-/// run's tile `q` exceed `cutoff`. Uses AVX2 where the CPU has it; without
-/// FMA contraction the arithmetic, and so every output byte, is the same on
-/// any x86-64.
+/// one cell wider on each side. With `count`, adds to `above[q]` how many
+/// outputs of the run's tile `q` exceed `cutoff`.
+///
+/// Every path (AVX-512, AVX2, scalar) does the same IEEE single-precision
+/// operations in the same order, with no FMA contraction, so every output
+/// byte is the same on any x86-64 whatever vector width it runs at.
 #[allow(clippy::too_many_arguments)]
-fn row_kernel(up: &[f32], mid: &[f32], dn: &[f32], cc: &[f32], out: &mut [f32], r: f32, cutoff: f32, above: &mut [u32]) {
+fn row_kernel(up: &[f32], mid: &[f32], dn: &[f32], cc: &[f32], out: &mut [f32], r: f32, cutoff: f32, above: &mut [u32], count: bool) {
+    let n = out.len();
+    assert!(up.len() == n + 2 && mid.len() == n + 2 && dn.len() == n + 2 && cc.len() == n);
+    assert!(!count || above.len() >= n.div_ceil(TILE));
+    let (we, wc) = (r * W_EDGE, r * W_CORNER);
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2, checked just above.
-            unsafe { row_kernel_avx2(up, mid, dn, cc, out, r, cutoff, above) };
-            return;
+        let done = if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports AVX-512F (checked above); the slice
+            // lengths were checked above, and the kernel reads and writes only
+            // within them.
+            unsafe { simd::row_avx512(up, mid, dn, cc, out, we, wc, cutoff, above, count) }
+        } else if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: as above, for AVX2.
+            unsafe { simd::row_avx2(up, mid, dn, cc, out, we, wc, cutoff, above, count) }
+        } else {
+            0
+        };
+        row_scalar(up, mid, dn, cc, out, we, wc, cutoff, above, count, done);
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    row_scalar(up, mid, dn, cc, out, we, wc, cutoff, above, count, 0);
+}
+
+/// The stencil on outputs `from..`: the reference arithmetic the vector
+/// paths reproduce lane by lane, and their remainder loop.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn row_scalar(up: &[f32], mid: &[f32], dn: &[f32], cc: &[f32], out: &mut [f32], we: f32, wc: f32, cutoff: f32, above: &mut [u32], count: bool, from: usize) {
+    for x in from..out.len() {
+        let e = mid[x] + mid[x + 2] + up[x + 1] + dn[x + 1];
+        let k = up[x] + up[x + 2] + dn[x] + dn[x + 2];
+        let v = cc[x] * mid[x + 1] + we * e + wc * k;
+        out[x] = v;
+        if count && v > cutoff {
+            above[x / TILE] += 1;
         }
     }
-    row_kernel_body(up, mid, dn, cc, out, r, cutoff, above)
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn row_kernel_avx2(up: &[f32], mid: &[f32], dn: &[f32], cc: &[f32], out: &mut [f32], r: f32, cutoff: f32, above: &mut [u32]) {
-    row_kernel_body(up, mid, dn, cc, out, r, cutoff, above)
-}
+mod simd {
+    use super::TILE;
+    use std::arch::x86_64::*;
 
-/// Written over exact-length slices per tile so the compiler drops bounds
-/// checks and vectorises.
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn row_kernel_body(up: &[f32], mid: &[f32], dn: &[f32], cc: &[f32], out: &mut [f32], r: f32, cutoff: f32, above: &mut [u32]) {
-    let (we, wc) = (r * W_EDGE, r * W_CORNER);
-    let total = out.len();
-    let mut x0 = 0;
-    for count in above.iter_mut() {
-        let w = TILE.min(total - x0);
-        let (u, m, d, c) = (&up[x0..x0 + w + 2], &mid[x0..x0 + w + 2], &dn[x0..x0 + w + 2], &cc[x0..x0 + w]);
-        let o = &mut out[x0..x0 + w];
-        let mut n = 0u32;
-        for x in 0..w {
-            let e = m[x] + m[x + 2] + u[x + 1] + d[x + 1];
-            let k = u[x] + u[x + 2] + d[x] + d[x + 2];
-            let v = c[x] * m[x + 1] + we * e + wc * k;
-            o[x] = v;
-            n += (v > cutoff) as u32;
+    /// AVX-512 body of [`super::row_kernel`] in 16-lane chunks, the last one
+    /// masked; returns how many outputs it wrote (all of them). Chunks never
+    /// straddle a tile (TILE is a multiple of 16).
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn row_avx512(up: &[f32], mid: &[f32], dn: &[f32], cc: &[f32], out: &mut [f32], we: f32, wc: f32, cutoff: f32, above: &mut [u32], count: bool) -> usize {
+        let n = out.len();
+        let (pu, pm, pd, pc, po) = (up.as_ptr(), mid.as_ptr(), dn.as_ptr(), cc.as_ptr(), out.as_mut_ptr());
+        let (vwe, vwc, vcut) = (_mm512_set1_ps(we), _mm512_set1_ps(wc), _mm512_set1_ps(cutoff));
+        let mut x = 0;
+        while x < n {
+            // The last chunk is masked: lanes past the row's end are neither
+            // read nor written.
+            let lanes: __mmask16 = if n - x >= 16 { 0xFFFF } else { (1u16 << (n - x)) - 1 };
+            // SAFETY (all loads and the store): lanes cover x..min(x + 16, n),
+            // and the neighbour rows are n + 2 long, so offsets up to x + 2
+            // stay inside them.
+            let ld = |p: *const f32| _mm512_maskz_loadu_ps(lanes, p);
+            let e = _mm512_add_ps(_mm512_add_ps(_mm512_add_ps(ld(pm.add(x)), ld(pm.add(x + 2))), ld(pu.add(x + 1))), ld(pd.add(x + 1)));
+            let k = _mm512_add_ps(_mm512_add_ps(_mm512_add_ps(ld(pu.add(x)), ld(pu.add(x + 2))), ld(pd.add(x))), ld(pd.add(x + 2)));
+            let v = _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(ld(pc.add(x)), ld(pm.add(x + 1))), _mm512_mul_ps(vwe, e)), _mm512_mul_ps(vwc, k));
+            _mm512_mask_storeu_ps(po.add(x), lanes, v);
+            if count {
+                let m = _mm512_mask_cmp_ps_mask::<_CMP_GT_OQ>(lanes, v, vcut);
+                above[x / TILE] += m.count_ones();
+            }
+            x += 16;
         }
-        *count += n;
-        x0 += w;
+        n
+    }
+
+    /// AVX2 body of [`super::row_kernel`] over whole 8-lane chunks; returns
+    /// how many outputs it wrote (the rest is the scalar remainder).
+    #[target_feature(enable = "avx2")]
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn row_avx2(up: &[f32], mid: &[f32], dn: &[f32], cc: &[f32], out: &mut [f32], we: f32, wc: f32, cutoff: f32, above: &mut [u32], count: bool) -> usize {
+        let n = out.len();
+        let (pu, pm, pd, pc, po) = (up.as_ptr(), mid.as_ptr(), dn.as_ptr(), cc.as_ptr(), out.as_mut_ptr());
+        let (vwe, vwc, vcut) = (_mm256_set1_ps(we), _mm256_set1_ps(wc), _mm256_set1_ps(cutoff));
+        let mut x = 0;
+        while x + 8 <= n {
+            // SAFETY: as in row_avx512, with 8 lanes.
+            let e = _mm256_add_ps(
+                _mm256_add_ps(_mm256_add_ps(_mm256_loadu_ps(pm.add(x)), _mm256_loadu_ps(pm.add(x + 2))), _mm256_loadu_ps(pu.add(x + 1))),
+                _mm256_loadu_ps(pd.add(x + 1)),
+            );
+            let k = _mm256_add_ps(
+                _mm256_add_ps(_mm256_add_ps(_mm256_loadu_ps(pu.add(x)), _mm256_loadu_ps(pu.add(x + 2))), _mm256_loadu_ps(pd.add(x))),
+                _mm256_loadu_ps(pd.add(x + 2)),
+            );
+            let v = _mm256_add_ps(
+                _mm256_add_ps(_mm256_mul_ps(_mm256_loadu_ps(pc.add(x)), _mm256_loadu_ps(pm.add(x + 1))), _mm256_mul_ps(vwe, e)),
+                _mm256_mul_ps(vwc, k),
+            );
+            _mm256_storeu_ps(po.add(x), v);
+            if count {
+                let m = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(v, vcut)) as u32;
+                above[x / TILE] += m.count_ones();
+            }
+            x += 8;
+        }
+        x
     }
 }
 
@@ -484,6 +562,44 @@ pub fn sample(dom: &Domain, c: &[f32], x: f64, y: f64) -> (f64, [f64; 2]) {
 mod tests {
     use super::*;
 
+    /// Every vector path of the row kernel writes the same bytes and counts
+    /// the same tiles as the scalar reference, at every row length (so every
+    /// remainder) and with values around the cutoff.
+    #[test]
+    fn row_kernel_paths_agree_bit_for_bit() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let (mut above_total, mut sites) = (0usize, 0usize);
+        for n in 1..=100usize {
+            let row = |rng: &mut rand_chacha::ChaCha8Rng| -> Vec<f32> { (0..n + 2).map(|_| rng.random_range(0.0f32..0.004)).collect() };
+            let (up, mid, dn) = (row(&mut rng), row(&mut rng), row(&mut rng));
+            let cc: Vec<f32> = (0..n).map(|_| rng.random_range(0.0f32..0.1)).collect();
+            let tiles = n.div_ceil(TILE);
+            let (mut want, mut want_above) = (vec![0.0f32; n], vec![0u32; tiles]);
+            row_scalar(&up, &mid, &dn, &cc, &mut want, 0.07, 0.02, 0.001, &mut want_above, true, 0);
+            #[cfg(target_arch = "x86_64")]
+            for path in 0..2 {
+                let (mut got, mut above) = (vec![0.0f32; n], vec![0u32; tiles]);
+                // SAFETY: each path runs only where the CPU has its features.
+                let done = unsafe {
+                    match path {
+                        0 if std::arch::is_x86_feature_detected!("avx512f") => simd::row_avx512(&up, &mid, &dn, &cc, &mut got, 0.07, 0.02, 0.001, &mut above, true),
+                        1 if std::arch::is_x86_feature_detected!("avx2") => simd::row_avx2(&up, &mid, &dn, &cc, &mut got, 0.07, 0.02, 0.001, &mut above, true),
+                        _ => 0,
+                    }
+                };
+                row_scalar(&up, &mid, &dn, &cc, &mut got, 0.07, 0.02, 0.001, &mut above, true, done);
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&got), bits(&want), "path {path}, n = {n}");
+                assert_eq!(above, want_above, "path {path}, n = {n}");
+            }
+            above_total += want_above.iter().sum::<u32>() as usize;
+            sites += n;
+        }
+        let frac = above_total as f64 / sites as f64;
+        assert!((0.1..0.9).contains(&frac), "the data must straddle the cutoff ({frac})");
+    }
+
     /// Modified Bessel function K0 (Abramowitz & Stegun 9.8.5-9.8.6).
     fn bessel_k0(x: f64) -> f64 {
         if x <= 2.0 {
@@ -544,7 +660,7 @@ mod tests {
         let steady = steady_state(&dom, d, lambda, &[(20.5, 30.5, 1.0)]);
         for _ in 0..4000 {
             f.add(&dom, 20, 30, dt as f32);
-            f.step(&dom);
+            f.step(&dom, true);
         }
         // Emission is added before each step, so the source cell itself lags
         // the continuous steady state by exactly one step's emission.
@@ -570,7 +686,7 @@ mod tests {
         let mut f = Field::new(&dom, 0.25, 0.0, 0.0);
         f.add(&dom, 10, 10, 100.0);
         for _ in 0..3000 {
-            f.step(&dom);
+            f.step(&dom, true);
         }
         let mut left = 0.0f64;
         let mut right = 0.0f64;
@@ -596,7 +712,7 @@ mod tests {
         f.add(&dom, 50, 50, 1.0);
         assert!(f.any_active());
         for _ in 0..400 {
-            f.step(&dom);
+            f.step(&dom, true);
         }
         assert!(!f.any_active(), "a fast-decaying quantum must fade out");
         assert!(f.c.iter().all(|&v| v == 0.0));
