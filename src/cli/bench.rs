@@ -72,13 +72,13 @@ fn tempfile_dir() -> anyhow::Result<std::path::PathBuf> {
 
 fn sim_bench(large: bool, peer: Option<std::path::PathBuf>) -> anyhow::Result<i32> {
     let n = 200;
-    let steps = 400;
-    let ours = bench::field_updates_per_s(n, steps);
-    let plain = bench::plain_stencil_updates_per_s(n, steps);
-    println!("field solver, {n} x {n} sites, D dt/a0^2 = 0.25, lambda dt = 5e-4, {steps} steps, all tiles active:");
-    println!("  selfwire nine-point, barriers, decay: {:>8.1} M site-updates/s", ours / 1e6);
-    println!("  plain five-point stencil (roofline):  {:>8.1} M site-updates/s", plain / 1e6);
-    println!("  ratio: {:.2} (goal >= 0.50)", ours / plain);
+    let steps = 900;
+    let race = bench::stencil_race(n, steps, 7);
+    let ours = race.ours;
+    println!("field solver, {n} x {n} sites, D dt/a0^2 = 0.25, lambda dt = 5e-4, {steps} steps, all tiles active, 7 alternating rounds:");
+    println!("  selfwire nine-point, barriers, decay: {:>8.1} M site-updates/s (best round)", ours / 1e6);
+    println!("  plain five-point stencil (roofline):  {:>8.1} M site-updates/s (best round)", race.plain / 1e6);
+    println!("  ratio: {:.2} (median of per-round ratios; goal >= 0.50)", race.ratio);
     if let Some(py) = peer {
         // Same grid, D = 1 a0^2/s, dt = 0.25 s, lambda = 0.002/s, same horizon.
         let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers/pypde_field.py");

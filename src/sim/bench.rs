@@ -6,54 +6,74 @@
 use super::field::{Domain, Field};
 use std::time::Instant;
 
-/// Site updates per second of [`Field::step`] on an `n` x `n` lattice with every
-/// tile active, over `steps` steps (best of three).
-pub fn field_updates_per_s(n: usize, steps: usize) -> f64 {
-    let dom = Domain::new(n, n, |_, _| false);
-    let mut best: f64 = 0.0;
-    for _ in 0..3 {
-        let mut f = Field::new(&dom, 0.25, 0.0005, 0.0);
-        // A uniform start keeps every tile active, as in a dense culture.
-        for j in 0..n {
-            for i in 0..n {
-                f.add(&dom, i, j, 1.0);
-            }
-        }
-        let t0 = Instant::now();
-        // Activity recounted every ninth step, as in a run (nine steps a tick).
-        for k in 0..steps {
-            f.step(&dom, k % 9 == 8);
-        }
-        let dt = t0.elapsed().as_secs_f64();
-        best = best.max(f.updates as f64 / dt);
-    }
-    best
+/// The field solver against a plain five-point stencil on an `n` x `n`
+/// lattice, `steps` steps each, measured alternately `rounds` times so both
+/// see the same machine load.
+#[derive(Debug, Clone, Copy)]
+pub struct StencilRace {
+    /// Best site updates per second of [`Field::step`], every tile active.
+    pub ours: f64,
+    /// Best site updates per second of the plain stencil.
+    pub plain: f64,
+    /// Median over rounds of the per-round ratio ours / plain.
+    pub ratio: f64,
 }
 
-/// Site updates per second of a plain five-point explicit stencil (no masks,
-/// no decay, fixed edges) on an `n` x `n` grid: the peer roofline.
-pub fn plain_stencil_updates_per_s(n: usize, steps: usize) -> f64 {
+pub fn stencil_race(n: usize, steps: usize, rounds: usize) -> StencilRace {
+    let mut ratios = Vec::with_capacity(rounds);
+    let (mut ours, mut plain) = (0.0f64, 0.0f64);
+    for _ in 0..rounds.max(1) {
+        let a = field_round(n, steps);
+        let b = plain_round(n, steps);
+        ours = ours.max(a);
+        plain = plain.max(b);
+        ratios.push(a / b);
+    }
+    ratios.sort_by(f64::total_cmp);
+    StencilRace { ours, plain, ratio: ratios[ratios.len() / 2] }
+}
+
+/// Site updates per second of one round of [`Field::step`] with every tile
+/// active (a uniform start, as in a dense culture).
+fn field_round(n: usize, steps: usize) -> f64 {
+    let dom = Domain::new(n, n, |_, _| false);
+    let mut f = Field::new(&dom, 0.25, 0.0005, 0.0);
+    for j in 0..n {
+        for i in 0..n {
+            f.add(&dom, i, j, 1.0);
+        }
+    }
+    let t0 = Instant::now();
+    // Activity recounted every ninth step, as in a run (nine steps a tick).
+    for k in 0..steps {
+        f.step(&dom, k % 9 == 8);
+    }
+    f.updates as f64 / t0.elapsed().as_secs_f64()
+}
+
+/// Site updates per second of one round of a plain five-point explicit
+/// stencil (no masks, no decay, fixed edges) on an `n` x `n` grid: the peer
+/// roofline.
+fn plain_round(n: usize, steps: usize) -> f64 {
     let s = n + 2;
     let mut a = vec![1.0f32; s * s];
     let mut b = vec![0.0f32; s * s];
     let r = 0.2f32;
-    let mut best: f64 = 0.0;
-    for _ in 0..3 {
-        let t0 = Instant::now();
-        for _ in 0..steps {
-            for j in 1..=n {
-                let row = j * s;
-                let (up, mid, dn) = (&a[row - s..row - s + s], &a[row..row + s], &a[row + s..row + 2 * s]);
-                let out = &mut b[row..row + s];
-                for i in 1..=n {
-                    out[i] = mid[i] + r * (mid[i - 1] + mid[i + 1] + up[i] + dn[i] - 4.0 * mid[i]);
-                }
+    let t0 = Instant::now();
+    for _ in 0..steps {
+        for j in 1..=n {
+            let row = j * s;
+            // Exact-length slices, so the compiler drops the bounds checks
+            // and vectorises (for the crate's target, as any user's loop).
+            let (up, mid, dn) = (&a[row - s + 1..row - s + 1 + n], &a[row..row + n + 2], &a[row + s + 1..row + s + 1 + n]);
+            let out = &mut b[row + 1..row + 1 + n];
+            for (i, o) in out.iter_mut().enumerate() {
+                *o = mid[i + 1] + r * (mid[i] + mid[i + 2] + up[i] + dn[i] - 4.0 * mid[i + 1]);
             }
-            std::mem::swap(&mut a, &mut b);
         }
-        let dt = t0.elapsed().as_secs_f64();
-        best = best.max((n * n * steps) as f64 / dt);
+        std::mem::swap(&mut a, &mut b);
     }
+    let dt = t0.elapsed().as_secs_f64();
     std::hint::black_box(&a);
-    best
+    (n * n * steps) as f64 / dt
 }
