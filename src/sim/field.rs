@@ -219,22 +219,31 @@ impl Field {
                     s += 1;
                 }
                 let mut above = vec![0u32; s - s0];
-                for j in j0..j1 {
+                let i0 = s0 * TILE + 1;
+                let i1 = (s * TILE).min(dom.nx) + 1;
+                let span = |row: usize| row + i0 - 1..row + i1 + 1;
+                let mut j = j0;
+                while j < j1 {
                     let row = j * stride;
-                    let out = &mut band[(j - j0) * stride..(j - j0 + 1) * stride];
-                    let i0 = s0 * TILE + 1;
-                    let i1 = (s * TILE).min(dom.nx) + 1;
-                    row_kernel(
-                        &c[row - stride + i0 - 1..row - stride + i1 + 1],
-                        &c[row + i0 - 1..row + i1 + 1],
-                        &c[row + stride + i0 - 1..row + stride + i1 + 1],
-                        &cc[row + i0..row + i1],
-                        &mut out[i0..i1],
-                        r,
-                        cutoff,
-                        &mut above,
-                        recount,
-                    );
+                    let o = (j - j0) * stride;
+                    if j + 1 < j1 {
+                        // Two rows at once share the loads of their middle rows.
+                        let (out0, out1) = band[o..o + 2 * stride].split_at_mut(stride);
+                        row_pair_kernel(
+                            [&c[span(row - stride)], &c[span(row)], &c[span(row + stride)], &c[span(row + 2 * stride)]],
+                            [&cc[row + i0..row + i1], &cc[row + stride + i0..row + stride + i1]],
+                            [&mut out0[i0..i1], &mut out1[i0..i1]],
+                            r,
+                            cutoff,
+                            &mut above,
+                            recount,
+                        );
+                        j += 2;
+                    } else {
+                        let out = &mut band[o..o + stride];
+                        row_kernel(&c[span(row - stride)], &c[span(row)], &c[span(row + stride)], &cc[row + i0..row + i1], &mut out[i0..i1], r, cutoff, &mut above, recount);
+                        j += 1;
+                    }
                 }
                 for (q, tile) in (s0..s).enumerate() {
                     let w = ((tile + 1) * TILE).min(dom.nx) - tile * TILE;
@@ -309,6 +318,28 @@ fn row_kernel(up: &[f32], mid: &[f32], dn: &[f32], cc: &[f32], out: &mut [f32], 
     row_scalar(up, mid, dn, cc, out, we, wc, cutoff, above, count, 0);
 }
 
+/// [`row_kernel`] on two consecutive rows: `rows` are the four input rows
+/// (above, first, second, below), each one cell wider on each side.
+#[allow(clippy::too_many_arguments)]
+fn row_pair_kernel(rows: [&[f32]; 4], cc: [&[f32]; 2], out: [&mut [f32]; 2], r: f32, cutoff: f32, above: &mut [u32], count: bool) {
+    let [out0, out1] = out;
+    let n = out0.len();
+    #[cfg(target_arch = "x86_64")]
+    {
+        assert!(rows.iter().all(|q| q.len() == n + 2) && cc.iter().all(|q| q.len() == n) && out1.len() == n);
+        assert!(!count || above.len() >= n.div_ceil(TILE));
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports AVX-512F (checked above); the slice
+            // lengths were checked above, and the kernel reads and writes only
+            // within them.
+            unsafe { simd::pair_avx512(rows, cc, [out0, out1], r * W_EDGE, r * W_CORNER, cutoff, above, count) };
+            return;
+        }
+    }
+    row_kernel(rows[0], rows[1], rows[2], cc[0], out0, r, cutoff, above, count);
+    row_kernel(rows[1], rows[2], rows[3], cc[1], out1, r, cutoff, above, count);
+}
+
 /// The stencil on outputs `from..`: the reference arithmetic the vector
 /// paths reproduce lane by lane, and their remainder loop.
 #[allow(clippy::too_many_arguments)]
@@ -359,6 +390,42 @@ mod simd {
             x += 16;
         }
         n
+    }
+
+    /// AVX-512 body of [`super::row_pair_kernel`]: per output the same
+    /// operations as [`row_avx512`], with each input row loaded once for
+    /// both outputs.
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn pair_avx512(rows: [&[f32]; 4], cc: [&[f32]; 2], out: [&mut [f32]; 2], we: f32, wc: f32, cutoff: f32, above: &mut [u32], count: bool) {
+        let n = out[0].len();
+        let [p0, p1, p2, p3] = rows.map(|q| q.as_ptr());
+        let (c0, c1) = (cc[0].as_ptr(), cc[1].as_ptr());
+        let [o0, o1] = out.map(|q| q.as_mut_ptr());
+        let (vwe, vwc, vcut) = (_mm512_set1_ps(we), _mm512_set1_ps(wc), _mm512_set1_ps(cutoff));
+        let mut x = 0;
+        while x < n {
+            let lanes: __mmask16 = if n - x >= 16 { 0xFFFF } else { (1u16 << (n - x)) - 1 };
+            // SAFETY: as in row_avx512.
+            let ld = |p: *const f32| _mm512_maskz_loadu_ps(lanes, p);
+            let row = |p: *const f32| [ld(p.add(x)), ld(p.add(x + 1)), ld(p.add(x + 2))];
+            let (a, b, c, d) = (row(p0), row(p1), row(p2), row(p3));
+            let one = |u: [__m512; 3], m: [__m512; 3], dn: [__m512; 3], cc: *const f32| {
+                let e = _mm512_add_ps(_mm512_add_ps(_mm512_add_ps(m[0], m[2]), u[1]), dn[1]);
+                let k = _mm512_add_ps(_mm512_add_ps(_mm512_add_ps(u[0], u[2]), dn[0]), dn[2]);
+                _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(ld(cc.add(x)), m[1]), _mm512_mul_ps(vwe, e)), _mm512_mul_ps(vwc, k))
+            };
+            let v0 = one(a, b, c, c0);
+            let v1 = one(b, c, d, c1);
+            _mm512_mask_storeu_ps(o0.add(x), lanes, v0);
+            _mm512_mask_storeu_ps(o1.add(x), lanes, v1);
+            if count {
+                let m0 = _mm512_mask_cmp_ps_mask::<_CMP_GT_OQ>(lanes, v0, vcut);
+                let m1 = _mm512_mask_cmp_ps_mask::<_CMP_GT_OQ>(lanes, v1, vcut);
+                above[x / TILE] += m0.count_ones() + m1.count_ones();
+            }
+            x += 16;
+        }
     }
 
     /// AVX2 body of [`super::row_kernel`] over whole 8-lane chunks; returns
@@ -593,6 +660,18 @@ mod tests {
                 assert_eq!(bits(&got), bits(&want), "path {path}, n = {n}");
                 assert_eq!(above, want_above, "path {path}, n = {n}");
             }
+            // The two-row kernel against the scalar reference on both rows.
+            let below = row(&mut rng);
+            let cc1: Vec<f32> = (0..n).map(|_| rng.random_range(0.0f32..0.1)).collect();
+            let (mut got0, mut got1, mut pair_above) = (vec![0.0f32; n], vec![0.0f32; n], vec![0u32; tiles]);
+            row_pair_kernel([&up, &mid, &dn, &below], [&cc, &cc1], [&mut got0, &mut got1], 1.0, 0.001, &mut pair_above, true);
+            // With r = 1 the weights are exactly W_EDGE and W_CORNER.
+            let (mut ref0, mut ref1, mut ref_above) = (vec![0.0f32; n], vec![0.0f32; n], vec![0u32; tiles]);
+            row_scalar(&up, &mid, &dn, &cc, &mut ref0, W_EDGE, W_CORNER, 0.001, &mut ref_above, true, 0);
+            row_scalar(&mid, &dn, &below, &cc1, &mut ref1, W_EDGE, W_CORNER, 0.001, &mut ref_above, true, 0);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!((bits(&got0), bits(&got1)), (bits(&ref0), bits(&ref1)), "pair, n = {n}");
+            assert_eq!(pair_above, ref_above, "pair counts, n = {n}");
             above_total += want_above.iter().sum::<u32>() as usize;
             sites += n;
         }
