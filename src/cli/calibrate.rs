@@ -3,6 +3,7 @@
 use anyhow::Result;
 use selfwire::compare::{self, Input};
 use selfwire::plan::calibrate::{self, CalibrateSpec};
+use selfwire::plan::journal::SweepJournal;
 use selfwire::plan::knobs;
 use std::path::PathBuf;
 
@@ -34,6 +35,9 @@ pub struct Args {
     /// Also plot the objective curve as a PNG.
     #[arg(long)]
     pub plot: Option<PathBuf>,
+    /// Continue an interrupted run from its journal `OUTPUT.parts`.
+    #[arg(long)]
+    pub resume: bool,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -65,9 +69,12 @@ pub fn run(a: Args) -> Result<i32> {
     };
     let spec = CalibrateSpec { lc_grid_um: lc_grid, anisotropy_grid, replicates: a.replicates, seed: a.seed, params };
     let n = (spec.lc_grid_um.len() * spec.anisotropy_grid.as_ref().map_or(1, |g| g.len())) as u64 * spec.replicates;
+    let sj = SweepJournal::new(&a.output, a.resume, "calibrate", a.seed, a.replicates, &[&a.observed])?;
     let pb = super::plan::progress_bar(n, a.quiet, "calibrate");
-    let cal = calibrate::calibrate(&sample, &culture, &a.observed, &spec, &|| pb.inc(1))?;
+    let seed = spec.seed;
+    let cal = calibrate::calibrate_with(&sample, &culture, &a.observed, &spec, |v, u| sj.run_unit(v, u, |v, u| selfwire::plan::run_unit(v, seed, u)), &|| pb.inc(1));
     pb.finish_and_clear();
+    let cal = super::plan::finish_sweep(&sj, cal, a.quiet)?;
     let png = match &a.plot {
         Some(_) => Some(selfwire::report::calibration_png(&cal)?),
         None => None,
@@ -76,6 +83,9 @@ pub fn run(a: Args) -> Result<i32> {
         selfwire::io::write_atomic(p, png)?;
     }
     selfwire::io::write_json(&a.output, &cal)?;
+    if let Err(e) = sj.finish() {
+        eprintln!("warning: {e}");
+    }
     eprintln!("{}", cal.reading);
     for w in &cal.warnings {
         eprintln!("warning: {w}");

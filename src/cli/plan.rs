@@ -1,6 +1,7 @@
 //! `selfwire plan CULTURE --spacings 5,10,20,30,60 [--widths ...] -o plan.json`.
 
 use anyhow::Result;
+use selfwire::plan::journal::SweepJournal;
 use selfwire::plan::{self, knobs, Objective, PlanSpec};
 use selfwire::sim::Params;
 use std::io::IsTerminal;
@@ -34,6 +35,9 @@ pub struct Args {
     /// Also plot alignment against spacing as a PNG.
     #[arg(long)]
     pub plot: Option<PathBuf>,
+    /// Continue an interrupted run from its journal `OUTPUT.parts`.
+    #[arg(long)]
+    pub resume: bool,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -50,6 +54,23 @@ pub fn progress_bar(len: u64, quiet: bool, what: &str) -> indicatif::ProgressBar
     }
     pb.set_message(what.to_string());
     pb
+}
+
+/// After a sweep: on failure keep the journal only if it holds finished
+/// units; on success say how many units came from it.
+pub fn finish_sweep<T>(sj: &SweepJournal, r: selfwire::Result<T>, quiet: bool) -> Result<T> {
+    match r {
+        Ok(v) => {
+            if sj.resumed() > 0 && !quiet {
+                eprintln!("resumed {} finished units from {}", sj.resumed(), sj.dir().display());
+            }
+            Ok(v)
+        }
+        Err(e) => {
+            sj.abandon();
+            Err(e.into())
+        }
+    }
 }
 
 /// Default parameters, or the defaults overridden by a TOML file.
@@ -75,9 +96,12 @@ pub fn run(a: Args) -> Result<i32> {
     }
     let spec = PlanSpec { spacings_um: spacings, widths_um: widths, replicates: a.replicates, seed: a.seed, objective, params };
     let n = (spec.spacings_um.len() * spec.widths_um.len()) as u64 * spec.replicates;
+    let sj = SweepJournal::new(&a.output, a.resume, "plan", a.seed, a.replicates, &[&a.culture])?;
     let pb = progress_bar(n, a.quiet, "plan");
-    let p = plan::plan(&culture, &a.culture, &spec, &|| pb.inc(1))?;
+    let seed = spec.seed;
+    let p = plan::plan_with(&culture, &a.culture, &spec, |v, u| sj.run_unit(v, u, |v, u| plan::run_unit(v, seed, u)), &|| pb.inc(1));
     pb.finish_and_clear();
+    let p = finish_sweep(&sj, p, a.quiet)?;
     let png = match &a.plot {
         Some(_) => Some(selfwire::report::plan_png(&p)?),
         None => None,
@@ -86,6 +110,9 @@ pub fn run(a: Args) -> Result<i32> {
         selfwire::io::write_atomic(path, png)?;
     }
     selfwire::io::write_json(&a.output, &p)?;
+    if let Err(e) = sj.finish() {
+        eprintln!("warning: {e}");
+    }
     if let Some(r) = &p.recommendation {
         eprintln!("recommended: spacing {:.0} um, width {:.0} um: {}", r.spacing_um, r.width_um, r.reason);
     }

@@ -1,18 +1,22 @@
-//! `selfwire run IMAGE -o DIR` (or `--culture culture.json -o DIR`): the whole job.
+//! `selfwire run IMAGE -o DIR` (or `--culture culture.json -o DIR`): the whole
+//! job. Several images, a folder or a glob make a batch: each image into
+//! `DIR/<stem>/`, a `DIR/summary.json`, exit code 1 if any image failed.
 
 use anyhow::Result;
+use selfwire::report::batch;
 use selfwire::report::job::{self, Job};
 use selfwire::segment::{self, load::Channel, FileJob, Modality, PixelSizeArg};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// The micrograph to segment.
-    pub image: Option<PathBuf>,
+    /// The micrograph(s) to segment: one image, several, a folder, or a
+    /// quoted glob such as 'samples/*.tif' (several make a batch).
+    pub image: Vec<PathBuf>,
     /// Start from an already segmented culture.json instead of an image.
     #[arg(long, conflicts_with = "image")]
     pub culture: Option<PathBuf>,
-    /// Output directory (must not exist, or be empty).
+    /// Output directory (must not exist, or be empty, unless --resume).
     #[arg(short, long)]
     pub output: PathBuf,
     /// Pixel size in um (used when the image file states none).
@@ -24,7 +28,7 @@ pub struct Args {
     /// Microscope calibration file.
     #[arg(long, default_value = "calibration/microscopes.toml")]
     pub calibration: PathBuf,
-    /// Separately imaged stripe pattern of the same field.
+    /// Separately imaged stripe pattern of the same field (one image only).
     #[arg(long)]
     pub pattern: Option<PathBuf>,
     /// Replicates to simulate.
@@ -36,53 +40,81 @@ pub struct Args {
     /// Model parameter overrides (TOML).
     #[arg(long)]
     pub params: Option<PathBuf>,
+    /// Continue an interrupted run: reuse the replicates in `DIR.parts` (and,
+    /// in a batch, skip images whose folder is complete).
+    #[arg(long)]
+    pub resume: bool,
     /// No progress output.
     #[arg(long)]
     pub quiet: bool,
 }
 
 pub fn run(a: Args) -> Result<i32> {
-    job::check_output_dir(&a.output)?;
     let params = super::plan::load_params(&a.params)?;
     if a.replicates == 0 {
         anyhow::bail!("--replicates = 0: must be >= 1");
     }
-    let (culture, path, overlay) = match (&a.culture, &a.image) {
-        (Some(c), _) => (selfwire::Culture::load(c)?, c.clone(), None),
-        (None, Some(img)) => {
-            let pixel_size = match (&a.microscope, a.um_per_px) {
-                (Some(m), _) => PixelSizeArg::Microscope(m.clone()),
-                (None, Some(v)) if v.is_finite() && v > 0.0 && v < 1000.0 => PixelSizeArg::UmPerPx(v),
-                (None, Some(v)) => anyhow::bail!("--um-per-px = {v}: must be in (0, 1000)"),
-                (None, None) => PixelSizeArg::None,
-            };
-            let fj = FileJob {
-                image: img.clone(),
-                pixel_size,
-                calibration: a.calibration.clone(),
-                modality: Modality::Auto,
-                channel: Channel::Mean,
-                page: 0,
-                pattern: a.pattern.clone(),
-                params: segment::Params::default(),
-            };
-            let seg = segment::segment_file(&fj)?;
-            let bytes = selfwire::io::read_bytes(img)?;
-            let gray = segment::load::decode(img, &bytes, fj.channel, fj.page)?.image;
-            let png = segment::overlay::png(&gray, &seg, &a.output.join("overlay.png"))?;
-            (seg.culture, img.clone(), Some(png))
-        }
-        (None, None) => anyhow::bail!("give an IMAGE or --culture culture.json"),
+    let pixel_size = match (&a.microscope, a.um_per_px) {
+        (Some(m), _) => PixelSizeArg::Microscope(m.clone()),
+        (None, Some(v)) if v.is_finite() && v > 0.0 && v < 1000.0 => PixelSizeArg::UmPerPx(v),
+        (None, Some(v)) => anyhow::bail!("--um-per-px = {v}: must be in (0, 1000)"),
+        (None, None) => PixelSizeArg::None,
     };
-    let j = Job { seed: a.seed, replicates: a.replicates, params, image: a.image.as_ref().map(|p| p.display().to_string()) };
+    let file_job = |img: &Path| FileJob {
+        image: img.to_path_buf(),
+        pixel_size: pixel_size.clone(),
+        calibration: a.calibration.clone(),
+        modality: Modality::Auto,
+        channel: Channel::Mean,
+        page: 0,
+        pattern: a.pattern.clone(),
+        params: segment::Params::default(),
+    };
+    let j = Job { seed: a.seed, replicates: a.replicates, params, image: None };
+    if a.culture.is_none() && batch::is_batch(&a.image) {
+        if a.pattern.is_some() {
+            anyhow::bail!("--pattern images the stripes of one field; it cannot apply to a batch of images");
+        }
+        return run_batch(&a, &j, &file_job);
+    }
+    job::check_start(&a.output, a.resume)?;
+    let (culture, path, overlay) = match (&a.culture, a.image.as_slice()) {
+        (Some(c), _) => (selfwire::Culture::load(c)?, c.clone(), None),
+        (None, [img]) => {
+            let (culture, png) = job::segment_image(&file_job(img), &a.output.join("overlay.png"))?;
+            (culture, img.clone(), Some(png))
+        }
+        (None, _) => anyhow::bail!("give an IMAGE or --culture culture.json"),
+    };
+    let j = Job { image: a.image.first().map(|p| p.display().to_string()), ..j };
     let pb = super::plan::progress_bar(a.replicates, a.quiet, "simulate");
-    let out = job::run_job(&culture, &path, overlay.as_deref(), &j, &a.output, &|| pb.inc(1))?;
+    let out = job::run_job(&culture, &path, overlay.as_deref(), &j, &a.output, a.resume, &|| pb.inc(1))?;
     pb.finish_and_clear();
     if !a.quiet {
         for l in &out.reading {
             eprintln!("{l}");
         }
+        if out.resumed > 0 {
+            eprintln!("resumed {} of {} replicates from {}", out.resumed, a.replicates, job::journal_dir(&a.output).display());
+        }
         eprintln!("wrote {}: {}", out.dir.display(), out.files.join(", "));
     }
     Ok(0)
+}
+
+/// Batch mode: every image into its own folder, a summary, exit 1 on any failure.
+fn run_batch(a: &Args, j: &Job, file_job: &dyn Fn(&Path) -> FileJob) -> Result<i32> {
+    let images = batch::expand_inputs(&a.image)?;
+    let n = images.len();
+    let pb = super::plan::progress_bar(n as u64 * a.replicates, a.quiet, "batch");
+    let seg = |img: &Path| job::segment_image(&file_job(img), &img.with_extension("overlay.png"));
+    let on_image = |i: usize, e: &batch::BatchEntry| {
+        if !a.quiet {
+            pb.suspend(|| eprintln!("[{}/{n}] {}: {}", i + 1, e.input, e.reason.as_deref().unwrap_or("ok")));
+        }
+    };
+    let s = batch::run_batch(&images, &a.output, j, a.resume, &seg, &|| pb.inc(1), &on_image)?;
+    pb.finish_and_clear();
+    print!("{}", batch::table(&s));
+    Ok(if s.failed > 0 { 1 } else { 0 })
 }

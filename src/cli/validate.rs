@@ -1,6 +1,7 @@
 //! `selfwire validate manifest.toml -o validation.json`.
 
 use anyhow::Result;
+use selfwire::plan::journal::SweepJournal;
 use selfwire::plan::validate::{self, Manifest};
 use std::path::PathBuf;
 
@@ -14,6 +15,9 @@ pub struct Args {
     /// Model parameter overrides (TOML).
     #[arg(long)]
     pub params: Option<PathBuf>,
+    /// Continue an interrupted run from its journal `OUTPUT.parts`.
+    #[arg(long)]
+    pub resume: bool,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -22,10 +26,18 @@ pub struct Args {
 pub fn run(a: Args) -> Result<i32> {
     let params = super::plan::load_params(&a.params)?;
     let m = Manifest::load(&a.manifest)?;
+    let mut inputs: Vec<&std::path::Path> = vec![&a.manifest];
+    inputs.extend(m.entries.iter().map(|e| e.0.as_path()));
+    let sj = SweepJournal::new(&a.output, a.resume, "validate", m.seed, m.replicates, &inputs)?;
     let pb = super::plan::progress_bar(m.entries.len() as u64 * m.replicates, a.quiet, "validate");
-    let v = validate::validate(&m, &params, &|| pb.inc(1))?;
+    let seed = m.seed;
+    let v = validate::validate_with(&m, &params, |vs, u| sj.run_unit(vs, u, |vs, u| selfwire::plan::run_unit(vs, seed, u)), &|| pb.inc(1));
     pb.finish_and_clear();
+    let v = super::plan::finish_sweep(&sj, v, a.quiet)?;
     selfwire::io::write_json(&a.output, &v)?;
+    if let Err(e) = sj.finish() {
+        eprintln!("warning: {e}");
+    }
     eprintln!("{}", v.trend.reading);
     Ok(0)
 }

@@ -11,6 +11,7 @@
 
 pub mod bench;
 pub mod calibrate;
+pub mod journal;
 pub mod knobs;
 pub mod validate;
 
@@ -109,6 +110,29 @@ where
         .par_iter()
         .map(|&u| {
             let r = f(u);
+            progress();
+            r
+        })
+        .collect()
+}
+
+/// Run `indices` in parallel with `f`, storing each result in `journal` as
+/// it completes and loading those already stored instead of running them,
+/// and return the results in index order. `progress` is called after each.
+pub fn run_journaled<T, F>(
+    indices: &[u64],
+    journal: &journal::Journal,
+    f: F,
+    progress: &(dyn Fn() + Sync),
+) -> Result<Vec<T>>
+where
+    T: Serialize + serde::de::DeserializeOwned + Send,
+    F: Fn(u64) -> Result<T> + Sync,
+{
+    indices
+        .par_iter()
+        .map(|&i| {
+            let r = journal.get_or_run(i, || f(i));
             progress();
             r
         })

@@ -2,12 +2,18 @@
 //! simulation with what was observed, draw the plots and write the report,
 //! all into one output directory that appears whole or not at all (it is
 //! built in a temporary directory beside it and renamed at the end).
+//!
+//! Each replicate is a unit of work stored in the journal `<DIR>.parts`
+//! beside DIR as soon as it finishes ([`crate::plan::journal`]), so an
+//! interrupted job resumes (`resume`) with the replicates it had and ends
+//! with the same bytes; the journal is removed once DIR is in place.
 
 use crate::compare::{self, Options, Sample};
 use crate::culture::Culture;
 use crate::error::{Error, Result};
+use crate::plan::journal::{self, Journal};
+use crate::segment::{self, FileJob};
 use crate::sim::Params;
-use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
 /// Checked job configuration.
@@ -26,6 +32,8 @@ pub struct JobOutput {
     pub dir: PathBuf,
     pub files: Vec<String>,
     pub reading: Vec<String>,
+    /// Replicates taken from an interrupted run's journal.
+    pub resumed: usize,
 }
 
 /// Refuse an output directory that exists and is not empty; say so before any work.
@@ -42,33 +50,109 @@ pub fn check_output_dir(dir: &Path) -> Result<()> {
     Ok(())
 }
 
+/// The journal directory of the job writing `dir`: `<DIR>.parts` beside it.
+pub fn journal_dir(dir: &Path) -> PathBuf {
+    journal::dir_for(dir)
+}
+
+/// Refuse, before any work, what `run_job` would refuse: a DIR that is not
+/// empty, and an interrupted job's journal without `resume`.
+pub fn check_start(dir: &Path, resume: bool) -> Result<()> {
+    check_output_dir(dir)?;
+    journal::check_absent(&journal_dir(dir), resume)
+}
+
+/// Segment the micrograph of `fj` and draw the overlay (`overlay_name` names
+/// it in errors): the culture and the overlay PNG.
+pub fn segment_image(fj: &FileJob, overlay_name: &Path) -> Result<(Culture, Vec<u8>)> {
+    let seg = segment::segment_file(fj)?;
+    let bytes = crate::io::read_bytes(&fj.image)?;
+    let gray = segment::load::decode(&fj.image, &bytes, fj.channel, fj.page)?.image;
+    let png = segment::overlay::png(&gray, &seg, overlay_name)?;
+    Ok((seg.culture, png))
+}
+
 /// Run the job on `culture` (with its `observed` block) into `dir`.
-/// `overlay_png` is the segmentation overlay, if any.
-/// `progress` is called once per simulated replicate.
+/// `overlay_png` is the segmentation overlay, if any. With `resume`, the
+/// replicates stored in the journal `<DIR>.parts` by an interrupted run of
+/// the same job are reused. `progress` is called once per replicate.
 pub fn run_job(
     culture: &Culture,
     culture_path: &Path,
     overlay_png: Option<&[u8]>,
     job: &Job,
     dir: &Path,
+    resume: bool,
     progress: &(dyn Fn() + Sync),
 ) -> Result<JobOutput> {
-    check_output_dir(dir)?;
+    check_start(dir, resume)?;
     if culture.somata.is_empty() {
         return Err(Error::invalid(culture_path, "somata", "[]", "no somata were found; nothing to simulate"));
     }
     let obs = Sample::from_culture(culture, culture_path)?;
-    // As `sim::simulate`, with a progress callback per replicate.
     let prep = crate::sim::Prepared::new(culture, &job.params)?;
-    let reps: Vec<crate::network::Replicate> = (0..job.replicates)
-        .into_par_iter()
-        .map(|r| {
-            let rep = crate::sim::engine::run(&prep, job.seed, r);
-            progress();
-            rep
-        })
-        .collect();
-    let net = crate::sim::network(&prep, job.seed, reps);
+    // Replicate r is a pure function of (culture, parameters, seed, r): that
+    // and the input file's content are the journal's fingerprint.
+    let fp = journal::fingerprint(&serde_json::json!({
+        "version": crate::VERSION,
+        "kind": "run",
+        "seed": job.seed,
+        "inputs": journal::hash_inputs(&[culture_path])?,
+        "culture": serde_json::to_value(culture).map_err(|e| Error::Parse { path: culture_path.to_path_buf(), msg: format!("cannot serialize: {e}") })?,
+        "params": job.params.to_json(),
+    }));
+    let jr = Journal::open(&journal_dir(dir), "run", job.seed, &fp, resume)?;
+    if resume && !cleanup_stale_builds(dir) {
+        jr.abandon();
+        return Err(Error::Usage(format!("{}: cannot remove the temporary directory of an interrupted run", dir.display())));
+    }
+    let result = finish_job(culture, culture_path, overlay_png, job, dir, &prep, obs, &jr, progress);
+    match &result {
+        // DIR is in place; a journal that cannot be removed is only clutter.
+        Ok(_) => {
+            let _ = jr.remove();
+        }
+        Err(_) => jr.abandon(),
+    }
+    result
+}
+
+/// Remove `.DIR.tmp-*` build directories that a killed run left beside DIR.
+fn cleanup_stale_builds(dir: &Path) -> bool {
+    let (parent, name) = split_dir(dir);
+    let Some(name) = name else { return true };
+    let prefix = format!(".{name}.tmp-");
+    let Ok(entries) = std::fs::read_dir(&parent) else { return true };
+    entries
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+        .all(|e| std::fs::remove_dir_all(e.path()).is_ok())
+}
+
+fn split_dir(dir: &Path) -> (PathBuf, Option<String>) {
+    let parent = match dir.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    (parent, dir.file_name().map(|n| n.to_string_lossy().to_string()))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn finish_job(
+    culture: &Culture,
+    culture_path: &Path,
+    overlay_png: Option<&[u8]>,
+    job: &Job,
+    dir: &Path,
+    prep: &crate::sim::Prepared,
+    obs: Sample,
+    jr: &Journal,
+    progress: &(dyn Fn() + Sync),
+) -> Result<JobOutput> {
+    let indices: Vec<u64> = (0..job.replicates).collect();
+    let reps: Vec<crate::network::Replicate> =
+        crate::plan::run_journaled(&indices, jr, |r| Ok(crate::sim::engine::run(prep, job.seed, r)), progress)?;
+    let net = crate::sim::network(prep, job.seed, reps);
     let sim = Sample::from_network(&net, Path::new("net.json"))?;
     let opts = Options { bin_um: None, resamples: 2000, seed: job.seed };
     let cmp = compare::compare(&obs, Path::new("culture.json"), &sim, Path::new("net.json"), &net.params, &opts)?;
@@ -87,15 +171,8 @@ pub fn run_job(
         histogram_png: &hist,
     });
     // Build beside the target, then rename: no half-written DIR.
-    let parent = match dir.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    let name = dir
-        .file_name()
-        .ok_or_else(|| Error::Usage(format!("{}: not a directory path", dir.display())))?
-        .to_string_lossy()
-        .to_string();
+    let (parent, name) = split_dir(dir);
+    let name = name.ok_or_else(|| Error::Usage(format!("{}: not a directory path", dir.display())))?;
     let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
     crate::io::create_dir(&tmp)?;
@@ -125,7 +202,7 @@ pub fn run_job(
         let _ = std::fs::remove_dir_all(&tmp);
         return Err(e);
     }
-    Ok(JobOutput { dir: dir.to_path_buf(), files, reading: cmp.reading.clone() })
+    Ok(JobOutput { dir: dir.to_path_buf(), files, reading: cmp.reading.clone(), resumed: jr.resumed() })
 }
 
 /// Pretty JSON with a trailing newline, as `io::write_json` writes it.

@@ -7,6 +7,7 @@
 //! nothing depends on fontconfig or system fonts on a headless machine.
 //! Rendering is deterministic: same input, same PNG bytes.
 
+pub mod batch;
 pub mod job;
 
 use crate::compare::{Comparison, Stat};

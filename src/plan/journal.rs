@@ -1,0 +1,367 @@
+//! Interruption-safe runs: a journal directory of finished units of work.
+//!
+//! `run`, `plan`, `validate` and `calibrate` are lists of independent units
+//! (replicates, or variant x replicate). Each finished unit is written, at
+//! once and atomically, into a journal beside the output (`<output>.parts/`,
+//! or `<DIR>.parts/` for `run`). After Ctrl-C or a kill the finished units are
+//! on disk and a unit in progress is simply lost; `--resume` loads the
+//! finished ones, runs only the missing ones and writes the same bytes an
+//! uninterrupted run writes, because a unit's result is a pure function of
+//! the job and the unit's index (its own RNG stream). On success the journal
+//! is removed.
+//!
+//! Layout of a journal directory:
+//!
+//! ```text
+//! job.json             {"schema": "selfwire.journal/1", "version", "kind", "seed", "fingerprint"}
+//! unit-00000007.json   {"schema": "selfwire.journal-unit/1", "fingerprint", "index": 7, "result": {...}}
+//! ```
+//!
+//! The fingerprint is the SHA-256 of everything the units' results depend
+//! on: the tool version, the command, the seed, the replicate count, the
+//! content of the input files and every simulated variant (culture and
+//! parameters). A journal, or a single unit file, with another fingerprint
+//! belongs to another job and is refused with an error, never mixed in. The
+//! format is also what a Slurm array task would write: task k computes the
+//! job's fingerprint, runs unit k and stores `unit-k.json`; `--resume` then
+//! only gathers.
+
+use super::{Unit, UnitResult, Variant};
+use crate::error::{Error, Result};
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+/// Schema name of a journal's `job.json`.
+pub const JOURNAL_SCHEMA: &str = "selfwire.journal/1";
+/// Schema name of one finished unit.
+pub const UNIT_SCHEMA: &str = "selfwire.journal-unit/1";
+
+/// The journal directory of an output: `<output>.parts` beside it.
+pub fn dir_for(output: &Path) -> PathBuf {
+    let mut s = output.as_os_str().to_os_string();
+    s.push(".parts");
+    PathBuf::from(s)
+}
+
+/// Hex SHA-256 of the canonical JSON of `job` (serde_json writes object keys
+/// in a fixed order and floats in their shortest exact form).
+pub fn fingerprint(job: &serde_json::Value) -> String {
+    use sha2::Digest;
+    let bytes = serde_json::to_vec(job).unwrap_or_default();
+    sha2::Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Hex SHA-256 of each file's content, in order.
+pub fn hash_inputs(paths: &[&Path]) -> Result<Vec<String>> {
+    paths.iter().map(|p| Ok(crate::segment::sha256_hex(&crate::io::read_bytes(p)?))).collect()
+}
+
+/// Refuse an existing journal unless resuming. Called before any work, so
+/// the user hears about it at once.
+pub fn check_absent(dir: &Path, resume: bool) -> Result<()> {
+    if !resume && dir.exists() {
+        return Err(Error::Usage(format!(
+            "{}: a journal of an interrupted run exists; pass --resume to continue it, or remove it to start afresh",
+            dir.display()
+        )));
+    }
+    Ok(())
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct JobFile {
+    schema: String,
+    version: String,
+    kind: String,
+    seed: u64,
+    fingerprint: String,
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct UnitFile<T> {
+    schema: String,
+    fingerprint: String,
+    index: u64,
+    result: T,
+}
+
+/// An open journal: finished units of one job, by index.
+#[derive(Debug)]
+pub struct Journal {
+    dir: PathBuf,
+    fingerprint: String,
+    /// Units already stored when the journal was opened.
+    resumed: usize,
+}
+
+impl Journal {
+    /// Open the journal at `dir` for the job with `fingerprint`, creating it
+    /// if absent. An existing journal is an error unless `resume`, and with
+    /// `resume` it must belong to this job. Leftover temporary files of a
+    /// killed run (a unit that was being written) are removed.
+    pub fn open(dir: &Path, kind: &str, seed: u64, fingerprint: &str, resume: bool) -> Result<Journal> {
+        check_absent(dir, resume)?;
+        let job_path = dir.join("job.json");
+        if dir.exists() {
+            let job: JobFile = crate::io::read_json(&job_path)?;
+            if job.schema != JOURNAL_SCHEMA || job.fingerprint != fingerprint {
+                return Err(Error::Usage(format!(
+                    "{}: this journal belongs to a different job ({} {}, seed {}, fingerprint {}; this job is {kind} {}, seed {seed}, fingerprint {}): its inputs, parameters, seed or selfwire version differ; remove it to start afresh",
+                    dir.display(),
+                    job.kind,
+                    job.version,
+                    job.seed,
+                    short(&job.fingerprint),
+                    crate::VERSION,
+                    short(fingerprint),
+                )));
+            }
+            for e in std::fs::read_dir(dir).map_err(|source| Error::Io { path: dir.to_path_buf(), source })?.flatten() {
+                let name = e.file_name().to_string_lossy().to_string();
+                if name.starts_with('.') && name.ends_with(".tmp") {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        } else {
+            crate::io::create_dir(dir)?;
+            let job = JobFile {
+                schema: JOURNAL_SCHEMA.into(),
+                version: crate::VERSION.into(),
+                kind: kind.into(),
+                seed,
+                fingerprint: fingerprint.into(),
+            };
+            crate::io::write_json(&job_path, &job)?;
+        }
+        let mut j = Journal { dir: dir.to_path_buf(), fingerprint: fingerprint.into(), resumed: 0 };
+        j.resumed = j.finished();
+        Ok(j)
+    }
+
+    /// How many units were already stored when the journal was opened.
+    pub fn resumed(&self) -> usize {
+        self.resumed
+    }
+
+    /// The journal directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The file of unit `index`.
+    pub fn unit_path(&self, index: u64) -> PathBuf {
+        self.dir.join(format!("unit-{index:08}.json"))
+    }
+
+    /// The stored result of unit `index`, if it finished.
+    pub fn load<T: DeserializeOwned>(&self, index: u64) -> Result<Option<T>> {
+        let p = self.unit_path(index);
+        if !p.exists() {
+            return Ok(None);
+        }
+        let u: UnitFile<T> = crate::io::read_json(&p)?;
+        if u.schema != UNIT_SCHEMA || u.fingerprint != self.fingerprint || u.index != index {
+            return Err(Error::Parse {
+                path: p,
+                msg: format!(
+                    "unit {} of another job (fingerprint {}, expected {}); remove the journal {} to start afresh",
+                    u.index,
+                    short(&u.fingerprint),
+                    short(&self.fingerprint),
+                    self.dir.display()
+                ),
+            });
+        }
+        Ok(Some(u.result))
+    }
+
+    /// Store the result of unit `index` (atomically: it is there whole or not at all).
+    pub fn store<T: Serialize>(&self, index: u64, result: &T) -> Result<()> {
+        let u = UnitFile { schema: UNIT_SCHEMA.into(), fingerprint: self.fingerprint.clone(), index, result };
+        crate::io::write_json(&self.unit_path(index), &u)
+    }
+
+    /// The stored result of unit `index`, or run `f` and store what it returns.
+    pub fn get_or_run<T, F>(&self, index: u64, f: F) -> Result<T>
+    where
+        T: Serialize + DeserializeOwned,
+        F: FnOnce() -> Result<T>,
+    {
+        if let Some(r) = self.load(index)? {
+            return Ok(r);
+        }
+        let r = f()?;
+        self.store(index, &r)?;
+        Ok(r)
+    }
+
+    /// How many units are stored.
+    pub fn finished(&self) -> usize {
+        std::fs::read_dir(&self.dir)
+            .map(|d| d.flatten().filter(|e| is_unit_file(&e.file_name().to_string_lossy())).count())
+            .unwrap_or(0)
+    }
+
+    /// Remove the journal (the job's output is written).
+    pub fn remove(&self) -> Result<()> {
+        std::fs::remove_dir_all(&self.dir).map_err(|source| Error::Io { path: self.dir.clone(), source })
+    }
+
+    /// After a failure: remove the journal if it holds no finished unit
+    /// (nothing to resume, so nothing is left behind); keep it otherwise.
+    pub fn abandon(&self) {
+        if self.finished() == 0 {
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
+    }
+}
+
+fn is_unit_file(name: &str) -> bool {
+    name.starts_with("unit-") && name.ends_with(".json")
+}
+
+fn short(f: &str) -> &str {
+    &f[..f.len().min(12)]
+}
+
+/// A journal for a sweep (`plan`, `validate`, `calibrate`), whose variants
+/// are built inside the sweep: it is opened at the first unit, with a
+/// fingerprint over the variants that unit is given, so it covers exactly
+/// what the units' results depend on. Use [`SweepJournal::run_unit`] as the
+/// sweep's unit runner.
+#[derive(Debug)]
+pub struct SweepJournal {
+    dir: PathBuf,
+    resume: bool,
+    kind: &'static str,
+    seed: u64,
+    replicates: u64,
+    inputs: Vec<String>,
+    journal: OnceLock<std::result::Result<Journal, String>>,
+}
+
+impl SweepJournal {
+    /// A journal beside `output` for a sweep of `kind` over the files
+    /// `inputs`. Fails at once if a journal exists and `resume` is off.
+    pub fn new(output: &Path, resume: bool, kind: &'static str, seed: u64, replicates: u64, inputs: &[&Path]) -> Result<SweepJournal> {
+        let dir = dir_for(output);
+        check_absent(&dir, resume)?;
+        Ok(SweepJournal { dir, resume, kind, seed, replicates, inputs: hash_inputs(inputs)?, journal: OnceLock::new() })
+    }
+
+    /// The journal directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    fn open(&self, variants: &[Variant]) -> Result<&Journal> {
+        let j = self.journal.get_or_init(|| {
+            let vs: Vec<serde_json::Value> = variants
+                .iter()
+                .map(|v| {
+                    serde_json::json!({
+                        "culture": serde_json::to_value(&v.culture).unwrap_or_default(),
+                        "params": super::knobs::params_json(&v.params),
+                    })
+                })
+                .collect();
+            let fp = fingerprint(&serde_json::json!({
+                "version": crate::VERSION,
+                "kind": self.kind,
+                "seed": self.seed,
+                "replicates": self.replicates,
+                "inputs": self.inputs,
+                "variants": vs,
+            }));
+            Journal::open(&self.dir, self.kind, self.seed, &fp, self.resume).map_err(|e| e.to_string())
+        });
+        j.as_ref().map_err(|m| Error::Usage(m.clone()))
+    }
+
+    /// Unit runner: the stored result of `unit`, or `f`'s, stored.
+    pub fn run_unit<F>(&self, variants: &[Variant], unit: Unit, f: F) -> Result<UnitResult>
+    where
+        F: FnOnce(&[Variant], Unit) -> Result<UnitResult>,
+    {
+        let j = self.open(variants)?;
+        let r = j.get_or_run(unit.index, || f(variants, unit))?;
+        if r.unit != unit {
+            return Err(Error::Parse {
+                path: j.unit_path(unit.index),
+                msg: format!("holds {:?}, expected {unit:?}; remove the journal {} to start afresh", r.unit, j.dir.display()),
+            });
+        }
+        Ok(r)
+    }
+
+    /// How many units were already stored when the journal was opened.
+    pub fn resumed(&self) -> usize {
+        match self.journal.get() {
+            Some(Ok(j)) => j.resumed(),
+            _ => 0,
+        }
+    }
+
+    /// The output is written: remove the journal.
+    pub fn finish(&self) -> Result<()> {
+        match self.journal.get() {
+            Some(Ok(j)) => j.remove(),
+            _ => Ok(()),
+        }
+    }
+
+    /// The sweep failed: keep the journal only if it holds finished units.
+    pub fn abandon(&self) {
+        if let Some(Ok(j)) = self.journal.get() {
+            j.abandon();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn units_round_trip_and_foreign_journals_are_refused() {
+        let d = tempfile::tempdir().unwrap();
+        let dir = d.path().join("out.json.parts");
+        let j = Journal::open(&dir, "plan", 1, "aaaa", false).unwrap();
+        // Values that need all 17 digits survive the round trip bit for bit.
+        let v = vec![0.1 + 0.2, 1.0 / 3.0, 2.0f64.sqrt() * 1e-300, 123456.789012345678];
+        let got: Vec<f64> = j.get_or_run(3, || Ok(v.clone())).unwrap();
+        assert_eq!(got, v);
+        let again: Vec<f64> = j.get_or_run(3, || panic!("unit 3 is stored")).unwrap();
+        assert_eq!(again.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), v.iter().map(|x| x.to_bits()).collect::<Vec<_>>());
+        assert_eq!(j.finished(), 1);
+        // Without --resume an existing journal is an error naming --resume.
+        let e = Journal::open(&dir, "plan", 1, "aaaa", false).unwrap_err().to_string();
+        assert!(e.contains("--resume") && e.contains("out.json.parts"), "{e}");
+        // With --resume, another job's journal is refused.
+        let e = Journal::open(&dir, "plan", 2, "bbbb", true).unwrap_err().to_string();
+        assert!(e.contains("different job"), "{e}");
+        // A unit file copied in from another job is refused too.
+        let other = Journal { dir: dir.clone(), fingerprint: "cccc".into(), resumed: 0 };
+        other.store(4, &vec![1.0f64]).unwrap();
+        let e = j.load::<Vec<f64>>(4).unwrap_err().to_string();
+        assert!(e.contains("unit-00000004.json") && e.contains("another job"), "{e}");
+        j.remove().unwrap();
+        assert!(!dir.exists());
+    }
+
+    #[test]
+    fn abandon_keeps_only_journals_with_finished_units() {
+        let d = tempfile::tempdir().unwrap();
+        let dir = d.path().join("x.parts");
+        Journal::open(&dir, "run", 0, "f", false).unwrap().abandon();
+        assert!(!dir.exists());
+        let j = Journal::open(&dir, "run", 0, "f", false).unwrap();
+        j.store(0, &1u32).unwrap();
+        j.abandon();
+        assert!(dir.join("unit-00000000.json").exists());
+    }
+}
