@@ -303,3 +303,95 @@ fn calibrate_recovers_lc_through_synth_and_segmentation() {
     eprintln!("measured: L_c through synth + segment = {lc:.1} um for truth {truth} um");
     assert!((lc - truth).abs() <= 0.25 * truth, "L_c {lc} vs truth {truth}: {}", v["grid"]);
 }
+
+/// Batch mode: the bundled samples plus three corrupt files (empty, a
+/// truncated TIFF, a JPEG named .tif cut short in its headers). Every good image gets its
+/// folder with the content of a single run, the three are reported with
+/// their reasons, and the exit code is 1. `--resume` skips finished images.
+#[test]
+fn run_batch_processes_good_images_and_reports_bad_ones() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path();
+    let imgs = p.join("imgs");
+    std::fs::create_dir(&imgs).unwrap();
+    let mut good = Vec::new();
+    for e in std::fs::read_dir(crate::common::root().join("samples")).unwrap().flatten() {
+        let name = e.file_name().to_string_lossy().to_string();
+        if name.ends_with(".tif") || name.ends_with(".png") {
+            std::fs::copy(e.path(), imgs.join(&name)).unwrap();
+            good.push(name);
+        }
+    }
+    good.sort();
+    assert_eq!(good.len(), 5, "{good:?}");
+    std::fs::write(imgs.join("empty.tif"), b"").unwrap();
+    let tiff = std::fs::read(imgs.join("phase_plain.tif")).unwrap();
+    std::fs::write(imgs.join("truncated.tif"), &tiff[..tiff.len() / 3]).unwrap();
+    let mut jpeg = Vec::new();
+    let noise = image::GrayImage::from_fn(256, 256, |x, y| image::Luma([((x * 7 + y * 13) % 251) as u8]));
+    image::DynamicImage::ImageLuma8(noise).write_to(&mut std::io::Cursor::new(&mut jpeg), image::ImageFormat::Jpeg).unwrap();
+    // Cut inside the headers (the decoder fills in a truncated scan, so a
+    // JPEG cut later still decodes, as some cameras' files need).
+    jpeg.truncate(100);
+    std::fs::write(imgs.join("photo.tif"), &jpeg).unwrap();
+    let bad = ["empty.tif", "photo.tif", "truncated.tif"];
+
+    // --um-per-px for the PNG, which states no pixel size; the TIFFs carry theirs.
+    let args = ["run", "imgs", "-o", "out", "--replicates", "1", "--um-per-px", "1"];
+    let out = selfwire(p, &args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    let table = String::from_utf8_lossy(&out.stdout);
+    let s = json(&p.join("out"), "summary.json");
+    assert_eq!(s["schema"], "selfwire.batch/1");
+    assert_eq!((s["ok"].as_u64(), s["failed"].as_u64()), (Some(5), Some(3)), "{s}");
+    let images = s["images"].as_array().unwrap();
+    assert_eq!(images.len(), 8);
+    for e in images {
+        let input = e["input"].as_str().unwrap();
+        let name = Path::new(input).file_name().unwrap().to_str().unwrap();
+        assert!(table.contains(input), "{input} not in the table:\n{table}");
+        if bad.contains(&name) {
+            assert_eq!(e["status"], "failed", "{e}");
+            let reason = e["reason"].as_str().unwrap();
+            assert!(reason.contains(name) && reason.len() > name.len() + 10, "reason {reason:?}");
+            assert!(e["output"].is_null());
+        } else {
+            assert_eq!(e["status"], "ok", "{e}");
+            let stem = name.rsplit_once('.').unwrap().0;
+            assert_eq!(e["output"], stem);
+            for f in ["culture.json", "net.json", "comparison.json", "overlay.png", "report.html"] {
+                assert!(p.join("out").join(stem).join(f).is_file(), "{stem}/{f} missing");
+            }
+        }
+    }
+    eprintln!("batch summary:\n{table}");
+    // Same content as a single run of that image.
+    let single = selfwire(p, &["run", "imgs/phase_stripes.tif", "-o", "single", "--replicates", "1", "--quiet"]);
+    assert_eq!(single.status.code(), Some(0), "{}", String::from_utf8_lossy(&single.stderr));
+    for f in ["culture.json", "net.json", "comparison.json", "overlay.png", "network.png", "histogram.png", "report.html"] {
+        let a = std::fs::read(p.join("single").join(f)).unwrap();
+        assert!(a == std::fs::read(p.join("out/phase_stripes").join(f)).unwrap(), "{f}: batch differs from a single run");
+    }
+
+    // An existing OUT needs --resume; with it the finished images are skipped
+    // (their folders untouched), the bad ones tried again, the summary the same.
+    assert_bad_input(&selfwire(p, &args), "not empty");
+    let stamp = |stem: &str| std::fs::metadata(p.join("out").join(stem).join("net.json")).unwrap().modified().unwrap();
+    let before = stamp("phase_plain");
+    let summary = std::fs::read(p.join("out/summary.json")).unwrap();
+    let mut resume = args.to_vec();
+    resume.push("--resume");
+    let out = selfwire(p, &resume);
+    assert_eq!(out.status.code(), Some(1), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(stamp("phase_plain"), before, "a finished image was run again");
+    assert_eq!(std::fs::read(p.join("out/summary.json")).unwrap(), summary);
+
+    // A glob of good images only: exit 0. Bad arguments: exit 2.
+    let out = selfwire(p, &["run", "imgs/phase_*.tif", "-o", "globbed", "--replicates", "1", "--quiet"]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(json(&p.join("globbed"), "summary.json")["ok"], 2);
+    assert_bad_input(&selfwire(p, &["run", "imgs/*.gif", "-o", "none"]), "no file matches");
+    assert!(!p.join("none").exists());
+}

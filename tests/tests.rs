@@ -5,6 +5,7 @@ mod common;
 mod compare;
 mod pipeline;
 mod reliability;
+mod resume;
 mod scenario;
 mod segment;
 mod simulate;

@@ -110,7 +110,11 @@ fn run_batch(a: &Args, j: &Job, file_job: &dyn Fn(&Path) -> FileJob) -> Result<i
     let seg = |img: &Path| job::segment_image(&file_job(img), &img.with_extension("overlay.png"));
     let on_image = |i: usize, e: &batch::BatchEntry| {
         if !a.quiet {
-            pb.suspend(|| eprintln!("[{}/{n}] {}: {}", i + 1, e.input, e.reason.as_deref().unwrap_or("ok")));
+            let what = match &e.reason {
+                Some(r) => format!("failed: {r}"),
+                None => format!("ok: {}", e.input),
+            };
+            pb.suspend(|| eprintln!("[{}/{n}] {what}", i + 1));
         }
     };
     let s = batch::run_batch(&images, &a.output, j, a.resume, &seg, &|| pb.inc(1), &on_image)?;

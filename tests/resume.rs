@@ -1,0 +1,163 @@
+//! Integration tests: interruption-safe runs. A real `selfwire` process is
+//! killed (SIGKILL) part-way, then `--resume` must finish with the bytes of an
+//! uninterrupted run; journals of another job are refused.
+
+use crate::common::{assert_bad_input, bin, root, selfwire};
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// Run `selfwire args` in `dir` with `threads` rayon threads.
+fn run_with(dir: &Path, args: &[&str], threads: &str) -> Output {
+    Command::new(bin()).args(args).current_dir(dir).env("RAYON_NUM_THREADS", threads).output().unwrap()
+}
+
+fn ok(out: &Output) {
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+fn unit_files(journal: &Path) -> usize {
+    std::fs::read_dir(journal)
+        .map(|d| d.flatten().filter(|e| e.file_name().to_string_lossy().starts_with("unit-")).count())
+        .unwrap_or(0)
+}
+
+/// Start `selfwire args` on one thread, wait until `n` units are in
+/// `journal`, then SIGKILL it. Returns how many units were on disk.
+fn kill_after(dir: &Path, args: &[&str], journal: &Path, n: usize) -> usize {
+    let mut child: Child = Command::new(bin())
+        .args(args)
+        .current_dir(dir)
+        .env("RAYON_NUM_THREADS", "1")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while unit_files(journal) < n {
+        if let Some(st) = child.try_wait().unwrap() {
+            panic!("selfwire ended ({st}) before {n} units were in {}", journal.display());
+        }
+        assert!(start.elapsed() < Duration::from_secs(300), "no progress in {}", journal.display());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    child.kill().unwrap(); // SIGKILL: no chance to clean up
+    child.wait().unwrap();
+    unit_files(journal)
+}
+
+/// Every file of a directory, by name.
+fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .map(|e| (e.file_name().to_string_lossy().to_string(), std::fs::read(e.path()).unwrap()))
+        .collect()
+}
+
+/// The check: a plan killed halfway, resumed, equals an
+/// uninterrupted plan byte for byte. The two-cell culture keeps each of the
+/// 6 units (3 spacings x 2 replicates) well under a second.
+#[test]
+fn plan_killed_halfway_resumes_to_the_same_bytes() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path();
+    ok(&selfwire(p, &["scenario", "culture", "two-cell", "default", "-o", "c.json"]));
+    let plan = |out: &'static str| -> Vec<&'static str> {
+        vec!["plan", "c.json", "--spacings", "5,10,20", "--replicates", "2", "--seed", "3", "-o", out]
+    };
+    ok(&run_with(p, &plan("ref.json"), "2"));
+    assert!(!p.join("ref.json.parts").exists(), "the journal is removed after success");
+
+    let journal = p.join("p.json.parts");
+    let done = kill_after(p, &plan("p.json"), &journal, 3);
+    assert!((3..6).contains(&done), "{done} of 6 units on disk at the kill");
+    assert!(!p.join("p.json").exists(), "a killed plan wrote its output");
+
+    // Without --resume the journal is an error that says what to do.
+    let out = selfwire(p, &plan("p.json"));
+    assert_bad_input(&out, "pass --resume");
+    // A journal of another job (another seed) is refused, not mixed in.
+    let mut other = plan("p.json");
+    other[7] = "4";
+    other.push("--resume");
+    assert_bad_input(&selfwire(p, &other), "different job");
+    assert_eq!(unit_files(&journal), done, "a refused resume touched the journal");
+
+    let mut resume = plan("p.json");
+    resume.push("--resume");
+    let out = run_with(p, &resume, "2");
+    ok(&out);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(&format!("resumed {done} finished units")), "{err}");
+    assert_eq!(std::fs::read(p.join("p.json")).unwrap(), std::fs::read(p.join("ref.json")).unwrap(), "resumed plan differs");
+    assert!(!journal.exists(), "the journal is removed after success");
+}
+
+/// `run` on the bundled sample: killed after 2 of 8 replicates, resumed,
+/// every file of DIR equals an uninterrupted run's; a different seed is
+/// refused and DIR never appears half-written.
+#[test]
+fn run_killed_part_way_resumes_to_the_same_directory() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path();
+    let img = root().join("samples/phase_stripes.tif");
+    let img = img.to_str().unwrap();
+    let args = |dir: &'static str, seed: &'static str| vec!["run", img, "-o", dir, "--replicates", "8", "--seed", seed, "--quiet"];
+    ok(&run_with(p, &args("ref", "1"), "2"));
+
+    let journal = p.join("job.parts");
+    let done = kill_after(p, &args("job", "1"), &journal, 2);
+    assert!((2..8).contains(&done), "{done} of 8 replicates on disk at the kill");
+    assert!(!p.join("job").exists(), "a killed run left a DIR");
+
+    assert_bad_input(&selfwire(p, &args("job", "1")), "pass --resume");
+    let mut other = args("job", "2");
+    other.push("--resume");
+    assert_bad_input(&selfwire(p, &other), "different job");
+    assert!(!p.join("job").exists());
+
+    let mut resume = args("job", "1");
+    resume.push("--resume");
+    ok(&run_with(p, &resume, "2"));
+    let (a, b) = (files(&p.join("ref")), files(&p.join("job")));
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    for (name, bytes) in &a {
+        assert!(bytes == &b[name], "{name} differs after resume");
+    }
+    assert!(!journal.exists(), "the journal is removed after success");
+    let left: Vec<String> = std::fs::read_dir(p).unwrap().flatten().map(|e| e.file_name().to_string_lossy().to_string()).collect();
+    assert!(left.iter().all(|n| !n.contains(".tmp")), "temporary directories left: {left:?}");
+}
+
+/// `calibrate` journals its units too (as `validate` does, through the same
+/// runner): killed after 2 of 6 units it resumes to the same bytes, and a
+/// journal is refused once the observation it was computed for has changed.
+#[test]
+fn calibrate_resumes_and_refuses_a_journal_of_another_observation() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path();
+    ok(&selfwire(p, &["scenario", "culture", "five-cell", "high-feeding", "-o", "c.json"]));
+    for (seed, out) in [("5", "obs.json"), ("6", "obs2.json")] {
+        ok(&selfwire(p, &["simulate", "--culture", "c.json", "--replicates", "2", "--seed", seed, "-o", out]));
+    }
+    let cal = |out: &'static str| vec!["calibrate", "obs.json", "--lc-grid", "60:240:3", "--replicates", "2", "--seed", "1", "-o", out];
+    ok(&selfwire(p, &cal("ref.json")));
+
+    let journal = p.join("fit.json.parts");
+    let done = kill_after(p, &cal("fit.json"), &journal, 2);
+    assert!((2..6).contains(&done), "{done} of 6 units on disk at the kill");
+    assert!(!p.join("fit.json").exists());
+    let mut resume = cal("fit.json");
+    resume.push("--resume");
+    std::fs::rename(p.join("obs.json"), p.join("obs.bak")).unwrap();
+    std::fs::copy(p.join("obs2.json"), p.join("obs.json")).unwrap();
+    assert_bad_input(&selfwire(p, &resume), "different job");
+    std::fs::rename(p.join("obs.bak"), p.join("obs.json")).unwrap();
+    let out = selfwire(p, &resume);
+    ok(&out);
+    assert!(String::from_utf8_lossy(&out.stderr).contains(&format!("resumed {done} finished units")));
+    assert_eq!(std::fs::read(p.join("fit.json")).unwrap(), std::fs::read(p.join("ref.json")).unwrap(), "resumed fit differs");
+    assert!(!journal.exists());
+}
