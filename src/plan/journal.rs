@@ -106,7 +106,10 @@ impl Journal {
     pub fn open(dir: &Path, kind: &str, seed: u64, fingerprint: &str, resume: bool) -> Result<Journal> {
         check_absent(dir, resume)?;
         let job_path = dir.join("job.json");
-        if dir.exists() {
+        // A run killed between creating the directory and writing job.json
+        // left nothing to resume: start it afresh.
+        let started = dir.exists() && (job_path.exists() || count_units(dir) > 0);
+        if started {
             let job: JobFile = crate::io::read_json(&job_path)?;
             if job.schema != JOURNAL_SCHEMA || job.fingerprint != fingerprint {
                 return Err(Error::Usage(format!(
@@ -201,9 +204,7 @@ impl Journal {
 
     /// How many units are stored.
     pub fn finished(&self) -> usize {
-        std::fs::read_dir(&self.dir)
-            .map(|d| d.flatten().filter(|e| is_unit_file(&e.file_name().to_string_lossy())).count())
-            .unwrap_or(0)
+        count_units(&self.dir)
     }
 
     /// Remove the journal (the job's output is written).
@@ -220,8 +221,18 @@ impl Journal {
     }
 }
 
-fn is_unit_file(name: &str) -> bool {
-    name.starts_with("unit-") && name.ends_with(".json")
+fn count_units(dir: &Path) -> usize {
+    std::fs::read_dir(dir)
+        .map(|d| {
+            d.flatten()
+                .filter(|e| {
+                    let n = e.file_name();
+                    let n = n.to_string_lossy();
+                    n.starts_with("unit-") && n.ends_with(".json")
+                })
+                .count()
+        })
+        .unwrap_or(0)
 }
 
 fn short(f: &str) -> &str {
