@@ -222,6 +222,7 @@ fn validate_reports_per_spacing_rows_and_the_trend() {
     assert_eq!(v["rows"].as_array().unwrap().len(), 3);
     assert!(v["rows"][0]["ks_p_value"].is_number());
     assert!(v["trend"]["spearman_rho"].is_number(), "{}", v["trend"]);
+    assert!(!d.path().join("v.json.parts").exists(), "the journal is removed after success");
 }
 
 /// `run --culture`: a whole DIR, or none at all.

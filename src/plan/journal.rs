@@ -343,7 +343,7 @@ mod tests {
         let dir = d.path().join("out.json.parts");
         let j = Journal::open(&dir, "plan", 1, "aaaa", false).unwrap();
         // Values that need all 17 digits survive the round trip bit for bit.
-        let v = vec![0.1 + 0.2, 1.0 / 3.0, 2.0f64.sqrt() * 1e-300, 123456.789012345678];
+        let v = vec![0.1 + 0.2, 1.0 / 3.0, 2.0f64.sqrt() * 1e-300, 123456.78901234567];
         let got: Vec<f64> = j.get_or_run(3, || Ok(v.clone())).unwrap();
         assert_eq!(got, v);
         let again: Vec<f64> = j.get_or_run(3, || panic!("unit 3 is stored")).unwrap();
