@@ -16,7 +16,8 @@ pub struct Args {
     /// Start from an already segmented culture.json instead of an image.
     #[arg(long, conflicts_with = "image")]
     pub culture: Option<PathBuf>,
-    /// Output directory (must not exist, or be empty, unless --resume).
+    /// Output directory (must not exist, or be empty; a batch with --resume
+    /// continues into it).
     #[arg(short, long)]
     pub output: PathBuf,
     /// Pixel size in um (used when the image file states none).
