@@ -74,20 +74,33 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
                 let (culture, p) = scenario::setup(&name, v, seed, &base)?;
                 let net = sim::simulate(&culture, &p, seed, seeds)?;
                 io::write_json(&output.join(format!("{v}.net.json")), &net)?;
-                variants.insert(v.to_string(), scenario::summarize(&name, &net));
+                let mut summary = scenario::summarize(&name, &net);
+                // The parameters this variant ran with (the base plus the
+                // scenario's own settings), as in its net.json.
+                summary["params"] = p.to_json();
+                variants.insert(v.to_string(), summary);
             }
             let summary = serde_json::json!({
-                "schema": "selfwire.scenario-summary/1",
+                "schema": "selfwire.scenario-summary/2",
                 "version": selfwire::VERSION,
                 "scenario": name,
                 "figure": sc.figure,
                 "seed": seed,
                 "seeds": seeds,
-                "params": base.to_json(),
+                // The base the scenarios start from; each variant lists its own.
+                "base_params": base.to_json(),
                 "variants": variants,
             });
             io::write_json(&output.join("summary.json"), &summary)?;
-            println!("{}", serde_json::to_string_pretty(&summary["variants"])?);
+            let metrics: serde_json::Map<String, serde_json::Value> = variants
+                .iter()
+                .map(|(k, v)| {
+                    let mut m = v.clone();
+                    m.as_object_mut().map(|o| o.remove("params"));
+                    (k.clone(), m)
+                })
+                .collect();
+            println!("{}", serde_json::to_string_pretty(&metrics)?);
             Ok(0)
         }
     }
