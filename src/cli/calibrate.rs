@@ -3,6 +3,7 @@
 use anyhow::Result;
 use selfwire::compare;
 use selfwire::plan::calibrate::{self, CalibrateSpec, Measurement, Observation, Statistic};
+use selfwire::plan::journal::SweepJournal;
 use selfwire::plan::knobs;
 use std::path::PathBuf;
 
@@ -45,6 +46,9 @@ pub struct Args {
     /// Also plot the objective curve as a PNG.
     #[arg(long)]
     pub plot: Option<PathBuf>,
+    /// Continue an interrupted run from its journal `OUTPUT.parts`.
+    #[arg(long)]
+    pub resume: bool,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -85,9 +89,20 @@ pub fn run(a: Args) -> Result<i32> {
     let statistics = Statistic::parse_list(&a.statistics)?;
     let spec = CalibrateSpec { lc_grid_um: lc_grid, anisotropy_grid, replicates: a.replicates, seed: a.seed, params, statistics };
     let n = (obs.len() * spec.lc_grid_um.len() * spec.anisotropy_grid.as_ref().map_or(1, |g| g.len())) as u64 * spec.replicates;
+    // The measurement changes what a unit's result means, so it names the journal's kind.
+    let kind = if a.through_segmentation { "calibrate-through-segmentation" } else { "calibrate" };
+    let sj = SweepJournal::new(&a.output, a.resume, kind, a.seed, a.replicates, &paths)?;
     let pb = super::plan::progress_bar(n, a.quiet, "calibrate");
-    let cal = calibrate::calibrate(&obs, &paths, &spec, &|| pb.inc(1))?;
+    let seed = spec.seed;
+    let cal = calibrate::calibrate_with(
+        &obs,
+        &paths,
+        &spec,
+        |vs, j| sj.run_indexed(vs, j.index, || calibrate::run_job(&obs, vs, seed, j)),
+        &|| pb.inc(1),
+    );
     pb.finish_and_clear();
+    let cal = super::plan::finish_sweep(&sj, cal, a.quiet)?;
     let png = match &a.plot {
         Some(_) => Some(selfwire::report::calibration_png(&cal)?),
         None => None,
@@ -96,6 +111,9 @@ pub fn run(a: Args) -> Result<i32> {
         selfwire::io::write_atomic(p, png)?;
     }
     selfwire::io::write_json(&a.output, &cal)?;
+    if let Err(e) = sj.finish() {
+        eprintln!("warning: {e}");
+    }
     eprintln!("{}", cal.reading);
     for w in &cal.warnings {
         eprintln!("warning: {w}");

@@ -697,8 +697,27 @@ struct Part {
     scale: f64,
 }
 
-/// Calibrate with replicate runner `f(variant, observation index, stream)`
-/// (the real simulator in [`calibrate`]; tests inject a stand-in). Several observations (images
+/// One unit of a calibration: replicate `stream - CRN_STREAM_BASE` of
+/// variant `variant`, which simulates observation `observation`. `index`
+/// numbers the units in order (variant-major), for journals.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Job {
+    pub index: u64,
+    pub variant: usize,
+    pub observation: usize,
+    pub stream: u64,
+}
+
+/// Run one job with the real simulator and measure it as its observation
+/// asks: pure in (observations, variants, seed, job).
+pub fn run_job(obs: &[Observation], variants: &[Variant], seed: u64, j: Job) -> Result<Field> {
+    let v = &variants[j.variant];
+    let rep = crate::sim::simulate_replicate(&v.culture, &v.params, seed, j.stream)?;
+    obs[j.observation].measurement.measure(&v.culture, &rep, seed ^ j.stream.wrapping_mul(0x9E37_79B9_7F4A_7C15))
+}
+
+/// Calibrate with job runner `f(variants, job)` ([`run_job`] in
+/// [`calibrate`]; tests inject a stand-in). Several observations (images
 /// of sister cultures, or several fields of one dish) are fitted together:
 /// each is simulated from its own somata and their chi-squares add up.
 /// `paths` name them, in order.
@@ -710,13 +729,13 @@ pub fn calibrate_with<F>(
     progress: &(dyn Fn() + Sync),
 ) -> Result<Calibration>
 where
-    F: Fn(&Variant, usize, u64) -> Result<Field> + Sync,
+    F: Fn(&[Variant], Job) -> Result<Field> + Sync,
 {
     if obs.is_empty() || obs.len() != paths.len() {
         return Err(Error::Usage("calibrate needs one path per observation".into()));
     }
-    if spec.replicates < 3 {
-        return Err(Error::invalid("", "--replicates", spec.replicates, "calibration needs >= 3 replicates per grid point"));
+    if spec.replicates < 2 {
+        return Err(Error::invalid("", "--replicates", spec.replicates, "calibration needs >= 2 replicates per grid point"));
     }
     let fit_an = spec.anisotropy_grid.is_some();
     let mut statistics = spec.statistics.clone();
@@ -779,8 +798,9 @@ where
     let jobs: Vec<(usize, u64)> = (0..variants.len()).flat_map(|v| (0..spec.replicates).map(move |k| (v, k))).collect();
     let fields: Vec<Field> = jobs
         .par_iter()
-        .map(|&(v, k)| {
-            let out = f(&variants[v], v / ng, CRN_STREAM_BASE + k);
+        .enumerate()
+        .map(|(i, &(v, k))| {
+            let out = f(&variants, Job { index: i as u64, variant: v, observation: v / ng, stream: CRN_STREAM_BASE + k });
             progress();
             out
         })
@@ -1088,17 +1108,7 @@ fn normal(r: &mut ChaCha8Rng) -> f64 {
 
 /// Calibrate with the real simulator.
 pub fn calibrate(obs: &[Observation], paths: &[&Path], spec: &CalibrateSpec, progress: &(dyn Fn() + Sync)) -> Result<Calibration> {
-    let seed = spec.seed;
-    calibrate_with(
-        obs,
-        paths,
-        spec,
-        |v, q, stream| {
-            let rep = crate::sim::simulate_replicate(&v.culture, &v.params, seed, stream)?;
-            obs[q].measurement.measure(&v.culture, &rep, seed ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15))
-        },
-        progress,
-    )
+    calibrate_with(obs, paths, spec, |vs, j| run_job(obs, vs, spec.seed, j), progress)
 }
 
 #[cfg(test)]
@@ -1177,7 +1187,7 @@ mod tests {
         for (truth, seed) in [(120.0, 5u64), (70.0, 6), (200.0, 7)] {
             let obs = observation(truth, 6.0, 2, false);
             let s = CalibrateSpec { seed, ..spec(None) };
-            let cal = calibrate_with(std::slice::from_ref(&obs), &["o.json".as_ref()], &s, |v, _, k| stand_in(v, seed, k), &|| {}).unwrap();
+            let cal = calibrate_with(std::slice::from_ref(&obs), &["o.json".as_ref()], &s, |vs, j| stand_in(&vs[j.variant], seed, j.stream), &|| {}).unwrap();
             let e = &cal.estimate;
             assert!((e.lc_um / truth).ln().abs() < 0.2, "truth {truth}: {e:?}");
             assert!(e.lc_ci95_um[0] <= e.lc_um && e.lc_um <= e.lc_ci95_um[1], "{e:?}");
@@ -1195,7 +1205,7 @@ mod tests {
         let a = observation(120.0, 6.0, 1, false);
         let mut b = observation(120.0, 6.0, 1, false);
         b.culture = grid_culture(25);
-        let cal = calibrate_with(&[a, b], &["a.json".as_ref(), "b.json".as_ref()], &spec(None), |v, _, k| stand_in(v, 5, k), &|| {})
+        let cal = calibrate_with(&[a, b], &["a.json".as_ref(), "b.json".as_ref()], &spec(None), |vs, j| stand_in(&vs[j.variant], 5, j.stream), &|| {})
             .unwrap();
         assert_eq!(cal.observed.len(), 2);
         assert_eq!(cal.estimate.chi2_dof, 3);
@@ -1212,7 +1222,7 @@ mod tests {
         for f in &mut obs.fields {
             f.neurite_length_um = f.neurite_length_um.map(|v| v * 0.6);
         }
-        let cal = calibrate_with(std::slice::from_ref(&obs), &["o.json".as_ref()], &spec(None), |v, _, k| stand_in(v, 5, k), &|| {}).unwrap();
+        let cal = calibrate_with(std::slice::from_ref(&obs), &["o.json".as_ref()], &spec(None), |vs, j| stand_in(&vs[j.variant], 5, j.stream), &|| {}).unwrap();
         assert!(cal.warnings.iter().any(|w| w.contains("cannot be matched together")), "{:?}", cal.warnings);
     }
 
@@ -1220,7 +1230,7 @@ mod tests {
     fn fits_the_anisotropy_when_the_alignment_depends_on_it() {
         let obs = observation(120.0, 4.0, 2, true);
         let s = spec(Some(vec![1.0, 2.0, 3.0, 5.0, 7.0, 9.0]));
-        let cal = calibrate_with(std::slice::from_ref(&obs), &["o.json".as_ref()], &s, |v, _, k| stand_in(v, 5, k), &|| {}).unwrap();
+        let cal = calibrate_with(std::slice::from_ref(&obs), &["o.json".as_ref()], &s, |vs, j| stand_in(&vs[j.variant], 5, j.stream), &|| {}).unwrap();
         let e = &cal.estimate;
         assert_eq!(e.anisotropy_identified, Some(true), "{e:?} {:?}", cal.warnings);
         let a = e.anisotropy.unwrap();
@@ -1237,7 +1247,7 @@ mod tests {
         // between 20 and 60, so a fit over that range cannot tell.
         let obs = observation(120.0, 40.0, 2, true);
         let s = spec(Some(vec![20.0, 30.0, 40.0, 50.0, 60.0]));
-        let cal = calibrate_with(std::slice::from_ref(&obs), &["o.json".as_ref()], &s, |v, _, k| stand_in(v, 5, k), &|| {}).unwrap();
+        let cal = calibrate_with(std::slice::from_ref(&obs), &["o.json".as_ref()], &s, |vs, j| stand_in(&vs[j.variant], 5, j.stream), &|| {}).unwrap();
         assert_eq!(cal.estimate.anisotropy_identified, Some(false), "{:?}", cal.estimate);
         assert!(cal.reading.contains("not determined"), "{}", cal.reading);
     }
@@ -1247,7 +1257,7 @@ mod tests {
         let obs = observation(120.0, 6.0, 2, false);
         let run = |threads| {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-            pool.install(|| calibrate_with(std::slice::from_ref(&obs), &["o.json".as_ref()], &spec(None), |v, _, k| stand_in(v, 5, k), &|| {}).unwrap())
+            pool.install(|| calibrate_with(std::slice::from_ref(&obs), &["o.json".as_ref()], &spec(None), |vs, j| stand_in(&vs[j.variant], 5, j.stream), &|| {}).unwrap())
         };
         assert_eq!(serde_json::to_string(&run(1)).unwrap(), serde_json::to_string(&run(2)).unwrap());
     }
