@@ -308,8 +308,8 @@ fn assert_recovers(v: &serde_json::Value, truth: f64, tol: f64) {
 
 /// Recovery on simulated data: three fields of 40 cells at L_c = 100 um
 /// (a net.json of 3 replicates), calibrated on a 40-250 um grid with 4
-/// replicates per point. Measured here: 100.0 um (95 % profile interval
-/// 78-126 um). On another culture with observation seeds 10-14 (truth
+/// replicates per point. Measured here: 97.7 um (95 % profile interval
+/// 77-120 um). On another culture with observation seeds 10-14 (truth
 /// 100 um): 90, 100, 88, 91, 93 um; at 70 um: 71, 70 um; at 150 um: 141,
 /// 142 um; intervals about +-14 %, covering the truth 9 times in 9 (README,
 /// Calibrate). The test asserts the 25 % and that the interval
@@ -332,7 +332,7 @@ fn calibrate_recovers_lc_of_a_simulated_culture() {
 /// fields at a factor of 3 then pin the factor to about +-0.45 (one standard
 /// deviation), so the stated tolerance is 40 % (2.6 standard deviations),
 /// and the 95 % profile interval must cover the truth. Measured here: 3.68
-/// (2.70-4.95) with L_c 100 um (77-127 um); on another culture 2.62
+/// (2.70-4.95) with L_c 101 um (76-128 um); on another culture 2.62
 /// (2.10-3.23) with L_c 102 um.
 #[test]
 fn calibrate_recovers_the_stripe_anisotropy_of_a_simulated_culture() {
@@ -373,7 +373,7 @@ fn calibrate_recovers_the_stripe_anisotropy_of_a_simulated_culture() {
 /// stays near 20 % and the neurite length is 19 % short, so a direct fit
 /// lands far below the truth. Through segmentation one such image gives
 /// 86 um (95 % interval 60-125 um) and another 117 um (80-156 um): about
-/// +-20 % each, hence three images. Measured here: 105.9 um (87-131 um); two
+/// +-20 % each, hence three images. Measured here: 102.9 um (83-127 um); two
 /// other sets of three cultures gave 116 um (96-137 um) and 104 um
 /// (86-125 um).
 #[test]
