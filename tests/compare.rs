@@ -373,9 +373,9 @@ fn calibrate_recovers_the_stripe_anisotropy_of_a_simulated_culture() {
 /// stays near 20 % and the neurite length is 19 % short, so a direct fit
 /// lands far below the truth. Through segmentation one such image gives
 /// 86 um (95 % interval 60-125 um) and another 117 um (80-156 um): about
-/// +-20 % each, hence three images. Measured here: 102.9 um (83-127 um); two
-/// other sets of three cultures gave 116 um (96-137 um) and 104 um
-/// (86-125 um).
+/// +-20 % each, hence three images. Measured here: 102.9 um (83-127 um); three
+/// other sets of three cultures gave 116 um (96-137 um), 104 um (86-125 um)
+/// and 98 um (78-130 um).
 #[test]
 fn calibrate_recovers_lc_through_synth_and_segmentation() {
     let d = tempfile::tempdir().unwrap();
