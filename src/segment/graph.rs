@@ -61,12 +61,103 @@ pub fn territory(labels: &[u32], w: usize, h: usize, r: usize) -> Vec<u32> {
     t
 }
 
+/// Grow soma labels outwards by up to `r` pixels, with the number of
+/// 8-neighbour steps from the soma (0 inside it).
+pub fn territory_dist(labels: &[u32], w: usize, h: usize, r: usize) -> (Vec<u32>, Vec<u32>) {
+    let mut t = labels.to_vec();
+    let mut dist = vec![u32::MAX; w * h];
+    let mut q = VecDeque::new();
+    for i in 0..w * h {
+        if t[i] != 0 {
+            dist[i] = 0;
+            q.push_back(i);
+        }
+    }
+    while let Some(i) = q.pop_front() {
+        if dist[i] as usize >= r {
+            continue;
+        }
+        let (x, y) = (i % w, i / w);
+        for (dx, dy) in OFFS {
+            let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+            if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
+                continue;
+            }
+            let j = ny as usize * w + nx as usize;
+            if dist[j] == u32::MAX {
+                dist[j] = dist[i] + 1;
+                t[j] = t[i];
+                q.push_back(j);
+            }
+        }
+    }
+    (t, dist)
+}
+
+/// Split segments where they turn back close to a soma. Two neurites that
+/// leave a soma at a narrow angle fuse into one ridge near it, and the
+/// thinned trace runs out along one, turns a few pixels off the soma and
+/// runs back along the other without touching the soma. Where a segment
+/// comes within `near` (labels grown from the somata, with their step
+/// distance) and turns there by more than 90 degrees (over `k` points each
+/// way), the closest point becomes a node on that soma. A neurite passing
+/// by goes straight on and is left alone.
+pub fn split_hairpins(g: &mut Graph, near: &(Vec<u32>, Vec<u32>), w: usize, k: usize) {
+    let (lab, dist) = near;
+    let k = k.max(2);
+    let mut out = Vec::with_capacity(g.edges.len());
+    for e in std::mem::take(&mut g.edges) {
+        let mut rest = e;
+        loop {
+            let n = rest.pts.len();
+            let at = |p: [f32; 2]| (p[1] as usize) * w + p[0] as usize;
+            let mut best: Option<(u32, usize)> = None;
+            let mut i = k;
+            while i + k < n {
+                let q = at(rest.pts[i]);
+                let l = lab[q];
+                if l == 0 {
+                    i += 1;
+                    continue;
+                }
+                // The run of points near soma `l`: its closest point.
+                let mut j = i;
+                let mut arg = i;
+                while j + k < n && lab[at(rest.pts[j])] == l {
+                    if dist[at(rest.pts[j])] < dist[at(rest.pts[arg])] {
+                        arg = j;
+                    }
+                    j += 1;
+                }
+                let p = rest.pts[arg];
+                let d1 = unit([rest.pts[arg - k][0] - p[0], rest.pts[arg - k][1] - p[1]]);
+                let d2 = unit([rest.pts[arg + k][0] - p[0], rest.pts[arg + k][1] - p[1]]);
+                let ends_there = [rest.a, rest.b].iter().any(|&v| g.nodes[v].soma == Some(l));
+                if d1[0] * d2[0] + d1[1] * d2[1] > 0.0 && !ends_there {
+                    best = Some((l, arg));
+                    break;
+                }
+                i = j.max(i + 1);
+            }
+            let Some((l, i)) = best else {
+                out.push(rest);
+                break;
+            };
+            let v = g.nodes.len();
+            g.nodes.push(Node { x: rest.pts[i][0], y: rest.pts[i][1], soma: Some(l) });
+            out.push(Edge { a: rest.a, b: v, pts: rest.pts[..=i].to_vec() });
+            rest = Edge { a: v, b: rest.b, pts: rest.pts[i..].to_vec() };
+        }
+    }
+    g.edges = out;
+}
+
 /// Build the graph from a one-pixel skeleton (border pixels must be 0) and the
 /// soma territory. Skeleton inside a territory is dropped; skeleton pixels
 /// next to one become soma nodes. Junction clusters joined by a segment
 /// shorter than `merge_px` are merged, so a shallow crossing (two junctions
 /// a few pixels apart) reads as one crossing.
-pub fn build(sk_in: &[u8], w: usize, h: usize, terr: &[u32], merge_px: f32) -> Graph {
+pub fn build(sk_in: &[u8], w: usize, h: usize, terr: &[u32], merge_px: f32, straight_deg: f64, k: usize) -> Graph {
     let mut sk = sk_in.to_vec();
     for i in 0..w * h {
         if terr[i] != 0 {
@@ -198,7 +289,7 @@ pub fn build(sk_in: &[u8], w: usize, h: usize, terr: &[u32], merge_px: f32) -> G
             edges.push(Edge { a: cluster[s], b: end, pts: path.iter().map(|&p| pt(p)).collect() });
         }
     }
-    merge_short(Graph { nodes, edges }, merge_px)
+    merge_short(Graph { nodes, edges }, merge_px, straight_deg, k)
 }
 
 /// Close gaps at free ends. The ridge filter fades where a neurite widens
@@ -287,8 +378,39 @@ pub fn bridge_ends(g: &mut Graph, labels: &[u32], w: usize, h: usize, soma_gap_p
 
 /// Merge nodes joined by edges shorter than `merge_px` (union-find), unless
 /// both are soma nodes of different somata, and drop those edges.
-fn merge_short(g: Graph, merge_px: f32) -> Graph {
+///
+/// A junction next to a soma joins the soma only when no two of its other
+/// segments continue each other within `straight_deg`: two neurites that
+/// leave a soma side by side fuse into one ridge for a few pixels and fork
+/// there (the fork belongs to the soma), but a neurite that passes close by
+/// a soma, crossing that soma's own neurite, runs straight through its
+/// junction and must not end at the soma.
+fn merge_short(g: Graph, merge_px: f32, straight_deg: f64, k: usize) -> Graph {
     let n = g.nodes.len();
+    let cos_max = straight_deg.to_radians().cos() as f32;
+    let mut inc: Vec<Vec<(usize, bool)>> = vec![Vec::new(); n];
+    for (i, e) in g.edges.iter().enumerate() {
+        inc[e.a].push((i, true));
+        inc[e.b].push((i, false));
+    }
+    let mut passing: Vec<bool> = (0..n)
+        .map(|v| {
+            if g.nodes[v].soma.is_some() {
+                return false;
+            }
+            // Segments that are short stubs to a soma do not count: they are the soma's side.
+            let dirs: Vec<[f32; 2]> = inc[v]
+                .iter()
+                .filter(|&&(e, fa)| {
+                    let ed = &g.edges[e];
+                    let other = if fa { ed.b } else { ed.a };
+                    !(g.nodes[other].soma.is_some() && polyline_len(&ed.pts) < merge_px)
+                })
+                .map(|&(e, fa)| out_dir(&g.edges[e], fa, k))
+                .collect();
+            (0..dirs.len()).any(|i| (i + 1..dirs.len()).any(|j| -(dirs[i][0] * dirs[j][0] + dirs[i][1] * dirs[j][1]) >= cos_max))
+        })
+        .collect();
     let mut parent: Vec<usize> = (0..n).collect();
     fn find(p: &mut [usize], mut i: usize) -> usize {
         while p[i] != i {
@@ -302,11 +424,17 @@ fn merge_short(g: Graph, merge_px: f32) -> Graph {
     for e in g.edges {
         let len = polyline_len(&e.pts);
         let (ra, rb) = (find(&mut parent, e.a), find(&mut parent, e.b));
-        let conflict = matches!((soma[ra], soma[rb]), (Some(x), Some(y)) if x != y);
+        let conflict = match (soma[ra], soma[rb]) {
+            (Some(x), Some(y)) => x != y,
+            (Some(_), None) => passing[rb],
+            (None, Some(_)) => passing[ra],
+            (None, None) => false,
+        };
         if len < merge_px && ra != rb && !conflict {
             let (lo, hi) = (ra.min(rb), ra.max(rb));
             parent[hi] = lo;
             soma[lo] = soma[lo].or(soma[hi]);
+            passing[lo] = passing[lo] || passing[hi];
         } else if len >= merge_px || ra != rb {
             keep.push(e);
         }
@@ -532,7 +660,7 @@ mod tests {
         // A dangling neurite from soma 5 that ends free.
         draw(&mut sk, w, (46, 155), (70, 140));
         let t = territory(&lab, w, h, 2);
-        let g = build(&sk, w, h, &t, 4.0);
+        let g = build(&sk, w, h, &t, 4.0, 45.0, 6);
         let c = connections(&g, 45.0, 6, true);
         assert_eq!(c, vec![(1, 2), (3, 4)]);
         assert_eq!(connections(&g, 45.0, 6, false), vec![(1, 2), (3, 4)]);
@@ -551,7 +679,7 @@ mod tests {
         draw(&mut sk, w, (27, 30), (173, 30));
         draw(&mut sk, w, (100, 31), (100, 93));
         let t = territory(&lab, w, h, 2);
-        let g = build(&sk, w, h, &t, 4.0);
+        let g = build(&sk, w, h, &t, 4.0, 45.0, 6);
         let c = connections(&g, 45.0, 6, true);
         assert_eq!(c, vec![(1, 2), (1, 3), (2, 3)]);
         assert_eq!(connections(&g, 45.0, 6, false), vec![(1, 2)]);

@@ -242,8 +242,10 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
     lap("thin+prune", &mut timings);
     let attach = px(p.attach_um, um_per_px).ceil().max(1.0) as usize;
     let terr = graph::territory(&som.labels, w, h, attach);
-    let mut g = graph::build(&sk, w, h, &terr, px(p.junction_merge_um, um_per_px) as f32);
     let chord = px(p.chord_um, um_per_px).round().max(3.0) as usize;
+    let mut g = graph::build(&sk, w, h, &terr, px(p.junction_merge_um, um_per_px) as f32, p.straight_deg, chord.min(8));
+    let near = graph::territory_dist(&som.labels, w, h, px(p.bridge_um, um_per_px).ceil() as usize);
+    graph::split_hairpins(&mut g, &near, w, chord.min(8));
     graph::bridge_ends(&mut g, &terr, w, h, px(p.bridge_um, um_per_px) as f32, px(p.gap_um, um_per_px) as f32, chord.min(8));
     let pairs = graph::connections(&g, p.straight_deg, chord.min(8), p.side_branches);
     lap("graph+connections", &mut timings);
