@@ -399,3 +399,99 @@ fn synth_renders_a_simulated_network() {
     assert_eq!(s["somata"]["f1"], 1.0, "{s}");
     assert_eq!(s["connections"]["f1"], 1.0, "{s}");
 }
+
+/// Samples of a 16-bit grayscale TIFF.
+fn tiff_u16(path: &Path) -> (u32, u32, Vec<u16>) {
+    let mut d = tiff::decoder::Decoder::new(std::io::Cursor::new(std::fs::read(path).unwrap())).unwrap();
+    let (w, h) = d.dimensions().unwrap();
+    match d.read_image().unwrap() {
+        tiff::decoder::DecodingResult::U16(v) => (w, h, v),
+        _ => panic!("{}: not 16-bit", path.display()),
+    }
+}
+
+/// `--page N` reads the N-th image of a multi-page TIFF: a two-page file
+/// with a blank first page and a sample culture on the second.
+#[test]
+fn page_selects_an_image_of_a_multi_page_tiff() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (w, h, culture) = tiff_u16(&samples().join("phase_plain.tif"));
+    let blank = vec![20_000u16; culture.len()];
+    let mut bytes = std::io::Cursor::new(Vec::new());
+    {
+        let mut enc = tiff::encoder::TiffEncoder::new(&mut bytes).unwrap();
+        enc.write_image::<tiff::encoder::colortype::Gray16>(w, h, &blank).unwrap();
+        enc.write_image::<tiff::encoder::colortype::Gray16>(w, h, &culture).unwrap();
+    }
+    std::fs::write(d.join("two.tif"), bytes.into_inner()).unwrap();
+    let somata = |args: &[&str]| -> usize {
+        let o = selfwire(d, &[&["segment", "-o", "c.json", "--um-per-px", "1"], args].concat());
+        assert_eq!(o.status.code(), Some(0), "{args:?}: {}", String::from_utf8_lossy(&o.stderr));
+        let c = json(&d.join("c.json"));
+        assert_eq!(c["provenance"]["params"]["page"], args.get(2).map_or(0, |p| p.parse::<u64>().unwrap()), "{args:?}");
+        c["somata"].as_array().unwrap().len()
+    };
+    let want = somata(&[samples().join("phase_plain.tif").to_str().unwrap()]);
+    assert!(want > 30, "{want}");
+    assert_eq!(somata(&["two.tif"]), 0, "the first page is the default");
+    assert_eq!(somata(&["two.tif", "--page", "0"]), 0);
+    assert_eq!(somata(&["two.tif", "--page", "1"]), want, "page 1 is the culture");
+    let o = selfwire(d, &["segment", "two.tif", "--page", "2", "-o", "c2.json", "--um-per-px", "1"]);
+    assert_bad_input(&o, "fewer pages");
+    assert!(!d.join("c2.json").exists());
+}
+
+/// A palette (indexed-colour) TIFF: the tiff crate cannot read its pixels
+/// out, so the answer is a clear one-line error, exit 2, nothing written.
+#[test]
+fn palette_tiff_is_refused_clearly() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // A complete 4 x 2 uncompressed 8-bit palette image with a grey colour map.
+    let (w, h) = (4u32, 2u32);
+    let pixels: Vec<u8> = (0..w * h).map(|i| (i * 30) as u8).collect();
+    let cmap: Vec<u16> = (0..3).flat_map(|_| (0..256u32).map(|v| (v * 257) as u16)).collect();
+    let tags: Vec<(u16, u16, u32, u32)> = vec![
+        (256, 4, 1, w),
+        (257, 4, 1, h),
+        (258, 3, 1, 8),
+        (259, 3, 1, 1),
+        (262, 3, 1, 3),
+        (273, 4, 1, 0), // strip offset, filled in below
+        (277, 3, 1, 1),
+        (278, 4, 1, h),
+        (279, 4, 1, w * h),
+        (320, 3, cmap.len() as u32, 0), // colour map offset, filled in below
+    ];
+    let ifd_len = 2 + 12 * tags.len() + 4;
+    let cmap_at = 8 + ifd_len as u32;
+    let data_at = cmap_at + 2 * cmap.len() as u32;
+    let mut b = b"II*\0".to_vec();
+    b.extend_from_slice(&8u32.to_le_bytes());
+    b.extend_from_slice(&(tags.len() as u16).to_le_bytes());
+    for (tag, ty, n, v) in tags {
+        let v = match tag {
+            273 => data_at,
+            320 => cmap_at,
+            _ => v,
+        };
+        b.extend_from_slice(&tag.to_le_bytes());
+        b.extend_from_slice(&ty.to_le_bytes());
+        b.extend_from_slice(&n.to_le_bytes());
+        if ty == 3 && n == 1 {
+            b.extend_from_slice(&(v as u16).to_le_bytes());
+            b.extend_from_slice(&[0, 0]);
+        } else {
+            b.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    b.extend_from_slice(&0u32.to_le_bytes());
+    cmap.iter().for_each(|v| b.extend_from_slice(&v.to_le_bytes()));
+    b.extend_from_slice(&pixels);
+    std::fs::write(d.join("palette.tif"), &b).unwrap();
+    let o = selfwire(d, &["segment", "palette.tif", "-o", "c.json", "--um-per-px", "1"]);
+    assert_bad_input(&o, "palette");
+    assert!(String::from_utf8_lossy(&o.stderr).contains("grayscale"));
+    assert!(!d.join("c.json").exists());
+}

@@ -100,6 +100,11 @@ fn decode_tiff(path: &Path, bytes: &[u8], channel: Channel, page: usize) -> Resu
     }
     let (w, h) = d.dimensions().map_err(|e| tiff_err(path, e))?;
     check_dims(path, w, h)?;
+    // The tiff crate (0.11) cannot read out palette images, so say what to do
+    // instead of passing on its decoder error.
+    if matches!(d.find_tag_unsigned::<u16>(Tag::PhotometricInterpretation), Ok(Some(3))) {
+        return Err(img_err(path, "palette (indexed-colour) TIFFs are not supported; save the image as 8- or 16-bit grayscale or RGB"));
+    }
     let ct = d.colortype().map_err(|e| tiff_err(path, e))?;
     let (bits, nch) = match ct {
         tiff::ColorType::Gray(b) => (b, 1usize),
