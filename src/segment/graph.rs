@@ -152,6 +152,67 @@ pub fn split_hairpins(g: &mut Graph, near: &(Vec<u32>, Vec<u32>), w: usize, k: u
     g.edges = out;
 }
 
+/// Somata that neurites run straight through are crossings. Where two
+/// neurites cross, blur makes a bright blob that can pass for a small soma;
+/// but neurites start at a soma and do not pass over it. For each label
+/// flagged in `small` (1-based; somata found only by their extent) whose
+/// segments pair up completely into straight continuations (within
+/// `straight_deg`), its soma nodes become one junction at `centre`. Returns
+/// the labels so dissolved, ascending.
+pub fn dissolve_crossed_somata(g: &mut Graph, small: &[bool], centre: &[[f32; 2]], straight_deg: f64, k: usize) -> Vec<u32> {
+    let cos_max = straight_deg.to_radians().cos() as f32;
+    let mut ends: std::collections::BTreeMap<u32, Vec<(usize, bool)>> = Default::default();
+    for (i, e) in g.edges.iter().enumerate() {
+        for (v, fa) in [(e.a, true), (e.b, false)] {
+            if let Some(l) = g.nodes[v].soma {
+                if small.get(l as usize).copied().unwrap_or(false) {
+                    ends.entry(l).or_default().push((i, fa));
+                }
+            }
+        }
+    }
+    let mut out = Vec::new();
+    for (l, ends) in ends {
+        if ends.len() < 2 || ends.len() % 2 == 1 {
+            continue;
+        }
+        let dirs: Vec<[f32; 2]> = ends.iter().map(|&(e, fa)| out_dir(&g.edges[e], fa, k)).collect();
+        let mut cand = Vec::new();
+        for i in 0..dirs.len() {
+            for j in i + 1..dirs.len() {
+                let through = -(dirs[i][0] * dirs[j][0] + dirs[i][1] * dirs[j][1]);
+                if through >= cos_max {
+                    cand.push((through, i, j));
+                }
+            }
+        }
+        cand.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
+        let mut paired = vec![false; dirs.len()];
+        for (_, i, j) in cand {
+            if !paired[i] && !paired[j] {
+                paired[i] = true;
+                paired[j] = true;
+            }
+        }
+        if !paired.iter().all(|&p| p) {
+            continue;
+        }
+        let v = g.nodes.len();
+        let c = centre[l as usize];
+        g.nodes.push(Node { x: c[0], y: c[1], soma: None });
+        for (e, fa) in ends {
+            let ed = &mut g.edges[e];
+            if fa {
+                ed.a = v;
+            } else {
+                ed.b = v;
+            }
+        }
+        out.push(l);
+    }
+    out
+}
+
 /// Build the graph from a one-pixel skeleton (border pixels must be 0) and the
 /// soma territory. Skeleton inside a territory is dropped; skeleton pixels
 /// next to one become soma nodes. Junction clusters joined by a segment

@@ -208,7 +208,7 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
     };
     let prep = preprocess::prepare(img, modality, px(p.background_radius_um, um_per_px))?;
     lap("preprocess", &mut timings);
-    let som = soma::detect(
+    let mut som = soma::detect(
         &prep.z,
         soma::SomaPx {
             r_min: px(p.soma_radius_min_um, um_per_px),
@@ -246,6 +246,30 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
     let mut g = graph::build(&sk, w, h, &terr, px(p.junction_merge_um, um_per_px) as f32, p.straight_deg, chord.min(8));
     let near = graph::territory_dist(&som.labels, w, h, px(p.bridge_um, um_per_px).ceil() as usize);
     graph::split_hairpins(&mut g, &near, w, chord.min(8));
+    // Blobs found only by their extent that neurites run straight through are crossings.
+    let a_min = std::f64::consts::PI * px(p.soma_radius_min_um, um_per_px).powi(2);
+    let mut small = vec![false; som.blobs.len() + 1];
+    let mut centre = vec![[0f32; 2]; som.blobs.len() + 1];
+    for b in &som.blobs {
+        small[b.label as usize] = (b.area_px as f64) < a_min;
+        centre[b.label as usize] = [b.x_px as f32, b.y_px as f32];
+    }
+    let gone = graph::dissolve_crossed_somata(&mut g, &small, &centre, p.straight_deg, chord.min(8));
+    if !gone.is_empty() {
+        let mut remap = vec![0u32; som.blobs.len() + 1];
+        let mut kept = Vec::new();
+        for b in &som.blobs {
+            if gone.binary_search(&b.label).is_err() {
+                remap[b.label as usize] = kept.len() as u32 + 1;
+                kept.push(soma::Blob { label: kept.len() as u32 + 1, ..*b });
+            }
+        }
+        som.blobs = kept;
+        som.labels.iter_mut().for_each(|l| *l = remap[*l as usize]);
+        for nd in &mut g.nodes {
+            nd.soma = nd.soma.map(|l| remap[l as usize]).filter(|&l| l != 0);
+        }
+    }
     graph::bridge_ends(&mut g, &terr, w, h, px(p.bridge_um, um_per_px) as f32, px(p.gap_um, um_per_px) as f32, chord.min(8));
     let pairs = graph::connections(&g, p.straight_deg, chord.min(8), p.side_branches);
     lap("graph+connections", &mut timings);

@@ -164,6 +164,51 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         let around = cv::median(&ring[l]);
         peak[l] - around >= 0.3 * (peak[l] - m)
     };
+    // Extent: the half-maximum core lies inside a soma's edge wherever the
+    // soma is dome-shaped (DHM, phase: the half-height contour of a dome is
+    // at 0.87 of its radius) or blurred, so a small soma's core falls below
+    // the size limit. The size limit is applied to the core grown by up to
+    // half the smallest radius through pixels above the noise threshold and
+    // a quarter of the local maximum, where the profile meets the
+    // background, after the same opening as the core: neurites leaving a
+    // soma, or crossing at a blob too small to be one, add no extent.
+    let ext_area = {
+        let ext: Vec<u8> = s
+            .data
+            .iter()
+            .zip(&local_max.data)
+            .map(|(&v, &lm)| u8::from(v > thr && v >= 0.25 * (lm - m) + m))
+            .collect();
+        let mut opened = Mat::default();
+        opencv::imgproc::morphology_ex_def(&cv::mask_to_mat(&ext, w, h)?, &mut opened, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?)
+            .map_err(cv_err)?;
+        let ext = cv::mat_u8(&opened)?;
+        let grow = (0.5 * p.r_min).ceil().max(1.0) as u32;
+        let mut area_ext = area.clone();
+        let mut lab = labels.clone();
+        let mut dist = vec![0u32; w * h];
+        let mut q: std::collections::VecDeque<usize> = (0..w * h).filter(|&i| labels[i] != 0).collect();
+        while let Some(i) = q.pop_front() {
+            if dist[i] >= grow {
+                continue;
+            }
+            let (x, y) = (i % w, i / w);
+            for (dx, dy) in [(-1i64, 0i64), (1, 0), (0, -1), (0, 1)] {
+                let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+                if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
+                    continue;
+                }
+                let j = ny as usize * w + nx as usize;
+                if lab[j] == 0 && ext[j] != 0 {
+                    lab[j] = lab[i];
+                    dist[j] = dist[i] + 1;
+                    area_ext[lab[i] as usize] += 1;
+                    q.push_back(j);
+                }
+            }
+        }
+        area_ext
+    };
     let a_min = std::f64::consts::PI * p.r_min * p.r_min;
     let a_max = std::f64::consts::PI * p.r_max * p.r_max;
     let mut remap = vec![0u32; n + 1];
@@ -174,7 +219,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         // equivalent radius, of a 4:5 ellipse 0.9 of it; a bundle of
         // neurites that survived the opening is far thinner than it is long.
         let compact = inscribed[l] as f64 + 0.5 >= 0.75 * (a / std::f64::consts::PI).sqrt();
-        if a >= a_min && a <= a_max && compact && stands_out(l) {
+        if ext_area[l] as f64 >= a_min && a <= a_max && compact && stands_out(l) {
             let new = blobs.len() as u32 + 1;
             remap[l] = new;
             blobs.push(Blob { label: new, x_px: sx[l] / a, y_px: sy[l] / a, area_px: area[l] });
