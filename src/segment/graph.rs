@@ -152,13 +152,69 @@ pub fn split_hairpins(g: &mut Graph, near: &(Vec<u32>, Vec<u32>), w: usize, k: u
     g.edges = out;
 }
 
+/// Shallow crossings. Two neurites that cross at a small angle run as one
+/// ridge over a stretch several widths long, so the skeleton shows two
+/// forks joined by a shared segment. Where a segment no longer than
+/// `max_px` joins two junctions of degree three, and at each end the two
+/// other segments leave within 60 degrees of straight away from it (a fork
+/// opening outwards at both ends), the two junctions become one crossing
+/// and the shared segment is dropped; the pairing in `connections` then
+/// matches the four arms straightest first.
+pub fn merge_forks(g: &mut Graph, max_px: f32, k: usize) {
+    let n = g.nodes.len();
+    let mut inc: Vec<Vec<(usize, bool)>> = vec![Vec::new(); n];
+    for (i, e) in g.edges.iter().enumerate() {
+        inc[e.a].push((i, true));
+        inc[e.b].push((i, false));
+    }
+    let fork = |v: usize, e: usize, fa: bool| -> bool {
+        if g.nodes[v].soma.is_some() || inc[v].len() != 3 {
+            return false;
+        }
+        let u = out_dir(&g.edges[e], fa, k);
+        inc[v].iter().filter(|&&(e2, _)| e2 != e).all(|&(e2, fa2)| {
+            let d = out_dir(&g.edges[e2], fa2, k);
+            d[0] * u[0] + d[1] * u[1] < -0.5
+        })
+    };
+    let mut drop = vec![false; g.edges.len()];
+    let mut into: Vec<usize> = (0..n).collect();
+    let mut touched = vec![false; n];
+    for (i, e) in g.edges.iter().enumerate() {
+        if e.a == e.b || touched[e.a] || touched[e.b] || polyline_len(&e.pts) > max_px {
+            continue;
+        }
+        if fork(e.a, i, true) && fork(e.b, i, false) {
+            drop[i] = true;
+            into[e.b] = e.a;
+            touched[e.a] = true;
+            touched[e.b] = true;
+        }
+    }
+    for (i, e) in g.edges.iter_mut().enumerate() {
+        if !drop[i] {
+            e.a = into[e.a];
+            e.b = into[e.b];
+        }
+    }
+    for v in 0..n {
+        if into[v] != v {
+            let (a, b) = (g.nodes[into[v]].clone(), g.nodes[v].clone());
+            g.nodes[into[v]].x = 0.5 * (a.x + b.x);
+            g.nodes[into[v]].y = 0.5 * (a.y + b.y);
+        }
+    }
+    let mut keep = drop.iter().map(|d| !d);
+    g.edges.retain(|_| keep.next().unwrap_or(true));
+}
+
 /// Somata that neurites run straight through are crossings. Where two
 /// neurites cross, blur makes a bright blob that can pass for a small soma;
 /// but neurites start at a soma and do not pass over it. For each label
 /// flagged in `small` (1-based; somata found only by their extent) whose
-/// segments pair up completely into straight continuations (within
-/// `straight_deg`), its soma nodes become one junction at `centre`. Returns
-/// the labels so dissolved, ascending.
+/// segments pair up into straight continuations (within `straight_deg`;
+/// one arm may stay unpaired), its soma nodes become one junction at
+/// `centre`. Returns the labels so dissolved, ascending.
 pub fn dissolve_crossed_somata(g: &mut Graph, small: &[bool], centre: &[[f32; 2]], straight_deg: f64, k: usize) -> Vec<u32> {
     let cos_max = straight_deg.to_radians().cos() as f32;
     let mut ends: std::collections::BTreeMap<u32, Vec<(usize, bool)>> = Default::default();
@@ -173,7 +229,7 @@ pub fn dissolve_crossed_somata(g: &mut Graph, small: &[bool], centre: &[[f32; 2]
     }
     let mut out = Vec::new();
     for (l, ends) in ends {
-        if ends.len() < 2 || ends.len() % 2 == 1 {
+        if ends.len() < 2 {
             continue;
         }
         let dirs: Vec<[f32; 2]> = ends.iter().map(|&(e, fa)| out_dir(&g.edges[e], fa, k)).collect();
@@ -194,7 +250,9 @@ pub fn dissolve_crossed_somata(g: &mut Graph, small: &[bool], centre: &[[f32; 2]
                 paired[j] = true;
             }
         }
-        if !paired.iter().all(|&p| p) {
+        // One arm may be missing: where a neurite enters the blob at a
+        // shallow angle it fuses with it and leaves no trace of its own.
+        if paired.iter().filter(|&&p| !p).count() > 1 {
             continue;
         }
         let v = g.nodes.len();

@@ -241,9 +241,10 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
     neurite::drop_short(&mut sk, w, h, px(p.neurite_min_length_um, um_per_px).ceil() as usize)?;
     lap("thin+prune", &mut timings);
     let attach = px(p.attach_um, um_per_px).ceil().max(1.0) as usize;
-    let terr = graph::territory(&som.labels, w, h, attach);
+    let mut terr = graph::territory(&som.labels, w, h, attach);
     let chord = px(p.chord_um, um_per_px).round().max(3.0) as usize;
     let mut g = graph::build(&sk, w, h, &terr, px(p.junction_merge_um, um_per_px) as f32, p.straight_deg, chord.min(8));
+    graph::merge_forks(&mut g, 3.0 * px(p.junction_merge_um, um_per_px) as f32, chord.min(8));
     let near = graph::territory_dist(&som.labels, w, h, px(p.bridge_um, um_per_px).ceil() as usize);
     graph::split_hairpins(&mut g, &near, w, chord.min(8));
     // Blobs found only by their extent that neurites run straight through are crossings.
@@ -266,6 +267,7 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
         }
         som.blobs = kept;
         som.labels.iter_mut().for_each(|l| *l = remap[*l as usize]);
+        terr.iter_mut().for_each(|l| *l = remap[*l as usize]);
         for nd in &mut g.nodes {
             nd.soma = nd.soma.map(|l| remap[l as usize]).filter(|&l| l != 0);
         }
