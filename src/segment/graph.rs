@@ -211,7 +211,8 @@ pub fn merge_forks(g: &mut Graph, max_px: f32, k: usize) {
 /// Somata that neurites run straight through are crossings. Where two
 /// neurites cross, blur makes a bright blob that can pass for a small soma;
 /// but neurites start at a soma and do not pass over it. For each label
-/// flagged in `small` (1-based; somata found only by their extent) whose
+/// flagged in `small` (1-based; somata found only by their extent or
+/// narrower than the smallest soma) whose
 /// segments pair up into straight continuations (within `straight_deg`;
 /// one arm may stay unpaired), its soma nodes become one junction at
 /// `centre`. Returns the labels so dissolved, ascending.

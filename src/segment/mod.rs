@@ -247,12 +247,14 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
     graph::merge_forks(&mut g, 3.0 * px(p.junction_merge_um, um_per_px) as f32, chord.min(8));
     let near = graph::territory_dist(&som.labels, w, h, px(p.bridge_um, um_per_px).ceil() as usize);
     graph::split_hairpins(&mut g, &near, w, chord.min(8));
-    // Blobs found only by their extent that neurites run straight through are crossings.
-    let a_min = std::f64::consts::PI * px(p.soma_radius_min_um, um_per_px).powi(2);
+    // Blobs found only by their extent, or too narrow to hold a disc of the
+    // smallest radius, that neurites run straight through are crossings.
+    let r_min = px(p.soma_radius_min_um, um_per_px);
+    let a_min = std::f64::consts::PI * r_min * r_min;
     let mut small = vec![false; som.blobs.len() + 1];
     let mut centre = vec![[0f32; 2]; som.blobs.len() + 1];
     for b in &som.blobs {
-        small[b.label as usize] = (b.area_px as f64) < a_min;
+        small[b.label as usize] = (b.area_px as f64) < a_min || b.inscribed_px < r_min;
         centre[b.label as usize] = [b.x_px as f32, b.y_px as f32];
     }
     let gone = graph::dissolve_crossed_somata(&mut g, &small, &centre, p.straight_deg, chord.min(8));

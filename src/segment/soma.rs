@@ -19,6 +19,8 @@ pub struct Blob {
     pub x_px: f64,
     pub y_px: f64,
     pub area_px: usize,
+    /// Radius of the largest disc inside the core, pixels.
+    pub inscribed_px: f64,
 }
 
 /// Soma labels (0 = background, 1.. = somata in `blobs` order) and the blobs.
@@ -222,7 +224,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         if ext_area[l] as f64 >= a_min && a <= a_max && compact && stands_out(l) {
             let new = blobs.len() as u32 + 1;
             remap[l] = new;
-            blobs.push(Blob { label: new, x_px: sx[l] / a, y_px: sy[l] / a, area_px: area[l] });
+            blobs.push(Blob { label: new, x_px: sx[l] / a, y_px: sy[l] / a, area_px: area[l], inscribed_px: inscribed[l] as f64 });
         }
     }
     let labels = labels.into_iter().map(|l| remap[l as usize]).collect();
