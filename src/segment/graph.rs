@@ -101,8 +101,10 @@ pub fn territory_dist(labels: &[u32], w: usize, h: usize, r: usize) -> (Vec<u32>
 /// comes within `near` (labels grown from the somata, with their step
 /// distance) and turns there by more than 90 degrees (over `k` points each
 /// way), the closest point becomes a node on that soma. A neurite passing
-/// by goes straight on and is left alone.
-pub fn split_hairpins(g: &mut Graph, near: &(Vec<u32>, Vec<u32>), w: usize, k: usize) {
+/// by goes straight on and is left alone. A junction node within `near`
+/// through which no two segments continue each other within `straight_deg`
+/// (the fork's apex, when thinning left one) joins the soma the same way.
+pub fn split_hairpins(g: &mut Graph, near: &(Vec<u32>, Vec<u32>), w: usize, k: usize, straight_deg: f64) {
     let (lab, dist) = near;
     let k = k.max(2);
     let mut out = Vec::with_capacity(g.edges.len());
@@ -150,6 +152,30 @@ pub fn split_hairpins(g: &mut Graph, near: &(Vec<u32>, Vec<u32>), w: usize, k: u
         }
     }
     g.edges = out;
+    // A fork whose apex the thinning made a junction node, not a turn
+    // inside a segment: the same reading, unless a neurite runs straight
+    // through it (a crossing beside the soma).
+    let cos_max = straight_deg.to_radians().cos() as f32;
+    let mut inc: Vec<Vec<(usize, bool)>> = vec![Vec::new(); g.nodes.len()];
+    for (i, e) in g.edges.iter().enumerate() {
+        inc[e.a].push((i, true));
+        inc[e.b].push((i, false));
+    }
+    for v in 0..g.nodes.len() {
+        let nd = &g.nodes[v];
+        if nd.soma.is_some() || inc[v].len() < 2 {
+            continue;
+        }
+        let l = lab[(nd.y as usize) * w + nd.x as usize];
+        if l == 0 {
+            continue;
+        }
+        let dirs: Vec<[f32; 2]> = inc[v].iter().map(|&(e, fa)| out_dir(&g.edges[e], fa, k)).collect();
+        let through = (0..dirs.len()).any(|i| (i + 1..dirs.len()).any(|j| -(dirs[i][0] * dirs[j][0] + dirs[i][1] * dirs[j][1]) >= cos_max));
+        if !through {
+            g.nodes[v].soma = Some(l);
+        }
+    }
 }
 
 /// Shallow crossings. Two neurites that cross at a small angle run as one
@@ -803,6 +829,84 @@ mod tests {
         let c = connections(&g, 45.0, 6, true);
         assert_eq!(c, vec![(1, 2), (1, 3), (2, 3)]);
         assert_eq!(connections(&g, 45.0, 6, false), vec![(1, 2)]);
+    }
+
+    /// The graph stages in pipeline order, as `segment` runs them.
+    fn pairs(sk: &[u8], lab: &[u32], w: usize, h: usize) -> Vec<(u32, u32)> {
+        let t = territory(lab, w, h, 2);
+        let mut g = build(sk, w, h, &t, 6.0, 45.0, 6);
+        merge_forks(&mut g, 30.0, 6);
+        split_hairpins(&mut g, &territory_dist(lab, w, h, 8), w, 6, 45.0);
+        bridge_ends(&mut g, &t, w, h, 8.0, 15.0, 6);
+        connections(&g, 45.0, 6, false)
+    }
+
+    #[test]
+    fn neurites_fused_beside_their_soma_are_both_its_own() {
+        // Soma 1 sends neurites to 2 and 3 at a narrow angle; the traces fuse
+        // into a hairpin 5 px off soma 1 that does not touch it.
+        let (w, h) = (220, 160);
+        let (mut sk, mut lab) = (vec![0u8; w * h], vec![0u32; w * h]);
+        soma(&mut lab, w, (30, 80), 6, 1);
+        soma(&mut lab, w, (126, 12), 6, 2);
+        soma(&mut lab, w, (126, 148), 6, 3);
+        draw(&mut sk, w, (41, 80), (120, 19));
+        draw(&mut sk, w, (41, 80), (120, 141));
+        assert_eq!(pairs(&sk, &lab, w, h), vec![(1, 2), (1, 3)]);
+    }
+
+    #[test]
+    fn a_neurite_crossing_beside_a_soma_runs_past_it() {
+        // 2-3 runs 5 px below soma 1; soma 1's own neurite crosses it to 4.
+        let (w, h) = (220, 160);
+        let (mut sk, mut lab) = (vec![0u8; w * h], vec![0u32; w * h]);
+        soma(&mut lab, w, (110, 40), 6, 1);
+        soma(&mut lab, w, (20, 51), 6, 2);
+        soma(&mut lab, w, (200, 51), 6, 3);
+        soma(&mut lab, w, (110, 150), 6, 4);
+        draw(&mut sk, w, (27, 51), (193, 51));
+        draw(&mut sk, w, (110, 47), (110, 143));
+        assert_eq!(pairs(&sk, &lab, w, h), vec![(1, 4), (2, 3)]);
+    }
+
+    #[test]
+    fn a_shallow_crossing_with_a_shared_ridge_pairs_straight_through() {
+        // 1 -> 4 and 2 -> 3 cross at a small angle and share 20 px of ridge.
+        let (w, h) = (260, 120);
+        let (mut sk, mut lab) = (vec![0u8; w * h], vec![0u32; w * h]);
+        soma(&mut lab, w, (15, 30), 6, 1);
+        soma(&mut lab, w, (15, 90), 6, 2);
+        soma(&mut lab, w, (245, 30), 6, 3);
+        soma(&mut lab, w, (245, 90), 6, 4);
+        draw(&mut sk, w, (22, 32), (120, 60));
+        draw(&mut sk, w, (22, 88), (120, 60));
+        draw(&mut sk, w, (120, 60), (140, 60));
+        draw(&mut sk, w, (140, 60), (238, 32));
+        draw(&mut sk, w, (140, 60), (238, 88));
+        assert_eq!(pairs(&sk, &lab, w, h), vec![(1, 4), (2, 3)]);
+    }
+
+    #[test]
+    fn a_small_blob_that_neurites_cross_is_a_junction() {
+        // Lines 1-2 and 3-4 cross at a blob labelled 5; flagged small, it dissolves.
+        let (w, h) = (200, 200);
+        let (mut sk, mut lab) = (vec![0u8; w * h], vec![0u32; w * h]);
+        soma(&mut lab, w, (20, 100), 6, 1);
+        soma(&mut lab, w, (180, 100), 6, 2);
+        soma(&mut lab, w, (100, 20), 6, 3);
+        soma(&mut lab, w, (100, 180), 6, 4);
+        soma(&mut lab, w, (100, 100), 3, 5);
+        draw(&mut sk, w, (27, 100), (173, 100));
+        draw(&mut sk, w, (100, 27), (100, 173));
+        let t = territory(&lab, w, h, 2);
+        let mut g = build(&sk, w, h, &t, 6.0, 45.0, 6);
+        let c = [[0.0f32; 2], [20.5, 100.5], [180.5, 100.5], [100.5, 20.5], [100.5, 180.5], [100.5, 100.5]];
+        let mut small = vec![false; 6];
+        assert_eq!(dissolve_crossed_somata(&mut g.clone(), &small, &c, 45.0, 6), Vec::<u32>::new());
+        assert_eq!(connections(&g, 45.0, 6, false), vec![(1, 5), (2, 5), (3, 5), (4, 5)]);
+        small[5] = true;
+        assert_eq!(dissolve_crossed_somata(&mut g, &small, &c, 45.0, 6), vec![5]);
+        assert_eq!(connections(&g, 45.0, 6, false), vec![(1, 2), (3, 4)]);
     }
 
     #[test]

@@ -246,7 +246,7 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
     let mut g = graph::build(&sk, w, h, &terr, px(p.junction_merge_um, um_per_px) as f32, p.straight_deg, chord.min(8));
     graph::merge_forks(&mut g, 3.0 * px(p.junction_merge_um, um_per_px) as f32, chord.min(8));
     let near = graph::territory_dist(&som.labels, w, h, px(p.bridge_um, um_per_px).ceil() as usize);
-    graph::split_hairpins(&mut g, &near, w, chord.min(8));
+    graph::split_hairpins(&mut g, &near, w, chord.min(8), p.straight_deg);
     // Blobs found only by their extent, or too narrow to hold a disc of the
     // smallest radius, that neurites run straight through are crossings.
     let r_min = px(p.soma_radius_min_um, um_per_px);
