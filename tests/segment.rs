@@ -37,8 +37,8 @@ const SAMPLES: &[(&str, &str, &[&str])] = &[
 
 /// The accuracy figures on the sample set. Expected (README):
 /// soma F1 >= 0.95 on average and >= 0.93 on each; stripes within 2% and
-/// 2 degrees; none on plain cultures; alignment within 0.05. Connection F1
-/// is asserted at the level reached (mean >= 0.65), below the 0.80.
+/// 2 degrees; none on plain cultures; alignment within 0.05; connection F1
+/// >= 0.80 on average (measured 0.805: 0.918, 0.898, 0.680, 0.800, 0.731).
 #[test]
 fn accuracy_on_synthetic_samples() {
     let dir = tempfile::tempdir().unwrap();
@@ -64,7 +64,7 @@ fn accuracy_on_synthetic_samples() {
     }
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     assert!(mean(&soma) >= 0.95, "mean soma F1 {soma:?}");
-    assert!(mean(&conn) >= 0.65, "mean connection F1 {conn:?}");
+    assert!(mean(&conn) >= 0.80, "mean connection F1 {conn:?}");
 }
 
 /// Fresh random cultures (not the samples): the method, not the set.

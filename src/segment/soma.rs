@@ -211,6 +211,25 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         }
         area_ext
     };
+    let mut touches = vec![false; n + 1];
+    for y in 0..h {
+        for x in 0..w {
+            let l = labels[y * w + x];
+            if l == 0 {
+                continue;
+            }
+            let right = x + 1 < w && labels[y * w + x + 1] != 0 && labels[y * w + x + 1] != l;
+            let down = y + 1 < h && labels[(y + 1) * w + x] != 0 && labels[(y + 1) * w + x] != l;
+            if right {
+                touches[l as usize] = true;
+                touches[labels[y * w + x + 1] as usize] = true;
+            }
+            if down {
+                touches[l as usize] = true;
+                touches[labels[(y + 1) * w + x] as usize] = true;
+            }
+        }
+    }
     let a_min = std::f64::consts::PI * p.r_min * p.r_min;
     let a_max = std::f64::consts::PI * p.r_max * p.r_max;
     let mut remap = vec![0u32; n + 1];
@@ -221,7 +240,10 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         // equivalent radius, of a 4:5 ellipse 0.9 of it; a bundle of
         // neurites that survived the opening is far thinner than it is long.
         let compact = inscribed[l] as f64 + 0.5 >= 0.75 * (a / std::f64::consts::PI).sqrt();
-        if ext_area[l] as f64 >= a_min && a <= a_max && compact && stands_out(l) {
+        // A watershed fragment wedged between touching somata has no edge of
+        // its own to grow into: the extent counts only for free regions.
+        let size = if touches[l] { a } else { ext_area[l] as f64 };
+        if size >= a_min && a <= a_max && compact && stands_out(l) {
             let new = blobs.len() as u32 + 1;
             remap[l] = new;
             blobs.push(Blob { label: new, x_px: sx[l] / a, y_px: sy[l] / a, area_px: area[l], inscribed_px: inscribed[l] as f64 });
