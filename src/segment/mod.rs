@@ -221,7 +221,13 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
     // Ridge response, with somata (grown by a pixel) cut out.
     let scales: Vec<f64> = p.neurite_scales_um.iter().map(|s| px(*s, um_per_px).max(0.7)).collect();
     let mut r = neurite::ridge(&prep.z, &scales)?;
-    let grown = graph::territory(&som.labels, w, h, 1);
+    // One growth of the soma labels serves every stage that needs a
+    // neighbourhood of the somata: each takes the pixels within its own reach.
+    let attach = px(p.attach_um, um_per_px).ceil().max(1.0) as usize;
+    let near_px = px(p.bridge_um, um_per_px).ceil() as usize;
+    let near = graph::territory_dist(&som.labels, w, h, near_px.max(attach * 2).max(3));
+    let within = |r: usize| -> Vec<u32> { near.0.iter().zip(&near.1).map(|(&l, &d)| if d as usize <= r { l } else { 0 }).collect() };
+    let grown = within(1);
     for i in 0..w * h {
         if grown[i] != 0 {
             r.data[i] = 0.0;
@@ -240,13 +246,12 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
     neurite::prune(&mut sk, w, h, px(p.spur_length_um, um_per_px).ceil() as usize);
     neurite::drop_short(&mut sk, w, h, px(p.neurite_min_length_um, um_per_px).ceil() as usize)?;
     lap("thin+prune", &mut timings);
-    let attach = px(p.attach_um, um_per_px).ceil().max(1.0) as usize;
-    let mut terr = graph::territory(&som.labels, w, h, attach);
+    let mut terr = within(attach);
     let chord = px(p.chord_um, um_per_px).round().max(3.0) as usize;
     let mut g = graph::build(&sk, w, h, &terr, px(p.junction_merge_um, um_per_px) as f32, p.straight_deg, chord.min(8));
     graph::merge_forks(&mut g, 3.0 * px(p.junction_merge_um, um_per_px) as f32, chord.min(8));
-    let near = graph::territory_dist(&som.labels, w, h, px(p.bridge_um, um_per_px).ceil() as usize);
-    graph::split_hairpins(&mut g, &near, w, chord.min(8), p.straight_deg);
+    let hair = (within(near_px), near.1.clone());
+    graph::split_hairpins(&mut g, &hair, w, chord.min(8), p.straight_deg);
     // Blobs found only by their extent, or too narrow to hold a disc of the
     // smallest radius, that neurites run straight through are crossings.
     let r_min = px(p.soma_radius_min_um, um_per_px);
@@ -295,7 +300,7 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
         PatternSource::Image => {
             // Mask somata and neurites (grown by a few pixels) so only the substrate speaks.
             let mut ex = vec![0u8; w * h];
-            let grow = graph::territory(&som.labels, w, h, (attach * 2).max(3));
+            let grow = within((attach * 2).max(3));
             for i in 0..w * h {
                 ex[i] = u8::from(grow[i] != 0 || mask[i] != 0);
             }
