@@ -78,11 +78,14 @@ pub struct Params {
     pub attach_um: f64,
     /// Junctions joined by a segment shorter than this are one crossing, um
     /// (a shallow crossing of two blurred neurites splits into two
-    /// junctions up to ~3 neurite widths apart).
+    /// junctions up to ~3 neurite widths apart). Two forks joined by a shared
+    /// ridge of up to three times this are one shallow crossing.
     pub junction_merge_um: f64,
     /// A free neurite end pointing at a soma this close joins it, um (the
     /// ridge response fades over about a soma radius where a neurite
-    /// widens into its soma).
+    /// widens into its soma). Within the same distance of a soma a trace
+    /// that turns back, or a fork with no straight continuation, is that
+    /// soma's (its neurites fused into one ridge as they leave it).
     pub bridge_um: f64,
     /// Two free neurite ends this close that face each other are joined, um
     /// (traces break where a neurite dims or crosses another).
