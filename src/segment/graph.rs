@@ -61,12 +61,249 @@ pub fn territory(labels: &[u32], w: usize, h: usize, r: usize) -> Vec<u32> {
     t
 }
 
+/// Grow soma labels outwards by up to `r` pixels, with the number of
+/// 8-neighbour steps from the soma (0 inside it).
+pub fn territory_dist(labels: &[u32], w: usize, h: usize, r: usize) -> (Vec<u32>, Vec<u32>) {
+    let mut t = labels.to_vec();
+    let mut dist = vec![u32::MAX; w * h];
+    let mut q = VecDeque::new();
+    for i in 0..w * h {
+        if t[i] != 0 {
+            dist[i] = 0;
+            q.push_back(i);
+        }
+    }
+    while let Some(i) = q.pop_front() {
+        if dist[i] as usize >= r {
+            continue;
+        }
+        let (x, y) = (i % w, i / w);
+        for (dx, dy) in OFFS {
+            let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+            if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
+                continue;
+            }
+            let j = ny as usize * w + nx as usize;
+            if dist[j] == u32::MAX {
+                dist[j] = dist[i] + 1;
+                t[j] = t[i];
+                q.push_back(j);
+            }
+        }
+    }
+    (t, dist)
+}
+
+/// Split segments where they turn back close to a soma. Two neurites that
+/// leave a soma at a narrow angle fuse into one ridge near it, and the
+/// thinned trace runs out along one, turns a few pixels off the soma and
+/// runs back along the other without touching the soma. Where a segment
+/// comes within `near` (labels grown from the somata, with their step
+/// distance) and turns there by more than 90 degrees (over `k` points each
+/// way), the closest point becomes a node on that soma. A neurite passing
+/// by goes straight on and is left alone. A junction node within `near`
+/// through which no two segments continue each other within `straight_deg`
+/// (the fork's apex, when thinning left one) joins the soma the same way.
+pub fn split_hairpins(g: &mut Graph, near: &(Vec<u32>, Vec<u32>), w: usize, k: usize, straight_deg: f64) {
+    let (lab, dist) = near;
+    let k = k.max(2);
+    let mut out = Vec::with_capacity(g.edges.len());
+    for e in std::mem::take(&mut g.edges) {
+        let mut rest = e;
+        loop {
+            let n = rest.pts.len();
+            let at = |p: [f32; 2]| (p[1] as usize) * w + p[0] as usize;
+            let mut best: Option<(u32, usize)> = None;
+            let mut i = k;
+            while i + k < n {
+                let q = at(rest.pts[i]);
+                let l = lab[q];
+                if l == 0 {
+                    i += 1;
+                    continue;
+                }
+                // The run of points near soma `l`: its closest point.
+                let mut j = i;
+                let mut arg = i;
+                while j + k < n && lab[at(rest.pts[j])] == l {
+                    if dist[at(rest.pts[j])] < dist[at(rest.pts[arg])] {
+                        arg = j;
+                    }
+                    j += 1;
+                }
+                let p = rest.pts[arg];
+                let d1 = unit([rest.pts[arg - k][0] - p[0], rest.pts[arg - k][1] - p[1]]);
+                let d2 = unit([rest.pts[arg + k][0] - p[0], rest.pts[arg + k][1] - p[1]]);
+                let ends_there = [rest.a, rest.b].iter().any(|&v| g.nodes[v].soma == Some(l));
+                if d1[0] * d2[0] + d1[1] * d2[1] > 0.0 && !ends_there {
+                    best = Some((l, arg));
+                    break;
+                }
+                i = j.max(i + 1);
+            }
+            let Some((l, i)) = best else {
+                out.push(rest);
+                break;
+            };
+            let v = g.nodes.len();
+            g.nodes.push(Node { x: rest.pts[i][0], y: rest.pts[i][1], soma: Some(l) });
+            out.push(Edge { a: rest.a, b: v, pts: rest.pts[..=i].to_vec() });
+            rest = Edge { a: v, b: rest.b, pts: rest.pts[i..].to_vec() };
+        }
+    }
+    g.edges = out;
+    // A fork whose apex the thinning made a junction node, not a turn
+    // inside a segment: the same reading, unless a neurite runs straight
+    // through it (a crossing beside the soma).
+    let cos_max = straight_deg.to_radians().cos() as f32;
+    let mut inc: Vec<Vec<(usize, bool)>> = vec![Vec::new(); g.nodes.len()];
+    for (i, e) in g.edges.iter().enumerate() {
+        inc[e.a].push((i, true));
+        inc[e.b].push((i, false));
+    }
+    for v in 0..g.nodes.len() {
+        let nd = &g.nodes[v];
+        if nd.soma.is_some() || inc[v].len() < 2 {
+            continue;
+        }
+        let l = lab[(nd.y as usize) * w + nd.x as usize];
+        if l == 0 {
+            continue;
+        }
+        let dirs: Vec<[f32; 2]> = inc[v].iter().map(|&(e, fa)| out_dir(&g.edges[e], fa, k)).collect();
+        let through = (0..dirs.len()).any(|i| (i + 1..dirs.len()).any(|j| -(dirs[i][0] * dirs[j][0] + dirs[i][1] * dirs[j][1]) >= cos_max));
+        if !through {
+            g.nodes[v].soma = Some(l);
+        }
+    }
+}
+
+/// Shallow crossings. Two neurites that cross at a small angle run as one
+/// ridge over a stretch several widths long, so the skeleton shows two
+/// forks joined by a shared segment. Where a segment no longer than
+/// `max_px` joins two junctions of degree three, and at each end the two
+/// other segments leave within 60 degrees of straight away from it (a fork
+/// opening outwards at both ends), the two junctions become one crossing
+/// and the shared segment is dropped; the pairing in `connections` then
+/// matches the four arms straightest first.
+pub fn merge_forks(g: &mut Graph, max_px: f32, k: usize) {
+    let n = g.nodes.len();
+    let mut inc: Vec<Vec<(usize, bool)>> = vec![Vec::new(); n];
+    for (i, e) in g.edges.iter().enumerate() {
+        inc[e.a].push((i, true));
+        inc[e.b].push((i, false));
+    }
+    let fork = |v: usize, e: usize, fa: bool| -> bool {
+        if g.nodes[v].soma.is_some() || inc[v].len() != 3 {
+            return false;
+        }
+        let u = out_dir(&g.edges[e], fa, k);
+        inc[v].iter().filter(|&&(e2, _)| e2 != e).all(|&(e2, fa2)| {
+            let d = out_dir(&g.edges[e2], fa2, k);
+            d[0] * u[0] + d[1] * u[1] < -0.5
+        })
+    };
+    let mut drop = vec![false; g.edges.len()];
+    let mut into: Vec<usize> = (0..n).collect();
+    let mut touched = vec![false; n];
+    for (i, e) in g.edges.iter().enumerate() {
+        if e.a == e.b || touched[e.a] || touched[e.b] || polyline_len(&e.pts) > max_px {
+            continue;
+        }
+        if fork(e.a, i, true) && fork(e.b, i, false) {
+            drop[i] = true;
+            into[e.b] = e.a;
+            touched[e.a] = true;
+            touched[e.b] = true;
+        }
+    }
+    for (i, e) in g.edges.iter_mut().enumerate() {
+        if !drop[i] {
+            e.a = into[e.a];
+            e.b = into[e.b];
+        }
+    }
+    for v in 0..n {
+        if into[v] != v {
+            let (a, b) = (g.nodes[into[v]].clone(), g.nodes[v].clone());
+            g.nodes[into[v]].x = 0.5 * (a.x + b.x);
+            g.nodes[into[v]].y = 0.5 * (a.y + b.y);
+        }
+    }
+    let mut keep = drop.iter().map(|d| !d);
+    g.edges.retain(|_| keep.next().unwrap_or(true));
+}
+
+/// Somata that neurites run straight through are crossings. Where two
+/// neurites cross, blur makes a bright blob that can pass for a small soma;
+/// but neurites start at a soma and do not pass over it. For each label
+/// flagged in `small` (1-based; somata found only by their extent or
+/// narrower than the smallest soma) whose
+/// segments pair up into straight continuations (within `straight_deg`;
+/// one arm may stay unpaired), its soma nodes become one junction at
+/// `centre`. Returns the labels so dissolved, ascending.
+pub fn dissolve_crossed_somata(g: &mut Graph, small: &[bool], centre: &[[f32; 2]], straight_deg: f64, k: usize) -> Vec<u32> {
+    let cos_max = straight_deg.to_radians().cos() as f32;
+    let mut ends: std::collections::BTreeMap<u32, Vec<(usize, bool)>> = Default::default();
+    for (i, e) in g.edges.iter().enumerate() {
+        for (v, fa) in [(e.a, true), (e.b, false)] {
+            if let Some(l) = g.nodes[v].soma {
+                if small.get(l as usize).copied().unwrap_or(false) {
+                    ends.entry(l).or_default().push((i, fa));
+                }
+            }
+        }
+    }
+    let mut out = Vec::new();
+    for (l, ends) in ends {
+        if ends.len() < 2 {
+            continue;
+        }
+        let dirs: Vec<[f32; 2]> = ends.iter().map(|&(e, fa)| out_dir(&g.edges[e], fa, k)).collect();
+        let mut cand = Vec::new();
+        for i in 0..dirs.len() {
+            for j in i + 1..dirs.len() {
+                let through = -(dirs[i][0] * dirs[j][0] + dirs[i][1] * dirs[j][1]);
+                if through >= cos_max {
+                    cand.push((through, i, j));
+                }
+            }
+        }
+        cand.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
+        let mut paired = vec![false; dirs.len()];
+        for (_, i, j) in cand {
+            if !paired[i] && !paired[j] {
+                paired[i] = true;
+                paired[j] = true;
+            }
+        }
+        // One arm may be missing: where a neurite enters the blob at a
+        // shallow angle it fuses with it and leaves no trace of its own.
+        if paired.iter().filter(|&&p| !p).count() > 1 {
+            continue;
+        }
+        let v = g.nodes.len();
+        let c = centre[l as usize];
+        g.nodes.push(Node { x: c[0], y: c[1], soma: None });
+        for (e, fa) in ends {
+            let ed = &mut g.edges[e];
+            if fa {
+                ed.a = v;
+            } else {
+                ed.b = v;
+            }
+        }
+        out.push(l);
+    }
+    out
+}
+
 /// Build the graph from a one-pixel skeleton (border pixels must be 0) and the
 /// soma territory. Skeleton inside a territory is dropped; skeleton pixels
 /// next to one become soma nodes. Junction clusters joined by a segment
 /// shorter than `merge_px` are merged, so a shallow crossing (two junctions
 /// a few pixels apart) reads as one crossing.
-pub fn build(sk_in: &[u8], w: usize, h: usize, terr: &[u32], merge_px: f32) -> Graph {
+pub fn build(sk_in: &[u8], w: usize, h: usize, terr: &[u32], merge_px: f32, straight_deg: f64, k: usize) -> Graph {
     let mut sk = sk_in.to_vec();
     for i in 0..w * h {
         if terr[i] != 0 {
@@ -198,7 +435,7 @@ pub fn build(sk_in: &[u8], w: usize, h: usize, terr: &[u32], merge_px: f32) -> G
             edges.push(Edge { a: cluster[s], b: end, pts: path.iter().map(|&p| pt(p)).collect() });
         }
     }
-    merge_short(Graph { nodes, edges }, merge_px)
+    merge_short(Graph { nodes, edges }, merge_px, straight_deg, k)
 }
 
 /// Close gaps at free ends. The ridge filter fades where a neurite widens
@@ -287,8 +524,39 @@ pub fn bridge_ends(g: &mut Graph, labels: &[u32], w: usize, h: usize, soma_gap_p
 
 /// Merge nodes joined by edges shorter than `merge_px` (union-find), unless
 /// both are soma nodes of different somata, and drop those edges.
-fn merge_short(g: Graph, merge_px: f32) -> Graph {
+///
+/// A junction next to a soma joins the soma only when no two of its other
+/// segments continue each other within `straight_deg`: two neurites that
+/// leave a soma side by side fuse into one ridge for a few pixels and fork
+/// there (the fork belongs to the soma), but a neurite that passes close by
+/// a soma, crossing that soma's own neurite, runs straight through its
+/// junction and must not end at the soma.
+fn merge_short(g: Graph, merge_px: f32, straight_deg: f64, k: usize) -> Graph {
     let n = g.nodes.len();
+    let cos_max = straight_deg.to_radians().cos() as f32;
+    let mut inc: Vec<Vec<(usize, bool)>> = vec![Vec::new(); n];
+    for (i, e) in g.edges.iter().enumerate() {
+        inc[e.a].push((i, true));
+        inc[e.b].push((i, false));
+    }
+    let mut passing: Vec<bool> = (0..n)
+        .map(|v| {
+            if g.nodes[v].soma.is_some() {
+                return false;
+            }
+            // Segments that are short stubs to a soma do not count: they are the soma's side.
+            let dirs: Vec<[f32; 2]> = inc[v]
+                .iter()
+                .filter(|&&(e, fa)| {
+                    let ed = &g.edges[e];
+                    let other = if fa { ed.b } else { ed.a };
+                    !(g.nodes[other].soma.is_some() && polyline_len(&ed.pts) < merge_px)
+                })
+                .map(|&(e, fa)| out_dir(&g.edges[e], fa, k))
+                .collect();
+            (0..dirs.len()).any(|i| (i + 1..dirs.len()).any(|j| -(dirs[i][0] * dirs[j][0] + dirs[i][1] * dirs[j][1]) >= cos_max))
+        })
+        .collect();
     let mut parent: Vec<usize> = (0..n).collect();
     fn find(p: &mut [usize], mut i: usize) -> usize {
         while p[i] != i {
@@ -302,11 +570,17 @@ fn merge_short(g: Graph, merge_px: f32) -> Graph {
     for e in g.edges {
         let len = polyline_len(&e.pts);
         let (ra, rb) = (find(&mut parent, e.a), find(&mut parent, e.b));
-        let conflict = matches!((soma[ra], soma[rb]), (Some(x), Some(y)) if x != y);
+        let conflict = match (soma[ra], soma[rb]) {
+            (Some(x), Some(y)) => x != y,
+            (Some(_), None) => passing[rb],
+            (None, Some(_)) => passing[ra],
+            (None, None) => false,
+        };
         if len < merge_px && ra != rb && !conflict {
             let (lo, hi) = (ra.min(rb), ra.max(rb));
             parent[hi] = lo;
             soma[lo] = soma[lo].or(soma[hi]);
+            passing[lo] = passing[lo] || passing[hi];
         } else if len >= merge_px || ra != rb {
             keep.push(e);
         }
@@ -532,7 +806,7 @@ mod tests {
         // A dangling neurite from soma 5 that ends free.
         draw(&mut sk, w, (46, 155), (70, 140));
         let t = territory(&lab, w, h, 2);
-        let g = build(&sk, w, h, &t, 4.0);
+        let g = build(&sk, w, h, &t, 4.0, 45.0, 6);
         let c = connections(&g, 45.0, 6, true);
         assert_eq!(c, vec![(1, 2), (3, 4)]);
         assert_eq!(connections(&g, 45.0, 6, false), vec![(1, 2), (3, 4)]);
@@ -551,10 +825,88 @@ mod tests {
         draw(&mut sk, w, (27, 30), (173, 30));
         draw(&mut sk, w, (100, 31), (100, 93));
         let t = territory(&lab, w, h, 2);
-        let g = build(&sk, w, h, &t, 4.0);
+        let g = build(&sk, w, h, &t, 4.0, 45.0, 6);
         let c = connections(&g, 45.0, 6, true);
         assert_eq!(c, vec![(1, 2), (1, 3), (2, 3)]);
         assert_eq!(connections(&g, 45.0, 6, false), vec![(1, 2)]);
+    }
+
+    /// The graph stages in pipeline order, as `segment` runs them.
+    fn pairs(sk: &[u8], lab: &[u32], w: usize, h: usize) -> Vec<(u32, u32)> {
+        let t = territory(lab, w, h, 2);
+        let mut g = build(sk, w, h, &t, 6.0, 45.0, 6);
+        merge_forks(&mut g, 30.0, 6);
+        split_hairpins(&mut g, &territory_dist(lab, w, h, 8), w, 6, 45.0);
+        bridge_ends(&mut g, &t, w, h, 8.0, 15.0, 6);
+        connections(&g, 45.0, 6, false)
+    }
+
+    #[test]
+    fn neurites_fused_beside_their_soma_are_both_its_own() {
+        // Soma 1 sends neurites to 2 and 3 at a narrow angle; the traces fuse
+        // into a hairpin 5 px off soma 1 that does not touch it.
+        let (w, h) = (220, 160);
+        let (mut sk, mut lab) = (vec![0u8; w * h], vec![0u32; w * h]);
+        soma(&mut lab, w, (30, 80), 6, 1);
+        soma(&mut lab, w, (126, 12), 6, 2);
+        soma(&mut lab, w, (126, 148), 6, 3);
+        draw(&mut sk, w, (41, 80), (120, 19));
+        draw(&mut sk, w, (41, 80), (120, 141));
+        assert_eq!(pairs(&sk, &lab, w, h), vec![(1, 2), (1, 3)]);
+    }
+
+    #[test]
+    fn a_neurite_crossing_beside_a_soma_runs_past_it() {
+        // 2-3 runs 5 px below soma 1; soma 1's own neurite crosses it to 4.
+        let (w, h) = (220, 160);
+        let (mut sk, mut lab) = (vec![0u8; w * h], vec![0u32; w * h]);
+        soma(&mut lab, w, (110, 40), 6, 1);
+        soma(&mut lab, w, (20, 51), 6, 2);
+        soma(&mut lab, w, (200, 51), 6, 3);
+        soma(&mut lab, w, (110, 150), 6, 4);
+        draw(&mut sk, w, (27, 51), (193, 51));
+        draw(&mut sk, w, (110, 47), (110, 143));
+        assert_eq!(pairs(&sk, &lab, w, h), vec![(1, 4), (2, 3)]);
+    }
+
+    #[test]
+    fn a_shallow_crossing_with_a_shared_ridge_pairs_straight_through() {
+        // 1 -> 4 and 2 -> 3 cross at a small angle and share 20 px of ridge.
+        let (w, h) = (260, 120);
+        let (mut sk, mut lab) = (vec![0u8; w * h], vec![0u32; w * h]);
+        soma(&mut lab, w, (15, 30), 6, 1);
+        soma(&mut lab, w, (15, 90), 6, 2);
+        soma(&mut lab, w, (245, 30), 6, 3);
+        soma(&mut lab, w, (245, 90), 6, 4);
+        draw(&mut sk, w, (22, 32), (120, 60));
+        draw(&mut sk, w, (22, 88), (120, 60));
+        draw(&mut sk, w, (120, 60), (140, 60));
+        draw(&mut sk, w, (140, 60), (238, 32));
+        draw(&mut sk, w, (140, 60), (238, 88));
+        assert_eq!(pairs(&sk, &lab, w, h), vec![(1, 4), (2, 3)]);
+    }
+
+    #[test]
+    fn a_small_blob_that_neurites_cross_is_a_junction() {
+        // Lines 1-2 and 3-4 cross at a blob labelled 5; flagged small, it dissolves.
+        let (w, h) = (200, 200);
+        let (mut sk, mut lab) = (vec![0u8; w * h], vec![0u32; w * h]);
+        soma(&mut lab, w, (20, 100), 6, 1);
+        soma(&mut lab, w, (180, 100), 6, 2);
+        soma(&mut lab, w, (100, 20), 6, 3);
+        soma(&mut lab, w, (100, 180), 6, 4);
+        soma(&mut lab, w, (100, 100), 3, 5);
+        draw(&mut sk, w, (27, 100), (173, 100));
+        draw(&mut sk, w, (100, 27), (100, 173));
+        let t = territory(&lab, w, h, 2);
+        let mut g = build(&sk, w, h, &t, 6.0, 45.0, 6);
+        let c = [[0.0f32; 2], [20.5, 100.5], [180.5, 100.5], [100.5, 20.5], [100.5, 180.5], [100.5, 100.5]];
+        let mut small = vec![false; 6];
+        assert_eq!(dissolve_crossed_somata(&mut g.clone(), &small, &c, 45.0, 6), Vec::<u32>::new());
+        assert_eq!(connections(&g, 45.0, 6, false), vec![(1, 5), (2, 5), (3, 5), (4, 5)]);
+        small[5] = true;
+        assert_eq!(dissolve_crossed_somata(&mut g, &small, &c, 45.0, 6), vec![5]);
+        assert_eq!(connections(&g, 45.0, 6, false), vec![(1, 2), (3, 4)]);
     }
 
     #[test]

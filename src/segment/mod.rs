@@ -78,11 +78,14 @@ pub struct Params {
     pub attach_um: f64,
     /// Junctions joined by a segment shorter than this are one crossing, um
     /// (a shallow crossing of two blurred neurites splits into two
-    /// junctions up to ~3 neurite widths apart).
+    /// junctions up to ~3 neurite widths apart). Two forks joined by a shared
+    /// ridge of up to three times this are one shallow crossing.
     pub junction_merge_um: f64,
     /// A free neurite end pointing at a soma this close joins it, um (the
     /// ridge response fades over about a soma radius where a neurite
-    /// widens into its soma).
+    /// widens into its soma). Within the same distance of a soma a trace
+    /// that turns back, or a fork with no straight continuation, is that
+    /// soma's (its neurites fused into one ridge as they leave it).
     pub bridge_um: f64,
     /// Two free neurite ends this close that face each other are joined, um
     /// (traces break where a neurite dims or crosses another).
@@ -208,7 +211,7 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
     };
     let prep = preprocess::prepare(img, modality, px(p.background_radius_um, um_per_px))?;
     lap("preprocess", &mut timings);
-    let som = soma::detect(
+    let mut som = soma::detect(
         &prep.z,
         soma::SomaPx {
             r_min: px(p.soma_radius_min_um, um_per_px),
@@ -221,7 +224,13 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
     // Ridge response, with somata (grown by a pixel) cut out.
     let scales: Vec<f64> = p.neurite_scales_um.iter().map(|s| px(*s, um_per_px).max(0.7)).collect();
     let mut r = neurite::ridge(&prep.z, &scales)?;
-    let grown = graph::territory(&som.labels, w, h, 1);
+    // One growth of the soma labels serves every stage that needs a
+    // neighbourhood of the somata: each takes the pixels within its own reach.
+    let attach = px(p.attach_um, um_per_px).ceil().max(1.0) as usize;
+    let near_px = px(p.bridge_um, um_per_px).ceil() as usize;
+    let near = graph::territory_dist(&som.labels, w, h, near_px.max(attach * 2).max(3));
+    let within = |r: usize| -> Vec<u32> { near.0.iter().zip(&near.1).map(|(&l, &d)| if d as usize <= r { l } else { 0 }).collect() };
+    let grown = within(1);
     for i in 0..w * h {
         if grown[i] != 0 {
             r.data[i] = 0.0;
@@ -240,10 +249,39 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
     neurite::prune(&mut sk, w, h, px(p.spur_length_um, um_per_px).ceil() as usize);
     neurite::drop_short(&mut sk, w, h, px(p.neurite_min_length_um, um_per_px).ceil() as usize)?;
     lap("thin+prune", &mut timings);
-    let attach = px(p.attach_um, um_per_px).ceil().max(1.0) as usize;
-    let terr = graph::territory(&som.labels, w, h, attach);
-    let mut g = graph::build(&sk, w, h, &terr, px(p.junction_merge_um, um_per_px) as f32);
+    let mut terr = within(attach);
     let chord = px(p.chord_um, um_per_px).round().max(3.0) as usize;
+    let mut g = graph::build(&sk, w, h, &terr, px(p.junction_merge_um, um_per_px) as f32, p.straight_deg, chord.min(8));
+    graph::merge_forks(&mut g, 3.0 * px(p.junction_merge_um, um_per_px) as f32, chord.min(8));
+    let hair = (within(near_px), near.1.clone());
+    graph::split_hairpins(&mut g, &hair, w, chord.min(8), p.straight_deg);
+    // Blobs found only by their extent, or too narrow to hold a disc of the
+    // smallest radius, that neurites run straight through are crossings.
+    let r_min = px(p.soma_radius_min_um, um_per_px);
+    let a_min = std::f64::consts::PI * r_min * r_min;
+    let mut small = vec![false; som.blobs.len() + 1];
+    let mut centre = vec![[0f32; 2]; som.blobs.len() + 1];
+    for b in &som.blobs {
+        small[b.label as usize] = (b.area_px as f64) < a_min || b.inscribed_px < r_min;
+        centre[b.label as usize] = [b.x_px as f32, b.y_px as f32];
+    }
+    let gone = graph::dissolve_crossed_somata(&mut g, &small, &centre, p.straight_deg, chord.min(8));
+    if !gone.is_empty() {
+        let mut remap = vec![0u32; som.blobs.len() + 1];
+        let mut kept = Vec::new();
+        for b in &som.blobs {
+            if gone.binary_search(&b.label).is_err() {
+                remap[b.label as usize] = kept.len() as u32 + 1;
+                kept.push(soma::Blob { label: kept.len() as u32 + 1, ..*b });
+            }
+        }
+        som.blobs = kept;
+        som.labels.iter_mut().for_each(|l| *l = remap[*l as usize]);
+        terr.iter_mut().for_each(|l| *l = remap[*l as usize]);
+        for nd in &mut g.nodes {
+            nd.soma = nd.soma.map(|l| remap[l as usize]).filter(|&l| l != 0);
+        }
+    }
     graph::bridge_ends(&mut g, &terr, w, h, px(p.bridge_um, um_per_px) as f32, px(p.gap_um, um_per_px) as f32, chord.min(8));
     let pairs = graph::connections(&g, p.straight_deg, chord.min(8), p.side_branches);
     lap("graph+connections", &mut timings);
@@ -265,7 +303,7 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
         PatternSource::Image => {
             // Mask somata and neurites (grown by a few pixels) so only the substrate speaks.
             let mut ex = vec![0u8; w * h];
-            let grow = graph::territory(&som.labels, w, h, (attach * 2).max(3));
+            let grow = within((attach * 2).max(3));
             for i in 0..w * h {
                 ex[i] = u8::from(grow[i] != 0 || mask[i] != 0);
             }
