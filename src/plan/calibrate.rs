@@ -144,14 +144,7 @@ impl Field {
     /// A simulated replicate: distinct pairs (a pair wired both ways counts
     /// once, as in `compare`), and the neurites that were not removed.
     pub fn from_replicate(rep: &Replicate, somata: usize) -> Field {
-        let mut pairs: Vec<(u32, u32, f64)> = rep
-            .connections
-            .iter()
-            .filter(|c| c.from != c.to)
-            .map(|c| (c.from.min(c.to), c.from.max(c.to), c.length_um))
-            .collect();
-        pairs.sort_by_key(|p| (p.0, p.1));
-        pairs.dedup_by(|a, b| a.0 == b.0 && a.1 == b.1);
+        let pairs = super::distinct_pairs(rep);
         let total: f64 = rep.walkers.iter().filter(|w| w.fate != Fate::Degenerated).map(|w| w.path_length_um).sum();
         let neurite = total / somata.max(1) as f64;
         Field { lengths_um: pairs.iter().map(|p| p.2).collect(), neurite_length_um: Some(neurite), alignment: rep.alignment }

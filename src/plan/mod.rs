@@ -70,8 +70,9 @@ pub struct UnitResult {
     pub pairs: Vec<(u32, u32)>,
 }
 
-/// Reduce a simulated replicate to what sweeps aggregate.
-pub fn summarise(culture: &Culture, unit: Unit, rep: &Replicate) -> UnitResult {
+/// A replicate's connected pairs `(low id, high id, soma distance um)`, each
+/// once: a pair wired both ways counts once, as in `compare`.
+pub fn distinct_pairs(rep: &Replicate) -> Vec<(u32, u32, f64)> {
     let mut pairs: Vec<(u32, u32, f64)> = rep
         .connections
         .iter()
@@ -80,6 +81,12 @@ pub fn summarise(culture: &Culture, unit: Unit, rep: &Replicate) -> UnitResult {
         .collect();
     pairs.sort_by_key(|a| (a.0, a.1));
     pairs.dedup_by(|a, b| a.0 == b.0 && a.1 == b.1);
+    pairs
+}
+
+/// Reduce a simulated replicate to what sweeps aggregate.
+pub fn summarise(culture: &Culture, unit: Unit, rep: &Replicate) -> UnitResult {
+    let pairs = distinct_pairs(rep);
     let mut touched: Vec<u32> = pairs.iter().flat_map(|p| [p.0, p.1]).collect();
     touched.sort_unstable();
     touched.dedup();

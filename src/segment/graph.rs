@@ -31,34 +31,7 @@ pub struct Graph {
 
 /// Grow soma labels outwards by up to `r` pixels (8-neighbour steps).
 pub fn territory(labels: &[u32], w: usize, h: usize, r: usize) -> Vec<u32> {
-    let mut t = labels.to_vec();
-    let mut dist = vec![u32::MAX; w * h];
-    let mut q = VecDeque::new();
-    for i in 0..w * h {
-        if t[i] != 0 {
-            dist[i] = 0;
-            q.push_back(i);
-        }
-    }
-    while let Some(i) = q.pop_front() {
-        if dist[i] as usize >= r {
-            continue;
-        }
-        let (x, y) = (i % w, i / w);
-        for (dx, dy) in OFFS {
-            let (nx, ny) = (x as i64 + dx, y as i64 + dy);
-            if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
-                continue;
-            }
-            let j = ny as usize * w + nx as usize;
-            if dist[j] == u32::MAX {
-                dist[j] = dist[i] + 1;
-                t[j] = t[i];
-                q.push_back(j);
-            }
-        }
-    }
-    t
+    territory_dist(labels, w, h, r).0
 }
 
 /// Grow soma labels outwards by up to `r` pixels, with the number of
