@@ -22,8 +22,30 @@ pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
     let bytes = read_bytes(path)?;
     serde_json::from_slice(&bytes).map_err(|e| Error::Parse {
         path: path.to_path_buf(),
-        msg: format!("invalid JSON: {e}"),
+        msg: format!("invalid JSON: {e}{}", json_hint(&bytes, &e)),
     })
+}
+
+/// A hint for the most common reason a hand-made or exported JSON file fails:
+/// NaN and infinities (which Python's `json` writes) are not JSON numbers, and
+/// serde_json only says "expected value" there.
+fn json_hint(bytes: &[u8], e: &serde_json::Error) -> &'static str {
+    if e.line() == 0 {
+        return "";
+    }
+    let Some(line) = bytes.split(|&b| b == b'\n').nth(e.line() - 1) else {
+        return "";
+    };
+    // serde_json's column is 1-based and points at the offending character.
+    let rest = &line[e.column().saturating_sub(1).min(line.len())..];
+    let rest = rest.strip_prefix(b"-").unwrap_or(rest);
+    if rest.starts_with(b"NaN") || rest.starts_with(b"nan") {
+        " (NaN is not a JSON number; every value must be finite)"
+    } else if rest.starts_with(b"Infinity") || rest.starts_with(b"inf") {
+        " (infinity is not a JSON number; every value must be finite)"
+    } else {
+        ""
+    }
 }
 
 /// Read and deserialize a TOML file.
@@ -50,20 +72,26 @@ pub fn one_line(s: &str) -> String {
 
 /// Serialize `value` as pretty JSON (with a trailing newline) and write it atomically.
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
+    write_atomic(path, &json_bytes(path, value)?)
+}
+
+/// Pretty JSON bytes (with a trailing newline) of `value`, for [`write_files`].
+pub fn json_bytes<T: Serialize>(path: &Path, value: &T) -> Result<Vec<u8>> {
     let mut bytes = serde_json::to_vec_pretty(value).map_err(|e| Error::Parse {
         path: path.to_path_buf(),
         msg: format!("cannot serialize: {e}"),
     })?;
     bytes.push(b'\n');
-    write_atomic(path, &bytes)
+    Ok(bytes)
 }
 
 /// Write `bytes` to `path` atomically: a temporary file beside it, fsync, rename.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let io_err = |source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    };
+    write_files(&[(path, bytes)])
+}
+
+/// The temporary file beside `path` that [`write_files`] stages it in.
+fn staging_path(path: &Path) -> Result<PathBuf> {
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
         _ => PathBuf::from("."),
@@ -71,22 +99,77 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let name = path
         .file_name()
         .ok_or_else(|| Error::Usage(format!("{}: not a file path", path.display())))?;
-    let tmp = dir.join(format!(
-        ".{}.{}.tmp",
-        name.to_string_lossy(),
-        std::process::id()
-    ));
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(io_err(e));
+    Ok(dir.join(format!(".{}.{}.tmp", name.to_string_lossy(), std::process::id())))
+}
+
+/// Write several outputs of one command as a group: every file is first
+/// staged in a temporary file beside its target (created, written, fsynced),
+/// and only when all are staged are they renamed into place. A command whose
+/// second output cannot be written (missing directory, no permission, full
+/// disk) thus leaves neither output behind, and an existing file is never
+/// left half-written. A rename can in principle still fail after another
+/// succeeded; then the files already renamed are removed as well.
+pub fn write_files(files: &[(&Path, &[u8])]) -> Result<()> {
+    let mut staged: Vec<PathBuf> = Vec::with_capacity(files.len());
+    let cleanup = |staged: &[PathBuf]| {
+        for t in staged {
+            let _ = std::fs::remove_file(t);
+        }
+    };
+    for (path, bytes) in files {
+        let tmp = match staging_path(path) {
+            Ok(t) => t,
+            Err(e) => {
+                cleanup(&staged);
+                return Err(e);
+            }
+        };
+        let result = (|| {
+            let mut f = std::fs::File::create(&tmp)?;
+            f.write_all(bytes)?;
+            f.sync_all()
+        })();
+        if let Err(source) = result {
+            let _ = std::fs::remove_file(&tmp);
+            cleanup(&staged);
+            return Err(Error::Io { path: path.to_path_buf(), source });
+        }
+        staged.push(tmp);
+    }
+    for (k, ((path, _), tmp)) in files.iter().zip(&staged).enumerate() {
+        if let Err(source) = std::fs::rename(tmp, path) {
+            cleanup(&staged[k..]);
+            for (done, _) in &files[..k] {
+                let _ = std::fs::remove_file(done);
+            }
+            return Err(Error::Io { path: path.to_path_buf(), source });
+        }
     }
     Ok(())
+}
+
+/// Default memory limit of one command, bytes: 8 GB, or three quarters of
+/// the machine's physical memory where that is less, so a long unattended
+/// batch can never push the machine into swap or the OOM killer.
+pub fn default_memory_limit() -> u64 {
+    const CAP: u64 = 8_000_000_000;
+    physical_memory().map_or(CAP, |m| CAP.min(m / 4 * 3))
+}
+
+/// Physical memory from `/proc/meminfo` (Linux), bytes.
+fn physical_memory() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemTotal:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// A `--max-memory-gb` value as bytes (finite, > 0).
+pub fn memory_limit_from_gb(flag: &str, gb: f64) -> Result<u64> {
+    if !(gb.is_finite() && gb > 0.0 && gb <= 1.0e6) {
+        return Err(Error::invalid("", flag, gb, "must be in (0, 1000000] GB"));
+    }
+    Ok((gb * 1e9) as u64)
 }
 
 /// Create a directory (and parents), naming it in the error.
@@ -119,6 +202,30 @@ mod tests {
         let p = dir.path().join("nope").join("a.json");
         let e = write_json(&p, &1).unwrap_err().to_string();
         assert!(e.contains("nope"), "{e}");
+    }
+
+    #[test]
+    fn a_group_with_an_unwritable_member_leaves_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let a = dir.path().join("a.json");
+        let bad = dir.path().join("missing").join("b.png");
+        let e = write_files(&[(&a, b"1"), (&bad, b"2")]).unwrap_err().to_string();
+        assert!(e.contains("b.png"), "{e}");
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+        write_files(&[(&a, b"1"), (&dir.path().join("c"), b"3")]).unwrap();
+        assert_eq!(std::fs::read(&a).unwrap(), b"1");
+    }
+
+    #[test]
+    fn nan_in_json_is_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("n.json");
+        std::fs::write(&p, "{\"x\": [1,\n NaN]}").unwrap();
+        let e = read_json::<serde_json::Value>(&p).unwrap_err().to_string();
+        assert!(e.contains("NaN is not a JSON number") && e.contains("line 2"), "{e}");
+        std::fs::write(&p, "{\"x\": -Infinity}").unwrap();
+        let e = read_json::<serde_json::Value>(&p).unwrap_err().to_string();
+        assert!(e.contains("infinity is not a JSON number"), "{e}");
     }
 
     #[test]

@@ -59,13 +59,17 @@ pub fn run(a: Args) -> Result<i32> {
         }
         None => None,
     };
+    // All outputs are written together: one that cannot be written leaves
+    // none of the others behind.
+    let json = selfwire::io::json_bytes(&a.output, &c)?;
+    let mut files: Vec<(&std::path::Path, &[u8])> = vec![(&a.output, &json)];
     if let Some(p) = &a.plot {
-        selfwire::io::write_atomic(p, &hist)?;
+        files.push((p, &hist));
     }
     if let (Some(p), Some(h)) = (&a.report, &html) {
-        selfwire::io::write_atomic(p, h.as_bytes())?;
+        files.push((p, h.as_bytes()));
     }
-    selfwire::io::write_json(&a.output, &c)?;
+    selfwire::io::write_files(&files)?;
     for line in &c.reading {
         eprintln!("{line}");
     }

@@ -1,7 +1,7 @@
 //! `selfwire segment`: flags, checked into a `FileJob`, then the library.
 
 use anyhow::Context;
-use selfwire::segment::{self, load::Channel, FileJob, Modality, Params, PixelSizeArg};
+use selfwire::segment::{self, load, load::Channel, FileJob, Modality, Params, PixelSizeArg};
 use std::path::PathBuf;
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -64,9 +64,49 @@ pub struct Args {
     /// Print per-stage timings on stderr.
     #[arg(long)]
     pub timings: bool,
+    /// Refuse images with more pixels than this (default 268435456, 256 Mpx;
+    /// at most 16384 px per edge in any case).
+    #[arg(long = "max-pixels")]
+    pub max_pixels: Option<u64>,
+    /// Refuse images whose segmentation is estimated to need more memory
+    /// than this many GB (default: 8, or three quarters of the physical
+    /// memory where that is less).
+    #[arg(long = "max-memory-gb")]
+    pub max_memory_gb: Option<f64>,
+}
+
+/// The resource limits the flags ask for, checked.
+fn limits(a: &Args) -> anyhow::Result<load::Limits> {
+    let mut l = load::Limits::default();
+    if let Some(px) = a.max_pixels {
+        if px == 0 {
+            return Err(selfwire::Error::invalid("", "--max-pixels", px, "must be >= 1").into());
+        }
+        l.max_pixels = px;
+    }
+    if let Some(gb) = a.max_memory_gb {
+        l.max_memory_bytes = selfwire::io::memory_limit_from_gb("--max-memory-gb", gb)?;
+    }
+    Ok(l)
 }
 
 pub fn run(a: Args) -> anyhow::Result<i32> {
+    let limits = limits(&a)?;
+    load::set_limits(limits);
+    // The file is read whole before its header is looked at; one larger than
+    // the memory limit is refused before that read.
+    if let Ok(m) = std::fs::metadata(&a.image) {
+        let need = load::BASE_BYTES + m.len();
+        if m.is_file() && need > limits.max_memory_bytes {
+            return Err(selfwire::Error::Resource {
+                what: format!("{}: reading a {} file", a.image.display(), load::gb(m.len())),
+                needed: format!("~{} of memory", load::gb(need)),
+                limit: load::gb(limits.max_memory_bytes),
+                hint: "raise it with --max-memory-gb".into(),
+            }
+            .into());
+        }
+    }
     let pixel_size = match (&a.microscope, a.um_per_px) {
         (Some(m), _) => PixelSizeArg::Microscope(m.clone()),
         (None, Some(v)) => {
@@ -119,13 +159,18 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         }
         None => None,
     };
-    selfwire::io::write_json(&a.output, &seg.culture)?;
-    if let Some((p, bytes)) = overlay {
-        selfwire::io::write_atomic(p, &bytes)?;
+    // All outputs are written together: one that cannot be written leaves
+    // none of the others behind.
+    let json = selfwire::io::json_bytes(&a.output, &seg.culture)?;
+    let swc = a.swc.as_ref().map(|p| (p, segment::swc::write(&seg)));
+    let mut files: Vec<(&std::path::Path, &[u8])> = vec![(&a.output, &json)];
+    if let Some((p, bytes)) = &overlay {
+        files.push((p, bytes));
     }
-    if let Some(p) = &a.swc {
-        selfwire::io::write_atomic(p, segment::swc::write(&seg).as_bytes())?;
+    if let Some((p, s)) = &swc {
+        files.push((p, s.as_bytes()));
     }
+    selfwire::io::write_files(&files)?;
     if a.timings {
         let total: f64 = seg.timings.iter().map(|t| t.1).sum();
         let parts: Vec<String> = seg.timings.iter().map(|(n, t)| format!("{n} {:.3}s", t)).collect();

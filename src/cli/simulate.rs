@@ -1,6 +1,5 @@
 //! `selfwire simulate`: run replicates of a culture and write `net.json`.
 
-use anyhow::Context;
 use selfwire::sim::{self, Params};
 use selfwire::{io, Culture};
 use std::path::PathBuf;
@@ -28,25 +27,46 @@ pub struct Args {
     /// Also write replicate 0's neurites as SWC (um).
     #[arg(long)]
     swc: Option<PathBuf>,
+    /// Refuse a run whose estimated memory exceeds this many GB (default: 8,
+    /// or three quarters of the physical memory where that is less).
+    #[arg(long = "max-memory-gb")]
+    max_memory_gb: Option<f64>,
 }
 
 pub fn run(a: Args) -> anyhow::Result<i32> {
     if a.replicates == 0 || a.replicates > 100_000 {
         anyhow::bail!("--replicates = {}: must be between 1 and 100000", a.replicates);
     }
+    let max_memory = match a.max_memory_gb {
+        Some(gb) => io::memory_limit_from_gb("--max-memory-gb", gb)?,
+        None => io::default_memory_limit(),
+    };
     let culture = Culture::load(&a.culture)?;
     let params = match &a.params {
         Some(p) => Params::load(p)?,
         None => Params::default(),
     };
+    // Refused before anything is allocated: replicates run in parallel, each
+    // with its own transient fields.
+    sim::limits::check(&culture, &params, a.replicates, rayon::current_num_threads() as u64, max_memory)
+        .map_err(|e| e.with_path(&a.culture))?;
     let net = sim::simulate(&culture, &params, a.seed, a.replicates).map_err(|e| e.with_path(&a.culture))?;
-    io::write_json(&a.output, &net)?;
-    if let Some(png) = &a.render {
-        selfwire::render::network_png(&net, 0, png).with_context(|| format!("{}", png.display()))?;
+    // Every output is rendered in memory, then all are written together, so
+    // a failure on one (say an unwritable --render path) leaves none behind.
+    let net_bytes = io::json_bytes(&a.output, &net)?;
+    let png = match &a.render {
+        Some(p) => Some((p, selfwire::report::network_png(&net, 0).map_err(|e| e.with_path(p))?)),
+        None => None,
+    };
+    let swc = a.swc.as_ref().map(|p| (p, selfwire::render::network_swc(&net, 0)));
+    let mut files: Vec<(&std::path::Path, &[u8])> = vec![(&a.output, &net_bytes)];
+    if let Some((p, b)) = &png {
+        files.push((p, b));
     }
-    if let Some(swc) = &a.swc {
-        io::write_atomic(swc, selfwire::render::network_swc(&net, 0).as_bytes())?;
+    if let Some((p, s)) = &swc {
+        files.push((p, s.as_bytes()));
     }
+    io::write_files(&files)?;
     let l = &net.lattice;
     eprintln!(
         "selfwire: {} replicate(s) on {} x {} sites (a0 = {} um); somata moved at most {:.2} um onto the lattice{}",

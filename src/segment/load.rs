@@ -5,12 +5,81 @@
 
 use crate::error::{Error, Result};
 use std::io::Cursor;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::path::Path;
 
-/// Largest image edge accepted, pixels. Checked from the header.
+/// Largest image edge accepted, pixels. Checked from the header. (OpenCV
+/// indexes planes with 32-bit integers; this keeps every plane far below.)
 pub const MAX_EDGE_PX: u32 = 16_384;
-/// Largest pixel count accepted (64 Mpx: ~1.5 GB of working planes at most).
-pub const MAX_PIXELS: u64 = 64 * 1024 * 1024;
+/// Default cap on the pixel count (256 Mpx, just under 16384 x 16384).
+/// Overridable (`--max-pixels`); the memory limit usually binds first.
+pub const MAX_PIXELS: u64 = 256 * 1024 * 1024;
+
+/// Bytes per pixel the segmentation pipeline holds at its peak, besides the
+/// file's own bytes: its working planes (grey, z-scores, flat field, ridge
+/// responses at three scales, masks, labels, distance transform) and
+/// OpenCV's copies. Measured with `/usr/bin/time -v selfwire segment` on
+/// synthetic 16-bit phase images: peak RSS 75 MB at 1 Mpx, 253 MB at 4.2 Mpx
+/// and 841 MB at 16.8 Mpx, i.e. about 30 MB plus 47-57 B/px; 56 leaves a
+/// margin at the top of that range.
+pub const PIPELINE_BYTES_PER_PX: u64 = 56;
+/// Transient bytes per pixel and channel while decoding (integer samples
+/// plus their float copy).
+pub const DECODE_BYTES_PER_SAMPLE: u64 = 6;
+/// Fixed cost of the process (code, OpenCV, allocator), bytes.
+pub const BASE_BYTES: u64 = 64 * 1024 * 1024;
+
+/// Resource limits of a segmentation, checked from the image header before
+/// any pixel is decoded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Limits {
+    /// Largest pixel count (width x height).
+    pub max_pixels: u64,
+    /// Largest estimated peak memory, bytes ([`memory_estimate`]).
+    pub max_memory_bytes: u64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits { max_pixels: MAX_PIXELS, max_memory_bytes: crate::io::default_memory_limit() }
+    }
+}
+
+// The limits are process-wide settings (like rayon's global pool): the CLI
+// sets them once from its flags, and every decode in the process, whichever
+// command reached it, is checked against them.
+static MAX_PIXELS_SET: AtomicU64 = AtomicU64::new(0);
+static MAX_MEMORY_SET: AtomicU64 = AtomicU64::new(0);
+
+/// Set the limits every later [`decode`] checks.
+pub fn set_limits(l: Limits) {
+    MAX_PIXELS_SET.store(l.max_pixels, Ordering::Relaxed);
+    MAX_MEMORY_SET.store(l.max_memory_bytes, Ordering::Relaxed);
+}
+
+/// The limits in force: those last set, else the defaults.
+pub fn limits() -> Limits {
+    let d = Limits::default;
+    let px = MAX_PIXELS_SET.load(Ordering::Relaxed);
+    let mem = MAX_MEMORY_SET.load(Ordering::Relaxed);
+    Limits {
+        max_pixels: if px == 0 { d().max_pixels } else { px },
+        max_memory_bytes: if mem == 0 { d().max_memory_bytes } else { mem },
+    }
+}
+
+/// Estimated peak memory, bytes, of segmenting a `w` x `h` image with
+/// `channels` samples per pixel from a file of `file_bytes` bytes (which the
+/// pipeline keeps for its checksum).
+pub fn memory_estimate(w: u32, h: u32, channels: u32, file_bytes: u64) -> u64 {
+    let px = w as u64 * h as u64;
+    BASE_BYTES + file_bytes + px * (PIPELINE_BYTES_PER_PX + DECODE_BYTES_PER_SAMPLE * channels as u64)
+}
+
+/// `bytes` as GB with two decimals.
+pub fn gb(bytes: u64) -> String {
+    format!("{:.2} GB", bytes as f64 / 1e9)
+}
 
 /// How an RGB image is reduced to one plane.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -59,11 +128,27 @@ fn check_dims(path: &Path, w: u32, h: u32) -> Result<()> {
     if w == 0 || h == 0 {
         return Err(img_err(path, format!("zero-size image ({w} x {h} px)")));
     }
-    if w > MAX_EDGE_PX || h > MAX_EDGE_PX || (w as u64) * (h as u64) > MAX_PIXELS {
+    let max_px = limits().max_pixels;
+    if w > MAX_EDGE_PX || h > MAX_EDGE_PX || (w as u64) * (h as u64) > max_px {
         return Err(img_err(
             path,
-            format!("image is {w} x {h} px; the limit is {MAX_EDGE_PX} px per edge and {MAX_PIXELS} px in all"),
+            format!("image is {w} x {h} px; the limit is {MAX_EDGE_PX} px per edge and {max_px} px in all (--max-pixels)"),
         ));
+    }
+    Ok(())
+}
+
+/// Refuse an image whose segmentation would not fit the memory limit.
+fn check_memory(path: &Path, w: u32, h: u32, channels: u32, file_bytes: usize) -> Result<()> {
+    let need = memory_estimate(w, h, channels, file_bytes as u64);
+    let limit = limits().max_memory_bytes;
+    if need > limit {
+        return Err(Error::Resource {
+            what: format!("{}: segmenting a {w} x {h} px image", path.display()),
+            needed: format!("~{} of memory", gb(need)),
+            limit: gb(limit),
+            hint: "raise it with --max-memory-gb, or crop or bin the image".into(),
+        });
     }
     Ok(())
 }
@@ -108,6 +193,7 @@ fn decode_tiff(path: &Path, bytes: &[u8], channel: Channel, page: usize) -> Resu
         tiff::ColorType::RGBA(b) => (b, 4),
         other => return Err(img_err(path, format!("unsupported TIFF colour type {other:?} (grayscale or RGB expected)"))),
     };
+    check_memory(path, w, h, nch as u32, bytes.len())?;
     if bits != 8 && bits != 16 {
         return Err(img_err(path, format!("unsupported bit depth {bits} (8 or 16 bits per sample expected)")));
     }
@@ -228,6 +314,8 @@ fn decode_other(path: &Path, bytes: &[u8], channel: Channel) -> Result<Loaded> {
         .into_dimensions()
         .map_err(|e| img_err(path, format!("cannot decode: {}", crate::io::one_line(&e.to_string()))))?;
     check_dims(path, w, h)?;
+    // The channel count is known only after decoding; RGBA is the worst case.
+    check_memory(path, w, h, 4, bytes.len())?;
     let reader = ImageReader::new(Cursor::new(bytes))
         .with_guessed_format()
         .map_err(|e| img_err(path, format!("cannot read: {e}")))?;

@@ -21,6 +21,7 @@ pub mod bench;
 pub mod contact;
 pub mod engine;
 pub mod field;
+pub mod limits;
 pub mod params;
 pub mod scenario;
 
