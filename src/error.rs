@@ -89,6 +89,14 @@ impl Error {
                 path: p.to_path_buf(),
                 msg,
             },
+            // A resource error names what it measured; the file it came
+            // from goes in front, once.
+            Error::Resource { what, needed, limit, hint } if !what.starts_with(&*p.to_string_lossy()) => Error::Resource {
+                what: format!("{}: {what}", p.display()),
+                needed,
+                limit,
+                hint,
+            },
             other => other,
         }
     }

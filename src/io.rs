@@ -63,7 +63,9 @@ pub fn read_toml<T: DeserializeOwned>(path: &Path) -> Result<T> {
 
 /// Collapse a multi-line message (TOML errors draw a caret diagram) into one line.
 pub fn one_line(s: &str) -> String {
-    s.lines()
+    // A lone carriage return (a file with old Mac line ends quoted back in an
+    // error) breaks a line on a terminal just as a newline does.
+    s.split(['\n', '\r'])
         .map(str::trim)
         .filter(|l| !l.is_empty() && !l.starts_with('|') && !l.chars().all(|c| c == '^' || c == ' '))
         .collect::<Vec<_>>()
@@ -234,5 +236,6 @@ mod tests {
         let l = one_line(s);
         assert!(!l.contains('\n'));
         assert!(l.contains("expected value"), "{l}");
+        assert_eq!(one_line("a\rb\r\nc"), "a b c");
     }
 }

@@ -1,110 +1,303 @@
-//! Integration tests: reliability. Seeded mutation fuzzing of every loader a
-//! user's file reaches (images, culture JSON, parameter TOML): each mutated
-//! input must end in a value or an error, never a panic. (A first step of the
-//! reliability issue; coverage-guided targets come with it.)
+//! Integration tests: reliability. The table of bad inputs, each run through
+//! the real binary by one `check` helper, and the loaders' property tests
+//! (`fuzz`, which replace the earlier seeded mutation loops).
 
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
-use selfwire::segment::load::{decode, Channel};
+#[path = "fuzz/mod.rs"]
+mod fuzz;
+
+use crate::common::{root, selfwire};
 use std::path::Path;
 
-/// One random mutation: flip bytes, truncate, insert, or overwrite a run
-/// with 0x00/0xFF (which hits size fields in headers).
-fn mutate(rng: &mut ChaCha8Rng, src: &[u8]) -> Vec<u8> {
-    let mut b = src.to_vec();
-    if b.is_empty() {
-        return b;
+const TWO_CELLS: &str = r#"{
+  "schema": "selfwire.culture/1",
+  "size_um": [600, 400],
+  "somata": [
+    {"id": 1, "x_um": 180, "y_um": 200, "radius_um": 6, "kind": "normal"},
+    {"id": 2, "x_um": 420, "y_um": 203, "radius_um": 6, "kind": "normal"}
+  ],
+  "stripes": {"angle_deg": 0, "period_um": 60, "width_um": 20, "phase_um": 190}
+}"#;
+
+/// A little-endian TIFF whose header claims a `w` x `h` 8-bit grey image in
+/// one strip of 10 bytes (the pixels are not there).
+fn tiff_header(w: u32, h: u32) -> Vec<u8> {
+    // (tag, type, value): type 3 SHORT, 4 LONG.
+    let entries: [(u16, u16, u32); 9] = [
+        (256, 4, w),
+        (257, 4, h),
+        (258, 3, 8),
+        (259, 3, 1),
+        (262, 3, 1),
+        (273, 4, 8 + 2 + 9 * 12 + 4),
+        (277, 3, 1),
+        (278, 4, h),
+        (279, 4, 10),
+    ];
+    let mut b = b"II*\0".to_vec();
+    b.extend_from_slice(&8u32.to_le_bytes());
+    b.extend_from_slice(&(entries.len() as u16).to_le_bytes());
+    for (tag, ty, v) in entries {
+        b.extend_from_slice(&tag.to_le_bytes());
+        b.extend_from_slice(&ty.to_le_bytes());
+        b.extend_from_slice(&1u32.to_le_bytes());
+        if ty == 3 {
+            b.extend_from_slice(&(v as u16).to_le_bytes());
+            b.extend_from_slice(&[0, 0]);
+        } else {
+            b.extend_from_slice(&v.to_le_bytes());
+        }
     }
-    match rng.random_range(0..4) {
-        0 => {
-            for _ in 0..rng.random_range(1..8) {
-                let i = rng.random_range(0..b.len());
-                b[i] ^= 1 << rng.random_range(0..8);
-            }
-        }
-        1 => b.truncate(rng.random_range(0..b.len())),
-        2 => {
-            let i = rng.random_range(0..b.len());
-            let n = rng.random_range(1..16);
-            for _ in 0..n {
-                b.insert(i, rng.random());
-            }
-        }
-        _ => {
-            let i = rng.random_range(0..b.len().min(64));
-            let v = if rng.random::<bool>() { 0xFF } else { 0x00 };
-            for k in i..(i + rng.random_range(1..6)).min(b.len()) {
-                b[k] = v;
-            }
-        }
-    }
+    b.extend_from_slice(&0u32.to_le_bytes());
+    b.extend_from_slice(&[0u8; 10]);
     b
 }
 
-#[test]
-fn mutated_images_decode_or_fail_cleanly() {
-    let root = crate::common::root();
-    let mut rng = ChaCha8Rng::seed_from_u64(11);
-    let (mut ok, mut err) = (0, 0);
-    for name in ["brightfield_plain.png", "phase_plain.tif"] {
-        let bytes = std::fs::read(root.join("samples").join(name)).unwrap();
-        for _ in 0..300 {
-            let m = mutate(&mut rng, &bytes);
-            match decode(Path::new(name), &m, Channel::Mean, 0) {
-                Ok(_) => ok += 1,
-                Err(e) => {
-                    let s = e.to_string();
-                    assert!(!s.contains('\n') && s.starts_with(name), "{s}");
-                    err += 1;
-                }
-            }
+/// A sample re-encoded as JPEG.
+fn jpeg() -> Vec<u8> {
+    let img = image::open(root().join("samples/brightfield_plain.png")).unwrap().into_luma8();
+    let mut out = std::io::Cursor::new(Vec::new());
+    image::DynamicImage::ImageLuma8(img).write_to(&mut out, image::ImageFormat::Jpeg).unwrap();
+    out.into_inner()
+}
+
+/// Whether the tests run with root's permissions, which `chmod 000` does not stop.
+fn is_root(dir: &Path) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    let probe = dir.join(".uid-probe");
+    std::fs::write(&probe, b"").unwrap();
+    let uid = std::fs::metadata(&probe).unwrap().uid();
+    std::fs::remove_file(&probe).unwrap();
+    uid == 0
+}
+
+/// Every bad input the table reads, written into `dir/in`.
+fn write_inputs(dir: &Path) {
+    let d = dir.join("in");
+    std::fs::create_dir_all(&d).unwrap();
+    let w = |name: &str, bytes: &[u8]| std::fs::write(d.join(name), bytes).unwrap();
+    let samples = root().join("samples");
+    let tif = std::fs::read(samples.join("phase_plain.tif")).unwrap();
+    let mut png = std::fs::read(samples.join("brightfield_plain.png")).unwrap();
+    let jpg = jpeg();
+
+    // Images.
+    w("empty.tif", b"");
+    w("trunc.tif", &tif[..3000]);
+    w("huge.tif", &tiff_header(100_000, 100_000));
+    w("wide.tif", &tiff_header(20_000, 100));
+    png[29] ^= 0xFF; // the IHDR chunk's CRC
+    w("badcrc.png", &png);
+    w("jpeg.tif", &jpg);
+    w("truncjpeg.tif", &jpg[..jpg.len() / 3]);
+    w("text.tif", b"hello, this is not an image\n");
+
+    // Cultures.
+    let c = |name: &str, from: &str, to: &str| {
+        assert!(TWO_CELLS.contains(from), "{from}");
+        w(name, TWO_CELLS.replacen(from, to, 1).as_bytes());
+    };
+    w("good.json", TWO_CELLS.as_bytes());
+    w("empty.json", b"");
+    c("nan.json", r#""x_um": 180"#, r#""x_um": NaN"#);
+    c("inf.json", "[600, 400]", "[Infinity, 400]");
+    c("ninf.json", r#""radius_um": 6"#, r#""radius_um": -Infinity"#);
+    c("bigexp.json", r#""y_um": 200"#, r#""y_um": 1e999"#);
+    c("negradius.json", r#""radius_um": 6"#, r#""radius_um": -6"#);
+    c("zeroradius.json", r#""radius_um": 6"#, r#""radius_um": 0"#);
+    c("zerosize.json", "[600, 400]", "[0, 400]");
+    c("negsize.json", "[600, 400]", "[600, -400]");
+    c("outside.json", r#""x_um": 420"#, r#""x_um": 4200"#);
+    c("period0.json", r#""period_um": 60"#, r#""period_um": 0"#);
+    c("unknownkey.json", r#""somata""#, r#""colour": 1, "somata""#);
+    c("hugefield.json", "[600, 400]", "[100000, 100000]");
+    // 10^6 somata on a 50 x 50 mm field.
+    let mut m = String::from(r#"{"schema":"selfwire.culture/1","size_um":[50000,50000],"somata":["#);
+    for i in 0..1_000_000u32 {
+        if i > 0 {
+            m.push(',');
         }
+        m.push_str(&format!(r#"{{"id":{i},"x_um":{},"y_um":{},"radius_um":5}}"#, (i % 1000) * 50, (i / 1000) * 50));
     }
-    assert!(ok > 0 && err > 0, "mutations should both survive and break decoding ({ok} ok, {err} errors)");
+    m.push_str("]}");
+    w("million.json", m.as_bytes());
+
+    // Model parameters (TOML).
+    w("nan.toml", b"[energy]\nlc_um = nan\n");
+    w("inf.toml", b"[energy]\nlc_um = inf\n");
+    w("unknown.toml", b"[energy]\nlc = 3\n");
+    w("zeroa0.toml", b"[lattice]\na0_um = 0\n");
+    w("negstep.toml", b"[walker]\nstep_um = -5\n");
+    w("broken.toml", b"[energy\nlc_um = 3\n");
+
+    // Segmentation parameters (JSON).
+    w("seg-nan.json", br#"{"soma_radius_min_um": NaN}"#);
+    w("seg-zero.json", br#"{"soma_radius_min_um": 0}"#);
+    w("seg-neg.json", br#"{"background_radius_um": -20}"#);
+    w("seg-unknown.json", br#"{"soma_radius_um": 5}"#);
+
+    // Validation manifests.
+    w("nan-spacing.toml", b"[[culture]]\npath = \"seg.json\"\nspacing_um = nan\n[[culture]]\npath = \"seg.json\"\nspacing_um = 50\n");
+    w("unknown-manifest.toml", b"replicas = 3\n[[culture]]\npath = \"seg.json\"\n");
+
+    // A regular file, for output paths that lead through it.
+    w("afile", b"not a directory\n");
+}
+
+/// Run `selfwire` with `args` (whitespace-separated; `{o}` is this case's
+/// empty output directory) and assert a clean refusal: exit code 2, exactly
+/// one line on stderr that names `file` and contains `problem`, no panic,
+/// and nothing left in the output directory (neither outputs nor temporary
+/// files).
+fn check(dir: &Path, case: usize, args: &str, file: &str, problem: &str) {
+    let out = format!("out{case}");
+    std::fs::create_dir_all(dir.join(&out)).unwrap();
+    let args = args.replace("{o}", &out);
+    let argv: Vec<&str> = args.split_whitespace().collect();
+    let o = selfwire(dir, &argv);
+    let err = String::from_utf8_lossy(&o.stderr);
+    let ctx = format!("`selfwire {args}`:\n{err}");
+    assert_eq!(o.status.code(), Some(2), "exit code, {ctx}");
+    assert!(!err.contains("panicked"), "panic, {ctx}");
+    assert_eq!(err.trim_end().lines().count(), 1, "not one line, {ctx}");
+    assert!(err.contains(file), "file {file:?} not named, {ctx}");
+    assert!(err.contains(problem), "problem {problem:?} not stated, {ctx}");
+    let left: Vec<_> = std::fs::read_dir(dir.join(&out)).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert!(left.is_empty(), "left behind {left:?}, {ctx}");
+    let stray: Vec<_> = std::fs::read_dir(dir.join("in"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
+        .filter(|n| n.ends_with(".tmp"))
+        .collect();
+    assert!(stray.is_empty(), "temporary files left in in/: {stray:?}, {ctx}");
+}
+
+/// Run a command that must succeed (setting up valid inputs).
+fn ok(dir: &Path, args: &str) {
+    let argv: Vec<&str> = args.split_whitespace().collect();
+    let o = selfwire(dir, &argv);
+    assert!(o.status.success(), "`selfwire {args}`: {}", String::from_utf8_lossy(&o.stderr));
 }
 
 #[test]
-fn mutated_cultures_parse_or_fail_cleanly() {
+fn bad_inputs_are_refused_cleanly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    write_inputs(dir);
+    let sample = root().join("samples/phase_plain.tif");
+    let sample = sample.to_str().unwrap();
+    // A valid observed culture and its simulation, for compare and validate.
+    ok(dir, &format!("segment {sample} -o in/seg.json"));
+    ok(dir, "simulate --culture in/seg.json -o in/net.json");
 
-    // A valid culture: the simulator's own scenario culture.
-    let (c, _) = selfwire::sim::scenario::setup("two-cell", "default", 1, &selfwire::sim::Params::default()).unwrap();
-    let text = serde_json::to_vec(&c).unwrap();
-
-    let dir = tempfile::tempdir().unwrap();
-    let mut rng = ChaCha8Rng::seed_from_u64(12);
-    let (mut ok, mut err) = (0, 0);
-    for k in 0..1000 {
-        let p = dir.path().join(format!("c{k}.json"));
-        std::fs::write(&p, mutate(&mut rng, &text)).unwrap();
-        match selfwire::Culture::load(&p) {
-            Ok(_) => ok += 1,
-            Err(e) => {
-                let s = e.to_string();
-                assert!(!s.contains('\n') && s.contains(&format!("c{k}.json")), "{s}");
-                err += 1;
-            }
-        }
+    #[rustfmt::skip]
+    let table: Vec<(String, &str, &str)> = vec![
+        // segment: images.
+        (format!("segment in/empty.tif -o {{o}}/c.json --um-per-px 1"), "in/empty.tif", "empty file"),
+        (format!("segment in/trunc.tif -o {{o}}/c.json --um-per-px 1"), "in/trunc.tif", "cannot decode TIFF"),
+        (format!("segment in/huge.tif -o {{o}}/c.json --um-per-px 1"), "in/huge.tif", "image is 100000 x 100000 px; the limit is"),
+        (format!("segment in/wide.tif -o {{o}}/c.json --um-per-px 1"), "in/wide.tif", "16384 px per edge"),
+        (format!("segment in/badcrc.png -o {{o}}/c.json --um-per-px 1"), "in/badcrc.png", "CRC error"),
+        (format!("segment in/truncjpeg.tif -o {{o}}/c.json --um-per-px 1"), "in/truncjpeg.tif", "truncated JPEG"),
+        (format!("segment in/jpeg.tif -o {{o}}/c.json"), "in/jpeg.tif", "states no pixel size"),
+        (format!("segment in/text.tif -o {{o}}/c.json --um-per-px 1"), "in/text.tif", "not a TIFF, PNG or JPEG"),
+        (format!("segment in/missing.tif -o {{o}}/c.json --um-per-px 1"), "in/missing.tif", "No such file"),
+        // segment: flags and parameters.
+        (format!("segment {sample} -o {{o}}/c.json --um-per-px 0"), "--um-per-px", "must be in (0, 1000)"),
+        (format!("segment {sample} -o {{o}}/c.json --um-per-px=-1"), "--um-per-px", "must be in (0, 1000)"),
+        (format!("segment {sample} -o {{o}}/c.json --um-per-px nan"), "--um-per-px", "must be in (0, 1000)"),
+        (format!("segment {sample} -o {{o}}/c.json --params in/seg-nan.json"), "in/seg-nan.json", "NaN is not a JSON number"),
+        (format!("segment {sample} -o {{o}}/c.json --params in/seg-zero.json"), "in/seg-zero.json", "soma_radius_min_um = 0: must be in"),
+        (format!("segment {sample} -o {{o}}/c.json --params in/seg-neg.json"), "in/seg-neg.json", "background_radius_um = -20"),
+        (format!("segment {sample} -o {{o}}/c.json --params in/seg-unknown.json"), "in/seg-unknown.json", "unknown field `soma_radius_um`"),
+        // segment: resource limits and outputs.
+        (format!("segment {sample} -o {{o}}/c.json --max-pixels 1000"), "phase_plain.tif", "the limit is 16384 px per edge and 1000 px in all"),
+        (format!("segment {sample} -o {{o}}/c.json --max-memory-gb 0.075"), "phase_plain.tif", "segmenting a 500 x 500 px image: needs ~0.08 GB of memory, limit is 0.07 GB"),
+        (format!("segment {sample} -o {{o}}/c.json --max-memory-gb 0"), "--max-memory-gb", "must be in (0"),
+        (format!("segment {sample} -o in/afile/c.json"), "in/afile/c.json", "Not a directory"),
+        (format!("segment {sample} -o {{o}}/c.json --overlay in/afile/o.png"), "in/afile/o.png", "Not a directory"),
+        (format!("segment {sample} -o {{o}}/c.json --swc in/afile/n.swc"), "in/afile/n.swc", "Not a directory"),
+        // simulate: culture JSON.
+        ("simulate --culture in/empty.json -o {o}/n.json".into(), "in/empty.json", "EOF while parsing"),
+        ("simulate --culture in/nan.json -o {o}/n.json".into(), "in/nan.json", "NaN is not a JSON number"),
+        ("simulate --culture in/inf.json -o {o}/n.json".into(), "in/inf.json", "infinity is not a JSON number"),
+        ("simulate --culture in/ninf.json -o {o}/n.json".into(), "in/ninf.json", "infinity is not a JSON number"),
+        ("simulate --culture in/bigexp.json -o {o}/n.json".into(), "in/bigexp.json", "number out of range"),
+        ("simulate --culture in/negradius.json -o {o}/n.json".into(), "in/negradius.json", "somata[0].radius_um = -6: must be > 0"),
+        ("simulate --culture in/zeroradius.json -o {o}/n.json".into(), "in/zeroradius.json", "somata[0].radius_um = 0: must be > 0"),
+        ("simulate --culture in/zerosize.json -o {o}/n.json".into(), "in/zerosize.json", "size_um[0] = 0: must be > 0"),
+        ("simulate --culture in/negsize.json -o {o}/n.json".into(), "in/negsize.json", "size_um[1] = -400: must be > 0"),
+        ("simulate --culture in/outside.json -o {o}/n.json".into(), "in/outside.json", "somata[1].x_um = 4200: outside the field [0, 600]"),
+        ("simulate --culture in/period0.json -o {o}/n.json".into(), "in/period0.json", "stripes.period_um = 0: must be > 0"),
+        ("simulate --culture in/unknownkey.json -o {o}/n.json".into(), "in/unknownkey.json", "unknown field `colour`"),
+        ("simulate --culture in/million.json -o {o}/n.json".into(), "in/million.json", "somata = 1000000 entries: at most 200000 somata"),
+        ("simulate --culture in/hugefield.json -o {o}/n.json".into(), "in/hugefield.json", "100040004 lattice sites): needs ~11.27 GB of memory"),
+        ("simulate --culture in/hugefield.json --max-memory-gb 100 -o {o}/n.json".into(), "in/hugefield.json", "lattice of 10000 x 10000 sites"),
+        // simulate: parameter TOML.
+        ("simulate --culture in/good.json --params in/nan.toml -o {o}/n.json".into(), "in/nan.toml", "energy.lc_um = NaN: must be a finite number"),
+        ("simulate --culture in/good.json --params in/inf.toml -o {o}/n.json".into(), "in/inf.toml", "energy.lc_um = inf: must be a finite number"),
+        ("simulate --culture in/good.json --params in/unknown.toml -o {o}/n.json".into(), "in/unknown.toml", "energy.lc = 3: unknown parameter"),
+        ("simulate --culture in/good.json --params in/zeroa0.toml -o {o}/n.json".into(), "in/zeroa0.toml", "lattice.a0_um = 0: out of range"),
+        ("simulate --culture in/good.json --params in/negstep.toml -o {o}/n.json".into(), "in/negstep.toml", "walker.step_um = -5: out of range"),
+        ("simulate --culture in/good.json --params in/broken.toml -o {o}/n.json".into(), "in/broken.toml", "invalid TOML"),
+        // simulate: resource limits and outputs.
+        ("simulate --culture in/good.json --max-memory-gb 0.01 -o {o}/n.json".into(), "in/good.json", "needs ~0.07 GB of memory, limit is 0.01 GB"),
+        ("simulate --culture in/good.json -o in/afile/n.json".into(), "in/afile/n.json", "Not a directory"),
+        ("simulate --culture in/good.json -o {o}/n.json --render in/afile/n.png".into(), "in/afile/n.png", "Not a directory"),
+        ("simulate --culture in/good.json -o {o}/n.json --swc in/afile/n.swc".into(), "in/afile/n.swc", "Not a directory"),
+        // compare.
+        ("compare in/nan.json in/net.json -o {o}/c.json".into(), "in/nan.json", "NaN is not a JSON number"),
+        ("compare in/seg.json in/empty.json -o {o}/c.json".into(), "in/empty.json", "EOF while parsing"),
+        ("compare in/seg.json in/good.json -o {o}/c.json".into(), "in/good.json", "the simulated side must be a network"),
+        ("compare in/seg.json in/net.json -o {o}/c.json --bin-um 0".into(), "--bin-um", "must be > 0"),
+        ("compare in/seg.json in/net.json -o in/afile/c.json --plot {o}/h.png".into(), "in/afile/c.json", "Not a directory"),
+        ("compare in/seg.json in/net.json -o {o}/c.json --plot in/afile/h.png".into(), "in/afile/h.png", "Not a directory"),
+        // plan.
+        ("plan in/nan.json --spacings 5 --replicates 1 -o {o}/p.json".into(), "in/nan.json", "NaN is not a JSON number"),
+        ("plan in/period0.json --spacings 5 --replicates 1 -o {o}/p.json".into(), "in/period0.json", "stripes.period_um = 0"),
+        ("plan in/million.json --spacings 5 --replicates 1 -o {o}/p.json".into(), "in/million.json", "at most 200000 somata"),
+        ("plan in/good.json --spacings 5 --replicates 1 --params in/unknown.toml -o {o}/p.json".into(), "in/unknown.toml", "unknown parameter"),
+        ("plan in/good.json --spacings 0 --replicates 1 -o {o}/p.json".into(), "--spacings", "must be > 0"),
+        ("plan in/good.json --spacings 5 --replicates 1 -o in/afile/p.json".into(), "in/afile/p.json", "Not a directory"),
+        // validate.
+        ("validate in/nan-spacing.toml -o {o}/v.json".into(), "in/nan-spacing.toml", "culture[0].spacing_um = NaN"),
+        ("validate in/unknown-manifest.toml -o {o}/v.json".into(), "in/unknown-manifest.toml", "unknown field `replicas`"),
+    ];
+    for (k, (args, file, problem)) in table.iter().enumerate() {
+        check(dir, k, args, file, problem);
     }
-    assert!(err > 0, "{ok} ok");
+
+    // An output directory without permissions. Root ignores them, so there
+    // the cases above that write under a regular file stand in for it.
+    if is_root(dir) {
+        eprintln!("reliability: running as root; chmod 000 does not block writes, unreadable-directory cases skipped");
+        return;
+    }
+    use std::os::unix::fs::PermissionsExt;
+    let locked = dir.join("locked");
+    std::fs::create_dir(&locked).unwrap();
+    std::fs::set_permissions(&locked, std::fs::Permissions::from_mode(0o000)).unwrap();
+    let cases = [
+        format!("segment {sample} -o locked/c.json"),
+        "simulate --culture in/good.json -o locked/n.json".to_string(),
+        "simulate --culture in/good.json -o {o}/n.json --render locked/n.png".to_string(),
+        "compare in/seg.json in/net.json -o locked/c.json".to_string(),
+        "plan in/good.json --spacings 5 --replicates 1 -o locked/p.json".to_string(),
+    ];
+    for (k, args) in cases.iter().enumerate() {
+        check(dir, 1000 + k, args, "locked/", "Permission denied");
+    }
+    std::fs::set_permissions(&locked, std::fs::Permissions::from_mode(0o755)).unwrap();
+    assert_eq!(std::fs::read_dir(&locked).unwrap().count(), 0, "files left in the locked directory");
 }
 
 #[test]
-fn mutated_parameter_files_parse_or_fail_cleanly() {
-    let text = selfwire::sim::params::DEFAULT_TOML.as_bytes();
-    let dir = tempfile::tempdir().unwrap();
-    let mut rng = ChaCha8Rng::seed_from_u64(13);
-    let (mut ok, mut err) = (0, 0);
-    for k in 0..1000 {
-        let p = dir.path().join(format!("p{k}.toml"));
-        std::fs::write(&p, mutate(&mut rng, text)).unwrap();
-        match selfwire::sim::Params::load(&p) {
-            Ok(_) => ok += 1,
-            Err(e) => {
-                let s = e.to_string();
-                assert!(!s.contains('\n') && s.contains(&format!("p{k}.toml")), "{s}");
-                err += 1;
-            }
-        }
-    }
-    assert!(ok > 0 && err > 0, "{ok} ok, {err} errors");
+fn a_jpeg_named_tif_is_read_by_its_content() {
+    // The format comes from the file's first bytes, not its name: a JPEG
+    // saved as .tif segments (it is refused above only for lacking a pixel
+    // size, and when truncated the error says JPEG, not TIFF).
+    let tmp = tempfile::tempdir().unwrap();
+    std::fs::write(tmp.path().join("photo.tif"), jpeg()).unwrap();
+    ok(tmp.path(), "segment photo.tif --um-per-px 1 -o c.json");
+    let c = selfwire::Culture::load(&tmp.path().join("c.json")).unwrap();
+    assert!(!c.somata.is_empty());
 }

@@ -306,22 +306,21 @@ pub fn ome_physical_size_x(desc: &str) -> Option<f64> {
 }
 
 fn decode_other(path: &Path, bytes: &[u8], channel: Channel) -> Result<Loaded> {
-    use image::{DynamicImage, ImageReader};
-    let reader = ImageReader::new(Cursor::new(bytes))
-        .with_guessed_format()
-        .map_err(|e| img_err(path, format!("cannot read: {e}")))?;
-    let (w, h) = reader
-        .into_dimensions()
-        .map_err(|e| img_err(path, format!("cannot decode: {}", crate::io::one_line(&e.to_string()))))?;
+    use image::{DynamicImage, ImageFormat, ImageReader};
+    // The format is fixed by the signature `decode` matched (not guessed
+    // again), and errors name it: a JPEG saved as `.tif` then says JPEG.
+    let (format, name) = if bytes.starts_with(b"\x89PNG") { (ImageFormat::Png, "PNG") } else { (ImageFormat::Jpeg, "JPEG") };
+    let fail = |e: image::ImageError| img_err(path, format!("cannot decode {name}: {}", crate::io::one_line(&e.to_string())));
+    let (w, h) = ImageReader::with_format(Cursor::new(bytes), format).into_dimensions().map_err(fail)?;
+    if format == ImageFormat::Jpeg && !jpeg_has_end(bytes) {
+        // The JPEG decoder fills a cut-off scan with grey and reports
+        // success; a half-grey micrograph would segment into nonsense.
+        return Err(img_err(path, "truncated JPEG: no end-of-image marker after the last scan"));
+    }
     check_dims(path, w, h)?;
     // The channel count is known only after decoding; RGBA is the worst case.
     check_memory(path, w, h, 4, bytes.len())?;
-    let reader = ImageReader::new(Cursor::new(bytes))
-        .with_guessed_format()
-        .map_err(|e| img_err(path, format!("cannot read: {e}")))?;
-    let img = reader
-        .decode()
-        .map_err(|e| img_err(path, format!("cannot decode: {}", crate::io::one_line(&e.to_string()))))?;
+    let img = ImageReader::with_format(Cursor::new(bytes), format).decode().map_err(fail)?;
     let (w, h) = (w as usize, h as usize);
     let (raw, nch, max, bits): (Vec<f32>, usize, f32, u8) = match img {
         DynamicImage::ImageLuma8(b) => (b.into_raw().into_iter().map(f32::from).collect(), 1, 255.0, 8),
@@ -338,6 +337,17 @@ fn decode_other(path: &Path, bytes: &[u8], channel: Channel) -> Result<Loaded> {
         return Err(img_err(path, "truncated image"));
     }
     Ok(Loaded { image: reduce(&raw, w, h, nch, channel, max), bit_depth: bits, pixel_size: None })
+}
+
+/// Whether a JPEG stream has an end-of-image marker (FF D9) after the start
+/// of its last scan (FF DA). Inside entropy-coded data a literal FF is
+/// always followed by 00 or a restart marker, so FF D9 there is the real end.
+fn jpeg_has_end(bytes: &[u8]) -> bool {
+    let last_scan = bytes.windows(2).rposition(|m| m == [0xFF, 0xDA]);
+    match last_scan {
+        Some(i) => bytes[i..].windows(2).any(|m| m == [0xFF, 0xD9]),
+        None => false,
+    }
 }
 
 /// Encode a 16-bit grayscale TIFF with ImageJ calibration (used by `synth`).
@@ -405,5 +415,12 @@ mod tests {
         let bytes = encode_tiff16(64, 64, &data, 1.0).unwrap();
         let e = decode(Path::new("t.tif"), &bytes[..bytes.len() / 2], Channel::Mean, 0);
         assert!(e.is_err());
+        let img = image::DynamicImage::ImageLuma8(image::GrayImage::from_fn(64, 64, |x, y| image::Luma([(x * 4 + y) as u8])));
+        let mut jpg = Cursor::new(Vec::new());
+        img.write_to(&mut jpg, image::ImageFormat::Jpeg).unwrap();
+        let jpg = jpg.into_inner();
+        assert!(decode(Path::new("j.jpg"), &jpg, Channel::Mean, 0).is_ok());
+        let e = decode(Path::new("j.jpg"), &jpg[..jpg.len() - 40], Channel::Mean, 0).unwrap_err().to_string();
+        assert!(e.contains("truncated JPEG"), "{e}");
     }
 }
