@@ -8,9 +8,10 @@
 //! error whose text is one line naming the file, and never in a panic or a
 //! hang (each case runs on its own thread under a time budget).
 //!
-//! Case counts are modest so the whole set runs in well under two minutes on
-//! two cores as part of `cargo test --release`; `PROPTEST_CASES` overrides
-//! them and `PROPTEST_RNG_SEED` the fixed seed (see `tests/fuzz/long.sh`).
+//! Case counts (1,024-4,096 per target, 22,528 in all) keep the whole set at
+//! about 15 CPU-seconds, so it runs on every `cargo test --release`;
+//! `PROPTEST_CASES` overrides them and `PROPTEST_RNG_SEED` the fixed seed
+//! (`tests/fuzz/long.sh` runs 100,000 cases per target).
 
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngSeed, TestCaseError};
@@ -279,7 +280,7 @@ fn channel() -> impl Strategy<Value = Channel> {
 }
 
 proptest! {
-    #![proptest_config(config(384))]
+    #![proptest_config(config(4096))]
 
     /// Arbitrary bytes, half of them behind a valid signature so they reach
     /// a decoder.
@@ -470,7 +471,7 @@ fn check_culture(text: Vec<u8>) -> Result<(), TestCaseError> {
 }
 
 proptest! {
-    #![proptest_config(config(512))]
+    #![proptest_config(config(2048))]
 
     #[test]
     fn culture_json_assembled(text in culture_json()) {
@@ -568,7 +569,7 @@ fn check_params(text: Vec<u8>) -> Result<(), TestCaseError> {
 }
 
 proptest! {
-    #![proptest_config(config(512))]
+    #![proptest_config(config(2048))]
 
     #[test]
     fn params_toml_assembled(text in params_toml()) {
@@ -694,7 +695,7 @@ fn check_manifest(text: Vec<u8>) -> Result<(), TestCaseError> {
 }
 
 proptest! {
-    #![proptest_config(config(384))]
+    #![proptest_config(config(1024))]
 
     #[test]
     fn manifest_toml_assembled(text in manifest_toml()) {
