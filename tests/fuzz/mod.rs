@@ -9,7 +9,7 @@
 //! hang (each case runs on its own thread under a time budget).
 //!
 //! Case counts (1,024-4,096 per target, 22,528 in all) keep the whole set at
-//! about 15 CPU-seconds, so it runs on every `cargo test --release`;
+//! about 5 seconds on two cores, so it runs on every `cargo test --release`;
 //! `PROPTEST_CASES` overrides them and `PROPTEST_RNG_SEED` the fixed seed
 //! (`tests/fuzz/long.sh` runs 100,000 cases per target).
 
