@@ -194,6 +194,13 @@ fn decode_tiff(path: &Path, bytes: &[u8], channel: Channel, page: usize) -> Resu
         other => return Err(img_err(path, format!("unsupported TIFF colour type {other:?} (grayscale or RGB expected)"))),
     };
     check_memory(path, w, h, nch as u32, bytes.len())?;
+    // The decoder's own buffer caps (256 MB by default, below a 16-bit RGB
+    // image of 45 Mpx) follow the memory limit just checked.
+    let cap = usize::try_from(limits().max_memory_bytes).unwrap_or(usize::MAX);
+    let mut tl = tiff::decoder::Limits::default();
+    tl.decoding_buffer_size = cap;
+    tl.intermediate_buffer_size = cap;
+    let mut d = d.with_limits(tl);
     if bits != 8 && bits != 16 {
         return Err(img_err(path, format!("unsupported bit depth {bits} (8 or 16 bits per sample expected)")));
     }
@@ -320,7 +327,13 @@ fn decode_other(path: &Path, bytes: &[u8], channel: Channel) -> Result<Loaded> {
     check_dims(path, w, h)?;
     // The channel count is known only after decoding; RGBA is the worst case.
     check_memory(path, w, h, 4, bytes.len())?;
-    let img = ImageReader::with_format(Cursor::new(bytes), format).decode().map_err(fail)?;
+    // The decoder's own allocation cap (512 MB by default) follows the
+    // memory limit just checked.
+    let mut il = image::Limits::default();
+    il.max_alloc = Some(limits().max_memory_bytes);
+    let mut reader = ImageReader::with_format(Cursor::new(bytes), format);
+    reader.limits(il);
+    let img = reader.decode().map_err(fail)?;
     let (w, h) = (w as usize, h as usize);
     let (raw, nch, max, bits): (Vec<f32>, usize, f32, u8) = match img {
         DynamicImage::ImageLuma8(b) => (b.into_raw().into_iter().map(f32::from).collect(), 1, 255.0, 8),

@@ -683,11 +683,21 @@ fn check_manifest(text: Vec<u8>) -> Result<(), TestCaseError> {
                 prop_assert!(c.observed.is_some() && !c.somata.is_empty());
             }
         }
-        // The error may name the manifest or the culture file it lists.
+        // The error names the manifest or a culture file it lists (which a
+        // mutation may have made absolute, e.g. `/lain.json`).
         Err(e) => {
             let s = e.to_string();
             prop_assert!(!s.contains('\n'), "multi-line error: {s:?}");
-            prop_assert!(s.contains(&*manifest_dir().to_string_lossy()), "error names no file: {s}");
+            let listed: Vec<String> = toml::from_str::<toml::Table>(&String::from_utf8_lossy(&text))
+                .ok()
+                .and_then(|t| t.get("culture").and_then(|c| c.as_array()).cloned())
+                .unwrap_or_default()
+                .iter()
+                .filter_map(|c| c.get("path").and_then(|p| p.as_str()))
+                .map(|p| manifest_dir().join(p).display().to_string())
+                .collect();
+            let named = s.contains(&*p.to_string_lossy()) || listed.iter().any(|f| s.starts_with(f.as_str()));
+            prop_assert!(named, "error names neither the manifest nor a listed file: {s}");
         }
     }
     let _ = std::fs::remove_file(&p);
