@@ -52,6 +52,27 @@ fn tiff_header(w: u32, h: u32) -> Vec<u8> {
     b
 }
 
+/// A PNG whose (well-formed, correctly checksummed) header claims a `w` x
+/// `h` 8-bit grey image, with no pixel data.
+fn png_header(w: u32, h: u32) -> Vec<u8> {
+    let mut ihdr = b"IHDR".to_vec();
+    ihdr.extend_from_slice(&w.to_be_bytes());
+    ihdr.extend_from_slice(&h.to_be_bytes());
+    ihdr.extend_from_slice(&[8, 0, 0, 0, 0]);
+    let mut b = b"\x89PNG\r\n\x1a\n".to_vec();
+    b.extend_from_slice(&13u32.to_be_bytes());
+    b.extend_from_slice(&ihdr);
+    b.extend_from_slice(&fuzz::crc32(&ihdr).to_be_bytes());
+    // An empty IDAT: the decoder reads the header up to the first one.
+    b.extend_from_slice(&0u32.to_be_bytes());
+    b.extend_from_slice(b"IDAT");
+    b.extend_from_slice(&fuzz::crc32(b"IDAT").to_be_bytes());
+    b.extend_from_slice(&0u32.to_be_bytes());
+    b.extend_from_slice(b"IEND");
+    b.extend_from_slice(&fuzz::crc32(b"IEND").to_be_bytes());
+    b
+}
+
 /// A sample re-encoded as JPEG.
 fn jpeg() -> Vec<u8> {
     let img = image::open(root().join("samples/brightfield_plain.png")).unwrap().into_luma8();
@@ -85,6 +106,9 @@ fn write_inputs(dir: &Path) {
     w("trunc.tif", &tif[..3000]);
     w("huge.tif", &tiff_header(100_000, 100_000));
     w("wide.tif", &tiff_header(20_000, 100));
+    w("big.tif", &tiff_header(15_000, 15_000));
+    w("huge.png", &png_header(100_000, 100_000));
+    w("big.png", &png_header(15_000, 15_000));
     png[29] ^= 0xFF; // the IHDR chunk's CRC
     w("badcrc.png", &png);
     w("jpeg.tif", &jpg);
@@ -196,6 +220,9 @@ fn bad_inputs_are_refused_cleanly() {
         (format!("segment in/trunc.tif -o {{o}}/c.json --um-per-px 1"), "in/trunc.tif", "cannot decode TIFF"),
         (format!("segment in/huge.tif -o {{o}}/c.json --um-per-px 1"), "in/huge.tif", "image is 100000 x 100000 px; the limit is"),
         (format!("segment in/wide.tif -o {{o}}/c.json --um-per-px 1"), "in/wide.tif", "16384 px per edge"),
+        (format!("segment in/big.tif -o {{o}}/c.json --um-per-px 1 --max-memory-gb 4"), "in/big.tif", "segmenting a 15000 x 15000 px image: needs ~14.02 GB of memory, limit is 4.00 GB"),
+        (format!("segment in/huge.png -o {{o}}/c.json --um-per-px 1"), "in/huge.png", "image is 100000 x 100000 px; the limit is"),
+        (format!("segment in/big.png -o {{o}}/c.json --um-per-px 1 --max-memory-gb 4"), "in/big.png", "segmenting a 15000 x 15000 px image: needs ~"),
         (format!("segment in/badcrc.png -o {{o}}/c.json --um-per-px 1"), "in/badcrc.png", "CRC error"),
         (format!("segment in/truncjpeg.tif -o {{o}}/c.json --um-per-px 1"), "in/truncjpeg.tif", "truncated JPEG"),
         (format!("segment in/jpeg.tif -o {{o}}/c.json"), "in/jpeg.tif", "states no pixel size"),

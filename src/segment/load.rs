@@ -59,12 +59,11 @@ pub fn set_limits(l: Limits) {
 
 /// The limits in force: those last set, else the defaults.
 pub fn limits() -> Limits {
-    let d = Limits::default;
     let px = MAX_PIXELS_SET.load(Ordering::Relaxed);
     let mem = MAX_MEMORY_SET.load(Ordering::Relaxed);
     Limits {
-        max_pixels: if px == 0 { d().max_pixels } else { px },
-        max_memory_bytes: if mem == 0 { d().max_memory_bytes } else { mem },
+        max_pixels: if px == 0 { MAX_PIXELS } else { px },
+        max_memory_bytes: if mem == 0 { crate::io::default_memory_limit() } else { mem },
     }
 }
 

@@ -192,7 +192,7 @@ fn apply(b: &mut Vec<u8>, m: &Mutation) {
 }
 
 /// CRC-32 (IEEE) as PNG chunks use it.
-fn crc32(data: &[u8]) -> u32 {
+pub fn crc32(data: &[u8]) -> u32 {
     let mut c = 0xFFFF_FFFFu32;
     for &x in data {
         c ^= x as u32;
