@@ -106,7 +106,8 @@ mod tests {
         // 100 x 100 sites plus the ghost frame.
         assert_eq!(small.sites, 102 * 102);
         let big = estimate(&culture(10_000.0, 10), &p, 1, 1);
-        assert!(big.bytes - BASE_BYTES > 90 * (small.bytes - BASE_BYTES), "{small:?} {big:?}");
+        // Same somata and walkers: the difference is the lattice alone.
+        assert_eq!(big.bytes - small.bytes, (big.sites - small.sites) * (SHARED_BYTES_PER_SITE + REPLICATE_BYTES_PER_SITE));
         let two = estimate(&culture(10_000.0, 10), &p, 2, 2);
         assert_eq!(two.bytes - big.bytes, big.sites * REPLICATE_BYTES_PER_SITE + 10 * 4 * (BYTES_PER_WALKER + 96 * BYTES_PER_PATH_POINT));
         // More threads than replicates do not add field copies.
