@@ -134,6 +134,7 @@ fn write_inputs(dir: &Path) {
     c("period0.json", r#""period_um": 60"#, r#""period_um": 0"#);
     c("unknownkey.json", r#""somata""#, r#""colour": 1, "somata""#);
     c("hugefield.json", "[600, 400]", "[100000, 100000]");
+    c("bigfield.json", "[600, 400]", "[60000, 60000]");
     // 10^6 somata on a 50 x 50 mm field.
     let mut m = String::from(r#"{"schema":"selfwire.culture/1","size_um":[50000,50000],"somata":["#);
     for i in 0..1_000_000u32 {
@@ -257,8 +258,8 @@ fn bad_inputs_are_refused_cleanly() {
         ("simulate --culture in/period0.json -o {o}/n.json".into(), "in/period0.json", "stripes.period_um = 0: must be > 0"),
         ("simulate --culture in/unknownkey.json -o {o}/n.json".into(), "in/unknownkey.json", "unknown field `colour`"),
         ("simulate --culture in/million.json -o {o}/n.json".into(), "in/million.json", "somata = 1000000 entries: at most 200000 somata"),
-        ("simulate --culture in/hugefield.json -o {o}/n.json".into(), "in/hugefield.json", "100040004 lattice sites): needs ~11.27 GB of memory"),
-        ("simulate --culture in/hugefield.json --max-memory-gb 100 -o {o}/n.json".into(), "in/hugefield.json", "lattice of 10000 x 10000 sites"),
+        ("simulate --culture in/hugefield.json -o {o}/n.json".into(), "in/hugefield.json", "lattice of 10000 x 10000 sites for a 100000 x 100000 um field: needs 100040004 sites, limit is 50000000 sites"),
+        ("simulate --culture in/bigfield.json --max-memory-gb 1 -o {o}/n.json".into(), "in/bigfield.json", "(36024004 lattice sites): needs ~4.10 GB of memory, limit is 1.00 GB"),
         // simulate: parameter TOML.
         ("simulate --culture in/good.json --params in/nan.toml -o {o}/n.json".into(), "in/nan.toml", "energy.lc_um = NaN: must be a finite number"),
         ("simulate --culture in/good.json --params in/inf.toml -o {o}/n.json".into(), "in/inf.toml", "energy.lc_um = inf: must be a finite number"),

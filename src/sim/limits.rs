@@ -16,8 +16,8 @@
 //!   a few L_c before it connects or degenerates), counted four times over for
 //!   the path's copies and its JSON text.
 //!
-//! The lattice-site cap (`lattice.max_sites`) is checked separately, where the
-//! lattice is built.
+//! [`check`] also applies the lattice-site cap (`lattice.max_sites`), which
+//! `Prepared::new` checks again for callers that do not come through here.
 
 use super::Params;
 use crate::culture::Culture;
@@ -69,6 +69,23 @@ pub fn estimate(culture: &Culture, p: &Params, replicates: u64, threads: u64) ->
 /// the estimate.
 pub fn check(culture: &Culture, p: &Params, replicates: u64, threads: u64, max_bytes: u64) -> Result<Estimate> {
     let e = estimate(culture, p, replicates, threads);
+    // The documented site cap first (the same check `Prepared::new` makes
+    // for every caller), so its message does not depend on the machine.
+    if e.sites as f64 > p.max_sites {
+        let edge = |um: f64| (um / p.a0_um).ceil().max(1.0) as u64;
+        return Err(Error::Resource {
+            what: format!(
+                "lattice of {} x {} sites for a {} x {} um field",
+                edge(culture.size_um[0]),
+                edge(culture.size_um[1]),
+                culture.size_um[0],
+                culture.size_um[1]
+            ),
+            needed: format!("{} sites", e.sites),
+            limit: format!("{} sites", p.max_sites),
+            hint: "raise lattice.max_sites in a --params file or simulate a smaller field".into(),
+        });
+    }
     if e.bytes > max_bytes {
         return Err(Error::Resource {
             what: format!(
@@ -118,6 +135,9 @@ mod tests {
     fn check_reports_estimate_and_limit() {
         let p = Params::default();
         let c = culture(100_000.0, 3);
+        let e = check(&c, &p, 4, 2, u64::MAX).unwrap_err().to_string();
+        assert!(e.contains("lattice of 10000 x 10000 sites") && e.contains("limit is 50000000 sites"), "{e}");
+        let c = culture(60_000.0, 3);
         let e = check(&c, &p, 4, 2, 1_000_000_000).unwrap_err().to_string();
         assert!(e.contains("GB of memory") && e.contains("limit is 1.00 GB") && e.contains("--max-memory-gb"), "{e}");
         assert!(!e.contains('\n'));
