@@ -5,12 +5,80 @@
 
 use crate::error::{Error, Result};
 use std::io::Cursor;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::path::Path;
 
-/// Largest image edge accepted, pixels. Checked from the header.
+/// Largest image edge accepted, pixels. Checked from the header. (OpenCV
+/// indexes planes with 32-bit integers; this keeps every plane far below.)
 pub const MAX_EDGE_PX: u32 = 16_384;
-/// Largest pixel count accepted (64 Mpx: ~1.5 GB of working planes at most).
-pub const MAX_PIXELS: u64 = 64 * 1024 * 1024;
+/// Default cap on the pixel count (256 Mpx, just under 16384 x 16384).
+/// Overridable (`--max-pixels`); the memory limit usually binds first.
+pub const MAX_PIXELS: u64 = 256 * 1024 * 1024;
+
+/// Bytes per pixel the segmentation pipeline holds at its peak, besides the
+/// file's own bytes: its working planes (grey, z-scores, flat field, ridge
+/// responses at three scales, masks, labels, distance transform) and
+/// OpenCV's copies. Measured with `/usr/bin/time -v selfwire segment` on
+/// synthetic 16-bit phase images: peak RSS 75 MB at 1 Mpx, 253 MB at 4.2 Mpx
+/// and 841 MB at 16.8 Mpx, i.e. about 30 MB plus 47-57 B/px; 56 leaves a
+/// margin at the top of that range.
+pub const PIPELINE_BYTES_PER_PX: u64 = 56;
+/// Transient bytes per pixel and channel while decoding (integer samples
+/// plus their float copy).
+pub const DECODE_BYTES_PER_SAMPLE: u64 = 6;
+/// Fixed cost of the process (code, OpenCV, allocator), bytes.
+pub const BASE_BYTES: u64 = 64 * 1024 * 1024;
+
+/// Resource limits of a segmentation, checked from the image header before
+/// any pixel is decoded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Limits {
+    /// Largest pixel count (width x height).
+    pub max_pixels: u64,
+    /// Largest estimated peak memory, bytes ([`memory_estimate`]).
+    pub max_memory_bytes: u64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits { max_pixels: MAX_PIXELS, max_memory_bytes: crate::io::default_memory_limit() }
+    }
+}
+
+// The limits are process-wide settings (like rayon's global pool): the CLI
+// sets them once from its flags, and every decode in the process, whichever
+// command reached it, is checked against them.
+static MAX_PIXELS_SET: AtomicU64 = AtomicU64::new(0);
+static MAX_MEMORY_SET: AtomicU64 = AtomicU64::new(0);
+
+/// Set the limits every later [`decode`] checks.
+pub fn set_limits(l: Limits) {
+    MAX_PIXELS_SET.store(l.max_pixels, Ordering::Relaxed);
+    MAX_MEMORY_SET.store(l.max_memory_bytes, Ordering::Relaxed);
+}
+
+/// The limits in force: those last set, else the defaults.
+pub fn limits() -> Limits {
+    let px = MAX_PIXELS_SET.load(Ordering::Relaxed);
+    let mem = MAX_MEMORY_SET.load(Ordering::Relaxed);
+    Limits {
+        max_pixels: if px == 0 { MAX_PIXELS } else { px },
+        max_memory_bytes: if mem == 0 { crate::io::default_memory_limit() } else { mem },
+    }
+}
+
+/// Estimated peak memory, bytes, of segmenting a `w` x `h` image with
+/// `channels` samples per pixel from a file of `file_bytes` bytes (which the
+/// pipeline keeps for its checksum).
+pub fn memory_estimate(w: u32, h: u32, channels: u32, file_bytes: u64) -> u64 {
+    let px = w as u64 * h as u64;
+    BASE_BYTES + file_bytes + px * (PIPELINE_BYTES_PER_PX + DECODE_BYTES_PER_SAMPLE * channels as u64)
+}
+
+/// `bytes` as GB with two decimals.
+pub fn gb(bytes: u64) -> String {
+    format!("{:.2} GB", bytes as f64 / 1e9)
+}
 
 /// How an RGB image is reduced to one plane.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -59,11 +127,27 @@ fn check_dims(path: &Path, w: u32, h: u32) -> Result<()> {
     if w == 0 || h == 0 {
         return Err(img_err(path, format!("zero-size image ({w} x {h} px)")));
     }
-    if w > MAX_EDGE_PX || h > MAX_EDGE_PX || (w as u64) * (h as u64) > MAX_PIXELS {
+    let max_px = limits().max_pixels;
+    if w > MAX_EDGE_PX || h > MAX_EDGE_PX || (w as u64) * (h as u64) > max_px {
         return Err(img_err(
             path,
-            format!("image is {w} x {h} px; the limit is {MAX_EDGE_PX} px per edge and {MAX_PIXELS} px in all"),
+            format!("image is {w} x {h} px; the limit is {MAX_EDGE_PX} px per edge and {max_px} px in all (--max-pixels)"),
         ));
+    }
+    Ok(())
+}
+
+/// Refuse an image whose segmentation would not fit the memory limit.
+fn check_memory(path: &Path, w: u32, h: u32, channels: u32, file_bytes: usize) -> Result<()> {
+    let need = memory_estimate(w, h, channels, file_bytes as u64);
+    let limit = limits().max_memory_bytes;
+    if need > limit {
+        return Err(Error::Resource {
+            what: format!("{}: segmenting a {w} x {h} px image", path.display()),
+            needed: format!("~{} of memory", gb(need)),
+            limit: gb(limit),
+            hint: "raise it with --max-memory-gb, or crop or bin the image".into(),
+        });
     }
     Ok(())
 }
@@ -113,6 +197,14 @@ fn decode_tiff(path: &Path, bytes: &[u8], channel: Channel, page: usize) -> Resu
         tiff::ColorType::RGBA(b) => (b, 4),
         other => return Err(img_err(path, format!("unsupported TIFF colour type {other:?} (grayscale or RGB expected)"))),
     };
+    check_memory(path, w, h, nch as u32, bytes.len())?;
+    // The decoder's own buffer caps (256 MB by default, below a 16-bit RGB
+    // image of 45 Mpx) follow the memory limit just checked.
+    let cap = usize::try_from(limits().max_memory_bytes).unwrap_or(usize::MAX);
+    let mut tl = tiff::decoder::Limits::default();
+    tl.decoding_buffer_size = cap;
+    tl.intermediate_buffer_size = cap;
+    let mut d = d.with_limits(tl);
     if bits != 8 && bits != 16 {
         return Err(img_err(path, format!("unsupported bit depth {bits} (8 or 16 bits per sample expected)")));
     }
@@ -225,20 +317,27 @@ pub fn ome_physical_size_x(desc: &str) -> Option<f64> {
 }
 
 fn decode_other(path: &Path, bytes: &[u8], channel: Channel) -> Result<Loaded> {
-    use image::{DynamicImage, ImageReader};
-    let reader = ImageReader::new(Cursor::new(bytes))
-        .with_guessed_format()
-        .map_err(|e| img_err(path, format!("cannot read: {e}")))?;
-    let (w, h) = reader
-        .into_dimensions()
-        .map_err(|e| img_err(path, format!("cannot decode: {}", crate::io::one_line(&e.to_string()))))?;
+    use image::{DynamicImage, ImageFormat, ImageReader};
+    // The format is fixed by the signature `decode` matched (not guessed
+    // again), and errors name it: a JPEG saved as `.tif` then says JPEG.
+    let (format, name) = if bytes.starts_with(b"\x89PNG") { (ImageFormat::Png, "PNG") } else { (ImageFormat::Jpeg, "JPEG") };
+    let fail = |e: image::ImageError| img_err(path, format!("cannot decode {name}: {}", crate::io::one_line(&e.to_string())));
+    let (w, h) = ImageReader::with_format(Cursor::new(bytes), format).into_dimensions().map_err(fail)?;
+    if format == ImageFormat::Jpeg && !jpeg_has_end(bytes) {
+        // The JPEG decoder fills a cut-off scan with grey and reports
+        // success; a half-grey micrograph would segment into nonsense.
+        return Err(img_err(path, "truncated JPEG: no end-of-image marker after the last scan"));
+    }
     check_dims(path, w, h)?;
-    let reader = ImageReader::new(Cursor::new(bytes))
-        .with_guessed_format()
-        .map_err(|e| img_err(path, format!("cannot read: {e}")))?;
-    let img = reader
-        .decode()
-        .map_err(|e| img_err(path, format!("cannot decode: {}", crate::io::one_line(&e.to_string()))))?;
+    // The channel count is known only after decoding; RGBA is the worst case.
+    check_memory(path, w, h, 4, bytes.len())?;
+    // The decoder's own allocation cap (512 MB by default) follows the
+    // memory limit just checked.
+    let mut il = image::Limits::default();
+    il.max_alloc = Some(limits().max_memory_bytes);
+    let mut reader = ImageReader::with_format(Cursor::new(bytes), format);
+    reader.limits(il);
+    let img = reader.decode().map_err(fail)?;
     let (w, h) = (w as usize, h as usize);
     let (raw, nch, max, bits): (Vec<f32>, usize, f32, u8) = match img {
         DynamicImage::ImageLuma8(b) => (b.into_raw().into_iter().map(f32::from).collect(), 1, 255.0, 8),
@@ -255,6 +354,17 @@ fn decode_other(path: &Path, bytes: &[u8], channel: Channel) -> Result<Loaded> {
         return Err(img_err(path, "truncated image"));
     }
     Ok(Loaded { image: reduce(&raw, w, h, nch, channel, max), bit_depth: bits, pixel_size: None })
+}
+
+/// Whether a JPEG stream has an end-of-image marker (FF D9) after the start
+/// of its last scan (FF DA). Inside entropy-coded data a literal FF is
+/// always followed by 00 or a restart marker, so FF D9 there is the real end.
+fn jpeg_has_end(bytes: &[u8]) -> bool {
+    let last_scan = bytes.windows(2).rposition(|m| m == [0xFF, 0xDA]);
+    match last_scan {
+        Some(i) => bytes[i..].windows(2).any(|m| m == [0xFF, 0xD9]),
+        None => false,
+    }
 }
 
 /// Encode a 16-bit grayscale TIFF with ImageJ calibration (used by `synth`).
@@ -322,5 +432,12 @@ mod tests {
         let bytes = encode_tiff16(64, 64, &data, 1.0).unwrap();
         let e = decode(Path::new("t.tif"), &bytes[..bytes.len() / 2], Channel::Mean, 0);
         assert!(e.is_err());
+        let img = image::DynamicImage::ImageLuma8(image::GrayImage::from_fn(64, 64, |x, y| image::Luma([(x * 4 + y) as u8])));
+        let mut jpg = Cursor::new(Vec::new());
+        img.write_to(&mut jpg, image::ImageFormat::Jpeg).unwrap();
+        let jpg = jpg.into_inner();
+        assert!(decode(Path::new("j.jpg"), &jpg, Channel::Mean, 0).is_ok());
+        let e = decode(Path::new("j.jpg"), &jpg[..jpg.len() - 40], Channel::Mean, 0).unwrap_err().to_string();
+        assert!(e.contains("truncated JPEG"), "{e}");
     }
 }
