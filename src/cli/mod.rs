@@ -52,7 +52,22 @@ enum Command {
 
 /// Parse the command line and run; returns the process exit code.
 pub fn run() -> anyhow::Result<i32> {
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        // --help and --version print as clap lays them out, and succeed.
+        Err(e) if !e.use_stderr() => {
+            e.print()?;
+            return Ok(0);
+        }
+        // A usage error is one line, like every other error (clap's own
+        // layout adds a tip, the usage and a pointer to --help).
+        Err(e) => {
+            let text = e.render().to_string();
+            let first = text.lines().next().unwrap_or("invalid arguments");
+            let first = first.strip_prefix("error: ").unwrap_or(first);
+            anyhow::bail!("{first} (see selfwire --help)");
+        }
+    };
     match cli.command {
         Command::Segment(a) => segment::run(a),
         Command::Synth(a) => synth::run(a),

@@ -66,14 +66,16 @@ impl Manifest {
         if raw.culture.len() < 2 {
             return Err(Error::invalid(path, "culture", format!("{} entries", raw.culture.len()), "list at least two cultures (a trend needs several spacings)"));
         }
-        if raw.replicates == 0 {
-            return Err(Error::invalid(path, "replicates", 0, "must be >= 1"));
+        if raw.replicates == 0 || raw.replicates > 100_000 {
+            return Err(Error::invalid(path, "replicates", raw.replicates, "must be between 1 and 100000"));
         }
         let base = path.parent().unwrap_or(Path::new("."));
         let mut entries = Vec::new();
         for (i, e) in raw.culture.iter().enumerate() {
             let p = base.join(&e.path);
-            let c = Culture::load(&p)?;
+            // The culture's own error names the culture file; say which
+            // manifest entry listed it too.
+            let c = Culture::load(&p).map_err(|e| Error::Parse { path: path.to_path_buf(), msg: format!("culture[{i}]: {e}") })?;
             if c.observed.is_none() {
                 return Err(Error::Parse { path: p, msg: "culture has no \"observed\" block (segment the image first)".into() });
             }
