@@ -17,8 +17,14 @@ fn scenario(name: &str, seeds: u64) -> Value {
     for v in s["variants"].as_object().unwrap().keys() {
         assert!(dir.path().join(format!("out/{v}.net.json")).exists());
     }
+    // Each variant records the parameters it ran with.
+    let mut figures = s["variants"].clone();
+    for (v, m) in figures.as_object_mut().unwrap() {
+        assert!(m["params"]["walker"]["n_c"].is_number(), "{name}/{v}: no params");
+        m.as_object_mut().unwrap().remove("params");
+    }
     // Shown with `cargo test --release -- --nocapture`: the measured figures.
-    eprintln!("scenario {name} ({seeds} seeds): {}", s["variants"]);
+    eprintln!("scenario {name} ({seeds} seeds): {figures}");
     s["variants"].clone()
 }
 
