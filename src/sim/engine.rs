@@ -43,30 +43,14 @@ pub struct SomaSite {
     pub normal: bool,
 }
 
-/// Estimated bytes a run of `culture` would need (fields, masks, solver).
-pub fn memory_estimate(culture: &Culture, p: &Params) -> (u64, u64) {
-    let nx = (culture.size_um[0] / p.a0_um).ceil() as u64;
-    let ny = (culture.size_um[1] / p.a0_um).ceil() as u64;
-    let sites = (nx + 2) * (ny + 2);
-    // Domain (2 f32), two transient fields (4 f32 each), two static (1 f32),
-    // and the CG solver's five f64 vectors while the static fields are solved.
-    (sites, sites * (2 * 4 + 2 * 4 * 4 + 2 * 4 + 5 * 8))
-}
-
 impl Prepared {
     pub fn new(culture: &Culture, p: &Params) -> Result<Self> {
         let a0 = p.a0_um;
         let nx = (culture.size_um[0] / a0).ceil().max(1.0) as usize;
         let ny = (culture.size_um[1] / a0).ceil().max(1.0) as usize;
-        let (sites, bytes) = memory_estimate(culture, p);
-        if sites as f64 > p.max_sites {
-            return Err(Error::Resource {
-                what: format!("lattice of {nx} x {ny} sites for a {} x {} um field", culture.size_um[0], culture.size_um[1]),
-                needed: format!("{sites} sites (~{:.1} MB)", bytes as f64 / 1e6),
-                limit: format!("{} sites", p.max_sites),
-                hint: "raise lattice.max_sites in a --params file or simulate a smaller field".into(),
-            });
-        }
+        // The documented site cap, for every caller (simulate also checks
+        // memory before it gets here, see `limits`).
+        super::limits::check_sites(culture, p)?;
         let blocked = |i: usize, j: usize| {
             let (x, y) = ((i as f64 + 0.5) * a0, (j as f64 + 0.5) * a0);
             culture.barriers.iter().any(|b| {

@@ -65,12 +65,10 @@ pub fn estimate(culture: &Culture, p: &Params, replicates: u64, threads: u64) ->
     Estimate { sites, bytes }
 }
 
-/// Refuse a simulation whose estimate exceeds `max_bytes`; otherwise return
-/// the estimate.
-pub fn check(culture: &Culture, p: &Params, replicates: u64, threads: u64, max_bytes: u64) -> Result<Estimate> {
-    let e = estimate(culture, p, replicates, threads);
-    // The documented site cap first (the same check `Prepared::new` makes
-    // for every caller), so its message does not depend on the machine.
+/// Refuse a lattice over the documented site cap (`lattice.max_sites`),
+/// whatever the machine; otherwise return the one-replicate estimate.
+pub fn check_sites(culture: &Culture, p: &Params) -> Result<Estimate> {
+    let e = estimate(culture, p, 1, 1);
     if e.sites as f64 > p.max_sites {
         let edge = |um: f64| (um / p.a0_um).ceil().max(1.0) as u64;
         return Err(Error::Resource {
@@ -86,6 +84,16 @@ pub fn check(culture: &Culture, p: &Params, replicates: u64, threads: u64, max_b
             hint: "raise lattice.max_sites in a --params file or simulate a smaller field".into(),
         });
     }
+    Ok(e)
+}
+
+/// Refuse a simulation whose estimate exceeds `max_bytes`; otherwise return
+/// the estimate.
+pub fn check(culture: &Culture, p: &Params, replicates: u64, threads: u64, max_bytes: u64) -> Result<Estimate> {
+    // The documented site cap first (the same check `Prepared::new` makes
+    // for every caller), so its message does not depend on the machine.
+    check_sites(culture, p)?;
+    let e = estimate(culture, p, replicates, threads);
     if e.bytes > max_bytes {
         return Err(Error::Resource {
             what: format!(

@@ -25,7 +25,7 @@ pub mod limits;
 pub mod params;
 pub mod scenario;
 
-pub use engine::{memory_estimate, Prepared};
+pub use engine::Prepared;
 pub use params::Params;
 
 use crate::culture::Culture;
