@@ -283,6 +283,8 @@ fn bad_inputs_are_refused_cleanly() {
         ("plan in/nan.json --spacings 5 --replicates 1 -o {o}/p.json".into(), "in/nan.json", "NaN is not a JSON number"),
         ("plan in/period0.json --spacings 5 --replicates 1 -o {o}/p.json".into(), "in/period0.json", "stripes.period_um = 0"),
         ("plan in/million.json --spacings 5 --replicates 1 -o {o}/p.json".into(), "in/million.json", "at most 200000 somata"),
+        // Refused before any unit runs, not when the first unit builds its lattice.
+        ("plan in/hugefield.json --spacings 50,100 --replicates 1 -o {o}/p.json".into(), "in/hugefield.json", "needs 100040004 sites, limit is 50000000 sites"),
         ("plan in/good.json --spacings 5 --replicates 1 --params in/unknown.toml -o {o}/p.json".into(), "in/unknown.toml", "unknown parameter"),
         ("plan in/good.json --spacings 0 --replicates 1 -o {o}/p.json".into(), "--spacings", "must be > 0"),
         ("plan in/good.json --spacings 5 --replicates 1 -o in/afile/p.json".into(), "in/afile/p.json", "Not a directory"),

@@ -70,6 +70,19 @@ pub struct UnitResult {
     pub pairs: Vec<(u32, u32)>,
 }
 
+/// Refuse a sweep whose variants would not fit in memory (the default limit
+/// of `simulate`), before any unit runs: units run on every thread at once,
+/// and a sweep's variants are its culture with other stripes, so each is
+/// checked as if all threads ran it.
+pub fn check_memory(variants: &[Variant], replicates: u64, path: &std::path::Path) -> Result<()> {
+    let threads = rayon::current_num_threads() as u64;
+    for v in variants {
+        crate::sim::limits::check(&v.culture, &v.params, replicates, threads, crate::io::default_memory_limit())
+            .map_err(|e| e.with_path(path))?;
+    }
+    Ok(())
+}
+
 /// A replicate's connected pairs `(low id, high id, soma distance um)`, each
 /// once: a pair wired both ways counts once, as in `compare`.
 pub fn distinct_pairs(rep: &Replicate) -> Vec<(u32, u32, f64)> {
@@ -390,6 +403,7 @@ where
     if variants.is_empty() {
         return Err(Error::invalid("", "--widths", "all", "every width exceeds every spacing"));
     }
+    check_memory(&variants, spec.replicates, path)?;
     let us = units(variants.len(), spec.replicates);
     let results = run_units(&us, |u| f(&variants, u), progress)?;
     let rows: Vec<PlanRow> = grid

@@ -185,6 +185,7 @@ where
             Variant { culture: super::with_stripes(&c, *s, c.stripes.map(|x| x.width_um).unwrap_or(s / 5.0)), params: *params }
         })
         .collect();
+    super::check_memory(&variants, m.replicates, &m.path)?;
     let us = units(variants.len(), m.replicates);
     let results = run_units(&us, |u| f(&variants, u), progress)?;
     let mut rows = Vec::new();
