@@ -34,24 +34,11 @@ pub struct Args {
     /// Replicates per grid point.
     #[arg(long, default_value_t = 8)]
     pub replicates: u64,
-    /// Base seed; unit k runs on RNG stream k.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Model parameter overrides (TOML).
-    #[arg(long)]
-    pub params: Option<PathBuf>,
     /// Output fit file (selfwire.calibration/1).
     #[arg(short, long)]
     pub output: PathBuf,
-    /// Also plot the objective curve as a PNG.
-    #[arg(long)]
-    pub plot: Option<PathBuf>,
-    /// Continue an interrupted run from its journal `OUTPUT.parts`.
-    #[arg(long)]
-    pub resume: bool,
-    /// No progress bar.
-    #[arg(long)]
-    pub quiet: bool,
+    #[command(flatten)]
+    pub sweep: super::plan::SweepArgs,
 }
 
 pub fn run(a: Args) -> Result<i32> {
@@ -60,7 +47,7 @@ pub fn run(a: Args) -> Result<i32> {
         "lc,anisotropy" | "anisotropy,lc" => true,
         other => anyhow::bail!("--fit = {other:?}: expected `lc` or `lc,anisotropy`"),
     };
-    let params = super::plan::load_params(&a.params)?;
+    let params = super::plan::load_params(&a.sweep.params)?;
     let a0 = knobs::a0_um(&params);
     let lc_grid = match &a.lc_grid {
         Some(s) => calibrate::parse_grid(s, "--lc-grid", true)?,
@@ -87,12 +74,12 @@ pub fn run(a: Args) -> Result<i32> {
     }
     let paths: Vec<&std::path::Path> = a.observed.iter().map(|p| p.as_path()).collect();
     let statistics = Statistic::parse_list(&a.statistics)?;
-    let spec = CalibrateSpec { lc_grid_um: lc_grid, anisotropy_grid, replicates: a.replicates, seed: a.seed, params, statistics };
+    let spec = CalibrateSpec { lc_grid_um: lc_grid, anisotropy_grid, replicates: a.replicates, seed: a.sweep.seed, params, statistics };
     let n = (obs.len() * spec.lc_grid_um.len() * spec.anisotropy_grid.as_ref().map_or(1, |g| g.len())) as u64 * spec.replicates;
     // The measurement changes what a unit's result means, so it names the journal's kind.
     let kind = if a.through_segmentation { "calibrate-through-segmentation" } else { "calibrate" };
-    let sj = SweepJournal::new(&a.output, a.resume, kind, a.seed, a.replicates, &paths)?;
-    let pb = super::plan::progress_bar(n, a.quiet, "calibrate");
+    let sj = SweepJournal::new(&a.output, a.sweep.resume, kind, a.sweep.seed, a.replicates, &paths)?;
+    let pb = super::plan::progress_bar(n, a.sweep.quiet, "calibrate");
     let seed = spec.seed;
     let cal = calibrate::calibrate_with(
         &obs,
@@ -102,12 +89,12 @@ pub fn run(a: Args) -> Result<i32> {
         &|| pb.inc(1),
     );
     pb.finish_and_clear();
-    let cal = super::plan::finish_sweep(&sj, cal, a.quiet)?;
-    let png = match &a.plot {
+    let cal = super::plan::finish_sweep(&sj, cal, a.sweep.quiet)?;
+    let png = match &a.sweep.plot {
         Some(_) => Some(selfwire::report::calibration_png(&cal)?),
         None => None,
     };
-    if let (Some(p), Some(png)) = (&a.plot, &png) {
+    if let (Some(p), Some(png)) = (&a.sweep.plot, &png) {
         selfwire::io::write_atomic(p, png)?;
     }
     selfwire::io::write_json(&a.output, &cal)?;

@@ -23,16 +23,24 @@ pub struct Args {
     /// max-alignment, or target-length=UM.
     #[arg(long, default_value = "max-alignment")]
     pub objective: String,
+    /// Output plan file (selfwire.plan/1).
+    #[arg(short, long)]
+    pub output: PathBuf,
+    #[command(flatten)]
+    pub sweep: SweepArgs,
+}
+
+/// Flags every sweep over units shares (`plan`, `calibrate`).
+#[derive(clap::Args)]
+pub struct SweepArgs {
     /// Base seed; unit k runs on RNG stream k.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Model parameter overrides (TOML).
     #[arg(long)]
     pub params: Option<PathBuf>,
-    /// Output plan file (selfwire.plan/1).
-    #[arg(short, long)]
-    pub output: PathBuf,
-    /// Also plot alignment against spacing as a PNG.
+    /// Also write the result's plot (alignment against spacing; the
+    /// calibration objective) as a PNG.
     #[arg(long)]
     pub plot: Option<PathBuf>,
     /// Continue an interrupted run from its journal `OUTPUT.parts`.
@@ -82,7 +90,7 @@ pub fn load_params(p: &Option<PathBuf>) -> Result<Params> {
 }
 
 pub fn run(a: Args) -> Result<i32> {
-    let params = load_params(&a.params)?;
+    let params = load_params(&a.sweep.params)?;
     let objective = Objective::parse(&a.objective)?;
     let culture = selfwire::Culture::load(&a.culture)?;
     let a0 = knobs::a0_um(&params);
@@ -94,19 +102,19 @@ pub fn run(a: Args) -> Result<i32> {
     if a.replicates == 0 {
         anyhow::bail!("--replicates = 0: must be >= 1");
     }
-    let spec = PlanSpec { spacings_um: spacings, widths_um: widths, replicates: a.replicates, seed: a.seed, objective, params };
+    let spec = PlanSpec { spacings_um: spacings, widths_um: widths, replicates: a.replicates, seed: a.sweep.seed, objective, params };
     let n = (spec.spacings_um.len() * spec.widths_um.len()) as u64 * spec.replicates;
-    let sj = SweepJournal::new(&a.output, a.resume, "plan", a.seed, a.replicates, &[&a.culture])?;
-    let pb = progress_bar(n, a.quiet, "plan");
+    let sj = SweepJournal::new(&a.output, a.sweep.resume, "plan", a.sweep.seed, a.replicates, &[&a.culture])?;
+    let pb = progress_bar(n, a.sweep.quiet, "plan");
     let seed = spec.seed;
     let p = plan::plan_with(&culture, &a.culture, &spec, |v, u| sj.run_unit(v, u, |v, u| plan::run_unit(v, seed, u)), &|| pb.inc(1));
     pb.finish_and_clear();
-    let p = finish_sweep(&sj, p, a.quiet)?;
-    let png = match &a.plot {
+    let p = finish_sweep(&sj, p, a.sweep.quiet)?;
+    let png = match &a.sweep.plot {
         Some(_) => Some(selfwire::report::plan_png(&p)?),
         None => None,
     };
-    if let (Some(path), Some(png)) = (&a.plot, &png) {
+    if let (Some(path), Some(png)) = (&a.sweep.plot, &png) {
         selfwire::io::write_atomic(path, png)?;
     }
     selfwire::io::write_json(&a.output, &p)?;
