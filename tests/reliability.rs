@@ -5,18 +5,8 @@
 #[path = "fuzz/mod.rs"]
 mod fuzz;
 
-use crate::common::{root, selfwire};
+use crate::common::{root, selfwire, TWO_CELLS};
 use std::path::Path;
-
-const TWO_CELLS: &str = r#"{
-  "schema": "selfwire.culture/1",
-  "size_um": [600, 400],
-  "somata": [
-    {"id": 1, "x_um": 180, "y_um": 200, "radius_um": 6, "kind": "normal"},
-    {"id": 2, "x_um": 420, "y_um": 203, "radius_um": 6, "kind": "normal"}
-  ],
-  "stripes": {"angle_deg": 0, "period_um": 60, "width_um": 20, "phase_um": 190}
-}"#;
 
 /// A little-endian TIFF whose header claims a `w` x `h` 8-bit grey image in
 /// one strip of 10 bytes (the pixels are not there).

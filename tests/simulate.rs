@@ -1,19 +1,9 @@
 //! Integration tests: `selfwire simulate` end to end — determinism, lattice
 //! mapping report and bad input.
 
-use crate::common::{assert_bad_input, selfwire};
+use crate::common::{assert_bad_input, selfwire, TWO_CELLS};
 use std::path::Path;
 use std::process::Command;
-
-const TWO_CELLS: &str = r#"{
-  "schema": "selfwire.culture/1",
-  "size_um": [600, 400],
-  "somata": [
-    {"id": 1, "x_um": 180, "y_um": 200, "radius_um": 6, "kind": "normal"},
-    {"id": 2, "x_um": 420, "y_um": 203, "radius_um": 6, "kind": "normal"}
-  ],
-  "stripes": {"angle_deg": 0, "period_um": 60, "width_um": 20, "phase_um": 190}
-}"#;
 
 fn write(dir: &Path, name: &str, text: &str) -> String {
     std::fs::write(dir.join(name), text).unwrap();

@@ -4,6 +4,17 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+/// A small valid culture: two normal cells 240 um apart on stripes.
+pub const TWO_CELLS: &str = r#"{
+  "schema": "selfwire.culture/1",
+  "size_um": [600, 400],
+  "somata": [
+    {"id": 1, "x_um": 180, "y_um": 200, "radius_um": 6, "kind": "normal"},
+    {"id": 2, "x_um": 420, "y_um": 203, "radius_um": 6, "kind": "normal"}
+  ],
+  "stripes": {"angle_deg": 0, "period_um": 60, "width_um": 20, "phase_um": 190}
+}"#;
+
 /// Path of the built `selfwire` binary.
 pub fn bin() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_selfwire"))
