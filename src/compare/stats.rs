@@ -447,18 +447,8 @@ pub fn symmetric_eigenvalues(mut a: Vec<f64>, n: usize) -> Vec<f64> {
 /// self-loops ignored). Isolated vertices contribute eigenvalue 0 (Chung's
 /// convention) without entering the matrix, which keeps Jacobi small.
 pub fn normalized_laplacian_spectrum(n: usize, edges: &[(usize, usize)]) -> Vec<f64> {
-    let mut e: Vec<(usize, usize)> = edges
-        .iter()
-        .filter(|(a, b)| a != b && *a < n && *b < n)
-        .map(|&(a, b)| (a.min(b), a.max(b)))
-        .collect();
-    e.sort_unstable();
-    e.dedup();
-    let mut deg = vec![0usize; n];
-    for &(a, b) in &e {
-        deg[a] += 1;
-        deg[b] += 1;
-    }
+    let e = simple_edges(n, edges);
+    let deg = degrees(n, &e);
     // Compact index over non-isolated vertices.
     let mut idx = vec![usize::MAX; n];
     let mut k = 0;
@@ -493,6 +483,17 @@ pub fn normalized_laplacian_spectrum(n: usize, edges: &[(usize, usize)]) -> Vec<
 
 /// Undirected degree of each of `n` vertices (each distinct neighbour counted once).
 pub fn degrees(n: usize, edges: &[(usize, usize)]) -> Vec<usize> {
+    let mut d = vec![0usize; n];
+    for (a, b) in simple_edges(n, edges) {
+        d[a] += 1;
+        d[b] += 1;
+    }
+    d
+}
+
+/// The edges of the undirected simple graph on `n` vertices: each distinct
+/// pair once as (low, high), self-loops and out-of-range vertices dropped.
+fn simple_edges(n: usize, edges: &[(usize, usize)]) -> Vec<(usize, usize)> {
     let mut e: Vec<(usize, usize)> = edges
         .iter()
         .filter(|(a, b)| a != b && *a < n && *b < n)
@@ -500,12 +501,7 @@ pub fn degrees(n: usize, edges: &[(usize, usize)]) -> Vec<usize> {
         .collect();
     e.sort_unstable();
     e.dedup();
-    let mut d = vec![0usize; n];
-    for (a, b) in e {
-        d[a] += 1;
-        d[b] += 1;
-    }
-    d
+    e
 }
 
 /// Counts of `values` in bins of width `bin` from 0, `nbins` bins; values
