@@ -4,6 +4,7 @@
 //! prints them; nothing here asserts a time.
 
 use super::field::{Domain, Field};
+use super::tick::TickKernel;
 use std::time::Instant;
 
 /// The field solver against a plain five-point stencil on an `n` x `n`
@@ -76,4 +77,52 @@ fn plain_round(n: usize, steps: usize) -> f64 {
     let dt = t0.elapsed().as_secs_f64();
     std::hint::black_box(&a);
     (n * n * steps) as f64 / dt
+}
+
+/// The same field problem advanced over the same horizon by the explicit
+/// steps and by the exact per-tick propagator (`ticks` ticks of
+/// `steps_per_tick` steps, diffusion number `r`, every tile active).
+#[derive(Debug, Clone, Copy)]
+pub struct TickRace {
+    /// Best equivalent site updates per second (sites x explicit steps
+    /// covered, per second) of the stencil path.
+    pub stencil: f64,
+    /// The same for the propagator.
+    pub propagator: f64,
+    /// Median over rounds of the per-round ratio propagator / stencil.
+    pub ratio: f64,
+}
+
+pub fn tick_race(n: usize, ticks: usize, steps_per_tick: usize, r: f64, rounds: usize) -> TickRace {
+    let run = |prop: bool| {
+        let dom = Domain::new(n, n, |_, _| false);
+        let decay = 0.0005;
+        let mut f = Field::new(&dom, r as f32, decay as f32, 0.0);
+        if prop {
+            let tau = steps_per_tick as f64;
+            f.use_tick_kernel(&dom, TickKernel::new(2.0 * r * tau, (-decay * tau).exp()));
+        }
+        for j in 0..n {
+            for i in 0..n {
+                f.add(&dom, i, j, 1.0);
+            }
+        }
+        let t0 = Instant::now();
+        for _ in 0..ticks {
+            f.advance(&dom, steps_per_tick);
+        }
+        std::hint::black_box(&f.c);
+        (n * n * ticks * steps_per_tick) as f64 / t0.elapsed().as_secs_f64()
+    };
+    let (mut stencil, mut propagator) = (0.0f64, 0.0f64);
+    let mut ratios = Vec::with_capacity(rounds);
+    for _ in 0..rounds.max(1) {
+        let a = run(false);
+        let b = run(true);
+        stencil = stencil.max(a);
+        propagator = propagator.max(b);
+        ratios.push(b / a);
+    }
+    ratios.sort_by(f64::total_cmp);
+    TickRace { stencil, propagator, ratio: ratios[ratios.len() / 2] }
 }

@@ -8,6 +8,7 @@
 use super::contact::{NeuriteGrid, SomaIndex};
 use super::field::{self, Domain, Field};
 use super::params::Params;
+use super::tick::{self, TickKernel};
 use crate::culture::{Culture, SomaKind};
 use crate::error::{Error, Result};
 use crate::network::{Connection, Contact, Fate, LatticeInfo, Replicate, WalkerRecord};
@@ -166,6 +167,9 @@ struct SomaState {
     /// Recent A quanta this soma emitted: (time, amount, position), so its own
     /// walkers can discount them.
     a_quanta: Vec<(f64, f64, [f64; 2])>,
+    /// Recent T quanta of this soma's own walkers: (time, position), so the
+    /// soma can discount them without scanning everyone's.
+    t_own: Vec<(f64, [f64; 2])>,
 }
 
 /// Bucket edge for recent T quanta. Contributions from farther than one
@@ -243,6 +247,18 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
 
     let mut t_field = Field::new(dom, (p.d_t * p.dt_s / a2) as f32, (p.lambda_t * p.dt_s) as f32, p.cutoff as f32);
     let mut a_field = Field::new(dom, (p.d_a * p.dt_s / a2) as f32, (p.lambda_a * p.dt_s) as f32, p.cutoff as f32);
+    let steps_per_tick = (p.tick_s / p.dt_s).round().max(1.0) as u64;
+    let tick = steps_per_tick as f64 * p.dt_s;
+    if p.tick_propagator != 0.0 {
+        // Without barriers each field takes the exact kernel of a tick (see
+        // `tick`); with barriers both keep the explicit steps.
+        for (f, d, lambda) in [(&mut t_field, p.d_t, p.lambda_t), (&mut a_field, p.d_a, p.lambda_a)] {
+            let sigma2 = 2.0 * d * tick / a2;
+            if sigma2 >= tick::MIN_SIGMA2 {
+                f.use_tick_kernel(dom, TickKernel::new(sigma2, (-lambda * tick).exp()));
+            }
+        }
+    }
     let p0 = p.p0();
     let chemo = p.chemotaxis != 0.0;
     let stripes = prep.culture.stripes;
@@ -258,6 +274,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             next_start: rng.random_range(0.0..=p.start_jitter_s),
             refractory_until: 0.0,
             a_quanta: Vec::new(),
+            t_own: Vec::new(),
         })
         .collect();
     // Bursting: each unit bursts in [start, start + duration), then waits an
@@ -271,8 +288,6 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
     let mut t_quanta = QuantaGrid::new(w_um, h_um, QUANTA_CELL_UM);
     let mut grid = NeuriteGrid::new(w_um, h_um, a0);
     let mut connections: Vec<Connection> = Vec::new();
-    let steps_per_tick = (p.tick_s / p.dt_s).round().max(1.0) as u64;
-    let tick = steps_per_tick as f64 * p.dt_s;
     let max_steps = (p.t_max_s / p.dt_s).ceil() as u64;
     let quantum_life = 8.0 / p.lambda_t;
     let a_life = 8.0 / p.lambda_a;
@@ -281,7 +296,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
     let mut stop = "time-limit";
     while step < max_steps {
         let t = step as f64 * p.dt_s;
-        if step % steps_per_tick == 0 {
+        {
             // --- Bursting units.
             for u in 0..prep.n_burst_units {
                 if t >= burst_next[u] {
@@ -311,7 +326,8 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                             let r2 = (q.1[0] - site.pos[0]).powi(2) + (q.1[1] - site.pos[1]).powi(2);
                             if tau > 0.0 && r2 < 64.0 * p.d_t * tau { green(p.q_t, p.d_t, p.lambda_t, r2, tau) } else { 0.0 }
                         };
-                        let own: f64 = t_quanta.near(site.pos).filter(|q| q.2 == k).map(near).sum();
+                        st.t_own.retain(|q| t - q.0 < quantum_life);
+                        let own: f64 = st.t_own.iter().map(|&(tq, x)| near(&(tq, x, k))).sum();
                         let foreign_share = if own <= 0.3 * sensed {
                             sensed - own
                         } else {
@@ -412,6 +428,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                     w.last_t = t;
                     w.t_quanta += 1;
                     t_quanta.push((t, w.pos, k));
+                    somata[k].t_own.push((t, w.pos));
                 }
                 // Direction probabilities.
                 let x = (dedt / (p.lambda_e * p.gain_width_um)).clamp(-50.0, 50.0);
@@ -538,12 +555,13 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                 break;
             }
         }
-        // Activity is recounted on the last step before a tick, when the
-        // walkers sample the fields and deposit into them.
-        let recount = step % steps_per_tick == steps_per_tick - 1;
-        t_field.step(dom, recount);
-        a_field.step(dom, recount);
-        step += 1;
+        // The fields go on to the next tick. A last partial tick is not
+        // stepped: nothing reads the fields after the run.
+        if step + steps_per_tick <= max_steps {
+            t_field.advance(dom, steps_per_tick as usize);
+            a_field.advance(dom, steps_per_tick as usize);
+        }
+        step = (step + steps_per_tick).min(max_steps);
     }
     let t_end = step as f64 * p.dt_s;
     let records: Vec<WalkerRecord> = walkers

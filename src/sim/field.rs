@@ -16,6 +16,7 @@
 //! fields (R from the somata, A from fixed sources) are solved once for their
 //! steady state by preconditioned conjugate gradients on the same operator.
 
+use super::tick::{self, TickKernel};
 use rayon::prelude::*;
 
 /// Edge of a square activity tile, in sites.
@@ -102,8 +103,13 @@ pub struct Field {
     active: Vec<bool>,
     /// Values below this are treated as zero for tile activity.
     cutoff: f32,
-    /// Site updates performed (for benchmarks).
+    /// Site updates performed (for benchmarks): one per site and explicit
+    /// step, or per site and tick propagation.
     pub updates: u64,
+    /// The exact per-tick propagator, on barrier-free domains (see
+    /// [`super::tick`]), and its scratch plane.
+    tick: Option<TickKernel>,
+    tmp: tick::AlignedPlane,
 }
 
 impl Field {
@@ -132,6 +138,33 @@ impl Field {
             active: vec![false; dom.tiles_x * dom.tiles_y],
             cutoff,
             updates: 0,
+            tick: None,
+            tmp: tick::AlignedPlane::default(),
+        }
+    }
+
+    /// Advance by one walker tick with the exact propagator `kernel` instead
+    /// of explicit steps. Only for domains without barrier cells (the
+    /// Gaussian does not know walls); returns whether it was taken.
+    pub fn use_tick_kernel(&mut self, dom: &Domain, kernel: TickKernel) -> bool {
+        if !self.closed.is_empty() {
+            return false;
+        }
+        self.tmp = tick::AlignedPlane::new(dom.nx, dom.ny);
+        self.tick = Some(kernel);
+        true
+    }
+
+    /// Advance by one walker tick of `steps` explicit steps: one propagation
+    /// with the tick kernel if there is one, else `steps` stencil steps with
+    /// activity recounted on the last.
+    pub fn advance(&mut self, dom: &Domain, steps: usize) {
+        if self.tick.is_some() {
+            self.propagate(dom);
+        } else {
+            for s in 0..steps {
+                self.step(dom, s + 1 == steps);
+            }
         }
     }
 
@@ -264,6 +297,14 @@ impl Field {
         for &k in &self.closed {
             self.next[k] = 0.0;
         }
+        self.finish(dom, results);
+    }
+
+    /// Swap in the new values and apply the recounted tile activity: an
+    /// inactive tile is zeroed in both buffers, so every tile outside the
+    /// active set is exactly zero whichever buffer is current.
+    fn finish(&mut self, dom: &Domain, results: Vec<(u64, Vec<(usize, bool)>)>) {
+        let tx = dom.tiles_x;
         std::mem::swap(&mut self.c, &mut self.next);
         for (n, flags) in results {
             self.updates += n;
@@ -283,6 +324,131 @@ impl Field {
             }
         }
     }
+
+    /// One tick of the exact propagator (see [`super::tick`]) on the active
+    /// tiles and every tile within the kernel's reach of them; activity is
+    /// recounted.
+    fn propagate(&mut self, dom: &Domain) {
+        let Some(k) = self.tick.as_ref() else { return };
+        let (tx, ty) = (dom.tiles_x, dom.tiles_y);
+        let m = k.h.div_ceil(TILE);
+        let Some(hx) = dilate(&self.active, tx, ty, m, 0) else { return };
+        let todo = dilate(&self.active, tx, ty, m, m).expect("there are active tiles");
+        let (stride, nx, ny, h) = (dom.stride, dom.nx, dom.ny, k.h);
+        let parallel = nx * ny >= 250_000;
+        let band_len = TILE * stride;
+        let ts = self.tmp.stride;
+        // Horizontal pass, c -> tmp, on the active tiles widened along x
+        // (elsewhere the result is zero, and tmp already holds zero there).
+        {
+            let (c, gx) = (&self.c, &k.gx);
+            let body = self.tmp.as_mut_slice();
+            let work = |(t, band): (usize, &mut [f32])| {
+                let mut ext = Vec::new();
+                let (j0, j1) = (t * TILE, ((t + 1) * TILE).min(ny));
+                for (s0, s1) in runs(&hx[t * tx..(t + 1) * tx]) {
+                    let (i0, i1) = (s0 * TILE, (s1 * TILE).min(nx));
+                    let (lo, hi) = (i0 as isize - h as isize, (i1 + h) as isize);
+                    for j in j0..j1 {
+                        let row = &c[dom.idx(0, j)..dom.idx(0, j) + nx];
+                        // The row with its mirror images beyond the edges.
+                        ext.clear();
+                        ext.extend((lo..0).map(|i| row[tick::reflect(i, nx)]));
+                        ext.extend_from_slice(&row[lo.max(0) as usize..hi.min(nx as isize) as usize]);
+                        ext.extend((nx as isize..hi).map(|i| row[tick::reflect(i, nx)]));
+                        let o = (j - j0) * ts;
+                        tick::hpass(&ext, &mut band[o + i0..o + i1], gx);
+                    }
+                }
+            };
+            if parallel {
+                body.par_chunks_mut(TILE * ts).enumerate().for_each(work);
+            } else {
+                body.chunks_mut(TILE * ts).enumerate().for_each(work);
+            }
+        }
+        // Vertical pass with the decay, tmp -> next, on the dilated tiles.
+        let results: Vec<(u64, Vec<(usize, bool)>)> = {
+            let (tmp, gy, cutoff) = (self.tmp.as_slice(), &k.gy, self.cutoff);
+            let body = &mut self.next[stride..stride + ny * stride];
+            let work = |(t, band): (usize, &mut [f32])| -> (u64, Vec<(usize, bool)>) {
+                let (mut n, mut flags) = (0u64, Vec::new());
+                let (j0, j1) = (t * TILE, ((t + 1) * TILE).min(ny));
+                let mut rows: Vec<&[f32]> = Vec::with_capacity(2 * h + 1);
+                for (s0, s1) in runs(&todo[t * tx..(t + 1) * tx]) {
+                    let (i0, i1) = (s0 * TILE, (s1 * TILE).min(nx));
+                    let mut above = vec![0u32; s1 - s0];
+                    for j in j0..j1 {
+                        rows.clear();
+                        for d in 0..=2 * h {
+                            let a = tick::reflect(j as isize + d as isize - h as isize, ny) * ts + i0;
+                            rows.push(&tmp[a..a + i1 - i0]);
+                        }
+                        let o = (j - j0) * stride + 1;
+                        tick::vpass(&rows, &mut band[o + i0..o + i1], gy, cutoff, &mut above, TILE, true);
+                    }
+                    for (q, tile) in (s0..s1).enumerate() {
+                        let w = ((tile + 1) * TILE).min(nx) - tile * TILE;
+                        n += (w * (j1 - j0)) as u64;
+                        flags.push((t * tx + tile, above[q] > 0));
+                    }
+                }
+                (n, flags)
+            };
+            if parallel {
+                body.par_chunks_mut(band_len).enumerate().map(work).collect()
+            } else {
+                body.chunks_mut(band_len).enumerate().map(work).collect()
+            }
+        };
+        // Back to zero where the horizontal pass wrote, for the next tick.
+        for t in 0..ty {
+            for (s0, s1) in runs(&hx[t * tx..(t + 1) * tx]) {
+                let (i0, i1) = (s0 * TILE, (s1 * TILE).min(nx));
+                for j in t * TILE..((t + 1) * TILE).min(ny) {
+                    let a = j * ts + i0;
+                    self.tmp.as_mut_slice()[a..a + i1 - i0].fill(0.0);
+                }
+            }
+        }
+        self.finish(dom, results);
+    }
+}
+
+/// `active` dilated by `mx` tiles along x and `my` along y; `None` if no
+/// tile is active.
+fn dilate(active: &[bool], tx: usize, ty: usize, mx: usize, my: usize) -> Option<Vec<bool>> {
+    let mut out = vec![false; tx * ty];
+    let mut any = false;
+    for t in 0..ty {
+        for s in 0..tx {
+            if active[t * tx + s] {
+                any = true;
+                for u in t.saturating_sub(my)..=(t + my).min(ty - 1) {
+                    out[u * tx + s.saturating_sub(mx)..=u * tx + (s + mx).min(tx - 1)].fill(true);
+                }
+            }
+        }
+    }
+    any.then_some(out)
+}
+
+/// The maximal runs `(start, end)` of `true` in `flags`.
+fn runs(flags: &[bool]) -> impl Iterator<Item = (usize, usize)> + '_ {
+    let mut s = 0;
+    std::iter::from_fn(move || {
+        while s < flags.len() && !flags[s] {
+            s += 1;
+        }
+        if s >= flags.len() {
+            return None;
+        }
+        let s0 = s;
+        while s < flags.len() && flags[s] {
+            s += 1;
+        }
+        Some((s0, s))
+    })
 }
 
 /// One row of the stencil over a run of tiles: `out[x] = cc[x] mid[x+1] +
@@ -519,21 +685,23 @@ pub fn steady_state(dom: &Domain, d: f64, lambda: f64, sources: &[(f64, f64, f64
     let diag: Vec<f64> = (0..n)
         .map(|k| if dom.open[k] != 0.0 { d * dom.wsum[k] as f64 + lambda } else { 1.0 })
         .collect();
+    // Branch-free on every row: x is zero on closed and ghost cells (they
+    // get no source and no update), and the open mask zeroes their output.
+    let open: Vec<f64> = dom.open.iter().map(|&o| o as f64).collect();
+    let (we, wc) = (d * W_EDGE as f64, d * W_CORNER as f64);
     let apply = |x: &[f64], y: &mut [f64]| {
         y.par_chunks_mut(stride).enumerate().for_each(|(j, row)| {
+            row.fill(0.0);
             if j == 0 || j > dom.ny {
-                row.fill(0.0);
                 return;
             }
-            for (i, out) in row.iter_mut().enumerate() {
-                let k = j * stride + i;
-                if i == 0 || i > dom.nx || dom.open[k] == 0.0 {
-                    *out = 0.0;
-                    continue;
-                }
-                let e = x[k - 1] + x[k + 1] + x[k - stride] + x[k + stride];
-                let c = x[k - stride - 1] + x[k - stride + 1] + x[k + stride - 1] + x[k + stride + 1];
-                *out = diag[k] * x[k] - d * (W_EDGE as f64 * e + W_CORNER as f64 * c);
+            let k0 = j * stride;
+            let (up, mid, dn) = (&x[k0 - stride..k0], &x[k0..k0 + stride], &x[k0 + stride..k0 + 2 * stride]);
+            let (dg, op) = (&diag[k0..k0 + stride], &open[k0..k0 + stride]);
+            for i in 1..=dom.nx {
+                let e = mid[i - 1] + mid[i + 1] + up[i] + dn[i];
+                let c = up[i - 1] + up[i + 1] + dn[i - 1] + dn[i + 1];
+                row[i] = op[i] * (dg[i] * mid[i] - (we * e + wc * c));
             }
         });
     };
@@ -544,19 +712,23 @@ pub fn steady_state(dom: &Domain, d: f64, lambda: f64, sources: &[(f64, f64, f64
             b[dom.idx(i, j)] += q * f;
         }
     }
-    let bnorm = b.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let bnorm = dot(&b, &b).sqrt();
     let mut x = vec![0.0f64; n];
     if bnorm == 0.0 {
         return vec![0.0; n];
     }
+    let inv: Vec<f64> = diag.iter().map(|d| 1.0 / d).collect();
     let mut rres = b.clone();
-    let mut z: Vec<f64> = rres.iter().zip(&diag).map(|(r, d)| r / d).collect();
+    let mut z: Vec<f64> = rres.iter().zip(&inv).map(|(r, d)| r * d).collect();
     let mut p = z.clone();
     let mut ap = vec![0.0f64; n];
-    let mut rz: f64 = rres.iter().zip(&z).map(|(a, b)| a * b).sum();
+    let mut rz = dot(&rres, &z);
+    // f32 output: a relative residual of 1e-9 bounds the relative error by
+    // about 1e-9 times the condition number (under 1e4 here), far below f32
+    // resolution.
     for _ in 0..20_000 {
         apply(&p, &mut ap);
-        let pap: f64 = p.iter().zip(&ap).map(|(a, b)| a * b).sum();
+        let pap = dot(&p, &ap);
         if pap <= 0.0 {
             break;
         }
@@ -564,15 +736,12 @@ pub fn steady_state(dom: &Domain, d: f64, lambda: f64, sources: &[(f64, f64, f64
         for k in 0..n {
             x[k] += alpha * p[k];
             rres[k] -= alpha * ap[k];
+            z[k] = rres[k] * inv[k];
         }
-        let rnorm = rres.iter().map(|v| v * v).sum::<f64>().sqrt();
-        if rnorm <= 1e-10 * bnorm {
+        if dot(&rres, &rres).sqrt() <= 1e-9 * bnorm {
             break;
         }
-        for k in 0..n {
-            z[k] = rres[k] / diag[k];
-        }
-        let rz_new: f64 = rres.iter().zip(&z).map(|(a, b)| a * b).sum();
+        let rz_new = dot(&rres, &z);
         let beta = rz_new / rz;
         rz = rz_new;
         for k in 0..n {
@@ -583,6 +752,20 @@ pub fn steady_state(dom: &Domain, d: f64, lambda: f64, sources: &[(f64, f64, f64
         .zip(&dom.open)
         .map(|(&v, &o)| if o != 0.0 { v.max(0.0) as f32 } else { 0.0 })
         .collect()
+}
+
+/// Dot product in eight interleaved partial sums (vectorises; the order is
+/// fixed, so the result does not depend on the machine's thread count).
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f64 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
+    for (x, y) in ca.zip(cb) {
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    acc.iter().sum::<f64>() + tail
 }
 
 /// Bilinear sample of a padded array at lattice position (x, y) (site (i, j)
@@ -730,6 +913,189 @@ mod tests {
         }
     }
 
+    /// A field advanced by the tick propagator, with a kernel of variance
+    /// `sigma2` and decay `decay` per tick.
+    fn propagated(dom: &Domain, sigma2: f64, decay: f64, cutoff: f32) -> Field {
+        let mut f = Field::new(dom, 0.29, 0.0, cutoff);
+        assert!(f.use_tick_kernel(dom, TickKernel::new(sigma2, decay)));
+        f
+    }
+
+    /// Free-space heat kernel in lattice units: mass 1 at the origin after
+    /// per-axis variance `var`.
+    fn gauss2(r2: f64, var: f64) -> f64 {
+        (-r2 / (2.0 * var)).exp() / (2.0 * std::f64::consts::PI * var)
+    }
+
+    #[test]
+    fn tick_propagator_is_the_continuous_heat_kernel() {
+        // D = 10 um^2/s, a0 = 10 um, tick 26.1 s: the runs' default kernel.
+        let n = 121;
+        let dom = Domain::new(n, n, |_, _| false);
+        let (sigma2, lambda_tau) = (2.0 * 0.1 * 26.1, 0.0005 * 26.1);
+        let mut f = propagated(&dom, sigma2, (-lambda_tau as f64).exp(), 0.0);
+        f.add(&dom, 60, 60, 1.0);
+        let ticks = 12;
+        for _ in 0..ticks {
+            f.advance(&dom, 9);
+        }
+        let var = ticks as f64 * sigma2;
+        let decay = (-(ticks as f64) * lambda_tau).exp();
+        let mut mass = 0.0f64;
+        for j in 0..n {
+            for i in 0..n {
+                mass += f.at(&dom, i, j) as f64;
+            }
+        }
+        assert!((mass / decay - 1.0).abs() < 1e-5, "mass {mass} vs {decay}");
+        // Every site within three standard deviations, and all directions
+        // alike (0, 30, 45 degrees at equal radii).
+        let mut worst: f64 = 0.0;
+        for j in 0..n {
+            for i in 0..n {
+                let r2 = ((i as f64 - 60.0).powi(2) + (j as f64 - 60.0).powi(2)) as f64;
+                if r2 <= 9.0 * var {
+                    let exact = decay * gauss2(r2, var);
+                    worst = worst.max((f.at(&dom, i, j) as f64 / exact - 1.0).abs());
+                }
+            }
+        }
+        assert!(worst < 0.01, "worst relative deviation from the heat kernel {worst}");
+        // A deposit in the corner cell: the continuous no-flux solution is the
+        // deposit plus its three mirror images in the faces x = 0 and y = 0.
+        let mut g = propagated(&dom, sigma2, (-lambda_tau as f64).exp(), 0.0);
+        g.add(&dom, 0, 0, 1.0);
+        for _ in 0..ticks {
+            g.advance(&dom, 9);
+        }
+        let mut worst_corner: f64 = 0.0;
+        for j in 0..n {
+            for i in 0..n {
+                let (x, y) = (i as f64 + 0.5, j as f64 + 0.5);
+                if x * x + y * y <= 9.0 * var {
+                    let images: f64 = [(0.5, 0.5), (-0.5, 0.5), (0.5, -0.5), (-0.5, -0.5)].iter().map(|(u, v)| gauss2((x - u) * (x - u) + (y - v) * (y - v), var)).sum();
+                    worst_corner = worst_corner.max((g.at(&dom, i, j) as f64 / (decay * images) - 1.0).abs());
+                }
+            }
+        }
+        assert!(worst_corner < 0.01, "corner deposit vs mirror images: {worst_corner}");
+        for r in [4.0, 8.0, 12.0] {
+            let along = [0.0, 30.0, 45.0].map(|deg| ray(&dom, &f.c, 60.5, 60.5, deg, r));
+            let exact = decay * gauss2(r * r, var);
+            for v in along {
+                assert!((v / exact - 1.0).abs() < 0.02, "r={r}: {v} vs {exact}");
+            }
+        }
+    }
+
+    #[test]
+    fn tick_propagator_agrees_with_explicit_steps() {
+        let n = 90;
+        let dom = Domain::new(n, n, |_, _| false);
+        let (r, lambda_dt) = (0.29f32, 0.0005 * 2.9);
+        let mut steps = Field::new(&dom, r, lambda_dt as f32, 0.0);
+        let mut tick = propagated(&dom, 2.0 * r as f64 * 9.0, (-9.0 * lambda_dt as f64).exp(), 0.0);
+        // One deposit in the middle, one beside an edge and one in a corner.
+        for f in [&mut steps, &mut tick] {
+            f.add(&dom, 45, 45, 1.0);
+            f.add(&dom, 1, 40, 1.0);
+            f.add(&dom, 0, 0, 1.0);
+        }
+        for _ in 0..20 {
+            steps.advance(&dom, 9);
+            tick.advance(&dom, 9);
+        }
+        // Within two standard deviations of a deposit (20 ticks: sigma = 10.2
+        // sites).
+        let reach2 = 4.0 * 20.0 * 2.0 * r as f64 * 9.0;
+        let (mut worst, mut worst_inside): (f64, f64) = (0.0, 0.0);
+        let (mut m1, mut m2) = (0.0f64, 0.0f64);
+        for j in 0..n {
+            for i in 0..n {
+                let (a, b) = (steps.at(&dom, i, j) as f64, tick.at(&dom, i, j) as f64);
+                m1 += a;
+                m2 += b;
+                let near = [(45.0, 45.0), (1.0, 40.0), (0.0, 0.0)].iter().any(|(x, y)| (i as f64 - x).powi(2) + (j as f64 - y).powi(2) <= reach2);
+                if near {
+                    let rel = (a / b - 1.0).abs();
+                    worst = worst.max(rel);
+                    if (i as f64 - 45.0).powi(2) + (j as f64 - 45.0).powi(2) <= reach2 {
+                        worst_inside = worst_inside.max(rel);
+                    }
+                }
+            }
+        }
+        // The explicit steps are consistent, not exact; they conserve the
+        // same mass. (Far out they fall behind: 14% short at three standard
+        // deviations of a corner deposit, where the propagator still matches
+        // the continuous solution.)
+        assert!(worst_inside < 0.01, "explicit steps vs propagator, interior: {worst_inside}");
+        // Along the edges the explicit scheme is off by a few per cent: its
+        // no-flux rule drops the diagonal fluxes through a wall, which the
+        // mirror images (the continuous Neumann solution, tested below) keep.
+        assert!(worst < 0.06, "explicit steps vs propagator, at the edges: {worst}");
+        // Explicit decay is first order: (1 - lambda dt)^n, not exp(-lambda n dt).
+        let euler = (180.0 * (1.0 - lambda_dt as f64).ln() + 180.0 * lambda_dt as f64).exp();
+        assert!((m1 / m2 / euler - 1.0).abs() < 1e-5, "mass {m1} vs {m2}");
+    }
+
+    /// The tiled propagator equals a dense separable convolution with mirror
+    /// edges, over several ticks with deposits in between, on a lattice
+    /// where most tiles stay inactive and tile runs end inside the lattice.
+    #[test]
+    fn tiled_propagator_equals_a_dense_convolution() {
+        let (nx, ny) = (150, 110);
+        let dom = Domain::new(nx, ny, |_, _| false);
+        let k = TickKernel::new(5.22, 0.98);
+        let mut f = propagated(&dom, 5.22, 0.98, 0.0);
+        let mut dense = vec![0.0f64; nx * ny];
+        let conv = |src: &[f64], g: &[f32], horizontal: bool| -> Vec<f64> {
+            let h = g.len() - 1;
+            let mut out = vec![0.0f64; nx * ny];
+            for j in 0..ny {
+                for i in 0..nx {
+                    let mut v = g[0] as f64 * src[j * nx + i];
+                    for (q, &gq) in g.iter().enumerate().skip(1) {
+                        let (a, b) = if horizontal {
+                            (j * nx + tick::reflect(i as isize - q as isize, nx), j * nx + tick::reflect(i as isize + q as isize, nx))
+                        } else {
+                            (tick::reflect(j as isize - q as isize, ny) * nx + i, tick::reflect(j as isize + q as isize, ny) * nx + i)
+                        };
+                        v += gq as f64 * (src[a] + src[b]);
+                    }
+                    out[j * nx + i] = v;
+                }
+            }
+            let _ = h;
+            out
+        };
+        let deposits = [[(5usize, 5usize, 1.0f32), (140, 100, 2.0)], [(70, 3, 0.5), (149, 50, 1.0)], [(20, 90, 1.5), (100, 60, 0.25)]];
+        for round in deposits {
+            for (i, j, a) in round {
+                f.add(&dom, i, j, a);
+                dense[j * nx + i] += a as f64;
+            }
+            for _ in 0..3 {
+                f.advance(&dom, 9);
+                dense = conv(&conv(&dense, &k.gx, true), &k.gy, false);
+            }
+        }
+        let peak = dense.iter().cloned().fold(0.0, f64::max);
+        for j in 0..ny {
+            for i in 0..nx {
+                let (a, b) = (f.at(&dom, i, j) as f64, dense[j * nx + i]);
+                assert!((a - b).abs() <= 1e-5 * peak, "({i}, {j}): tiled {a} vs dense {b}");
+            }
+        }
+    }
+
+    #[test]
+    fn barrier_domains_keep_the_explicit_steps() {
+        let dom = Domain::new(40, 40, |i, _| i == 20);
+        let mut f = Field::new(&dom, 0.25, 0.0, 0.0);
+        assert!(!f.use_tick_kernel(&dom, TickKernel::new(4.5, 1.0)));
+    }
+
     #[test]
     fn time_stepping_converges_to_the_steady_state() {
         let n = 64;
@@ -795,5 +1161,12 @@ mod tests {
         }
         assert!(!f.any_active(), "a fast-decaying quantum must fade out");
         assert!(f.c.iter().all(|&v| v == 0.0));
+        let mut g = propagated(&dom, 4.5, (-0.2f64 * 9.0).exp(), 1e-6);
+        g.add(&dom, 50, 50, 1.0);
+        for _ in 0..40 {
+            g.advance(&dom, 9);
+        }
+        assert!(!g.any_active(), "a fast-decaying quantum must fade out");
+        assert!(g.c.iter().all(|&v| v == 0.0));
     }
 }

@@ -8,8 +8,9 @@
 //!   steady R and A fields (`f32` each), and while they are solved the
 //!   conjugate-gradient solver's six `f64` vectors: 64 bytes per site;
 //! - per replicate running at the same time: the transient T and A fields
-//!   (value, next value and centre coefficient, `f32` each) and the neurite
-//!   contact grid (one `Vec` header per a0 cell): 48 bytes per site;
+//!   (value, next value, centre coefficient and the tick propagator's
+//!   scratch plane, `f32` each) and the neurite
+//!   contact grid (one `Vec` header per a0 cell): 56 bytes per site;
 //! - per soma: its lattice site, state, k-d tree entry and copy in the output;
 //! - per walker of every replicate kept for the output: its record, and an
 //!   allowance for its path of `4 L_c / d` points (a walker rarely grows past
@@ -26,7 +27,7 @@ use crate::error::{Error, Result};
 /// Bytes per lattice site shared by all replicates (see the module docs).
 pub const SHARED_BYTES_PER_SITE: u64 = 2 * 4 + 2 * 4 + 6 * 8;
 /// Bytes per lattice site of one running replicate.
-pub const REPLICATE_BYTES_PER_SITE: u64 = 2 * 3 * 4 + 24;
+pub const REPLICATE_BYTES_PER_SITE: u64 = 2 * 4 * 4 + 24;
 /// Bytes per soma (site, state, index entry, culture copies).
 pub const BYTES_PER_SOMA: u64 = 512;
 /// Bytes of one walker record without its path.

@@ -24,6 +24,7 @@ pub mod field;
 pub mod limits;
 pub mod params;
 pub mod scenario;
+pub mod tick;
 
 pub use engine::Prepared;
 pub use params::Params;

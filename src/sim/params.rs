@@ -65,6 +65,7 @@ params! {
     dt_s: "lattice.dt_s", "s", 0.01, 60.0, false, "Field time step (must keep D dt / a0^2 <= 0.3).";
     t_max_s: "lattice.t_max_s", "s", 1.0, 1.0e7, false, "Simulated time limit.";
     max_sites: "lattice.max_sites", "sites", 1.0, 1.0e9, true, "Refuse lattices larger than this (memory guard).";
+    tick_propagator: "lattice.tick_propagator", "0/1", 0.0, 1.0, true, "1: without barriers, advance T and A by the exact heat kernel of one walker tick; 0: explicit nine-point steps everywhere.";
 
     d_r: "fields.d_r", "um^2/s", 0.0, 1.0e4, false, "Diffusion coefficient of the chemo-repellent R.";
     d_a: "fields.d_a", "um^2/s", 0.0, 1.0e4, false, "Diffusion coefficient of the chemo-attractant A.";
