@@ -249,7 +249,7 @@ fn bad_inputs_are_refused_cleanly() {
         ("simulate --culture in/unknownkey.json -o {o}/n.json".into(), "in/unknownkey.json", "unknown field `colour`"),
         ("simulate --culture in/million.json -o {o}/n.json".into(), "in/million.json", "somata = 1000000 entries: at most 200000 somata"),
         ("simulate --culture in/hugefield.json -o {o}/n.json".into(), "in/hugefield.json", "lattice of 10000 x 10000 sites for a 100000 x 100000 um field: needs 100040004 sites, limit is 50000000 sites"),
-        ("simulate --culture in/bigfield.json --max-memory-gb 1 -o {o}/n.json".into(), "in/bigfield.json", "(36024004 lattice sites): needs ~4.10 GB of memory, limit is 1.00 GB"),
+        ("simulate --culture in/bigfield.json --max-memory-gb 1 -o {o}/n.json".into(), "in/bigfield.json", "(36024004 lattice sites): needs ~4.39 GB of memory, limit is 1.00 GB"),
         // simulate: parameter TOML.
         ("simulate --culture in/good.json --params in/nan.toml -o {o}/n.json".into(), "in/nan.toml", "energy.lc_um = NaN: must be a finite number"),
         ("simulate --culture in/good.json --params in/inf.toml -o {o}/n.json".into(), "in/inf.toml", "energy.lc_um = inf: must be a finite number"),
