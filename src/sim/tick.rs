@@ -18,10 +18,12 @@
 //! mass is conserved to rounding; the sampled width is widened slightly so
 //! the taps' variance is `sigma^2` exactly (checked in the tests).
 //!
-//! Arithmetic: every output is `g0 x0 + g1 (x-1 + x1) + g2 (x-2 + x2) + ...`
-//! in that order, in single precision, without fused multiply-adds, on every
-//! vector width, so the result is byte-identical on any x86-64 (the AVX-512
-//! instantiation is checked against the portable one in the tests).
+//! Arithmetic: every output is `g0 x0`, then `+ g_k (x-k + xk)` for k = 1,
+//! 2, ... as one fused multiply-add each, in single precision. A fused
+//! multiply-add rounds once wherever it runs (the FMA unit on AVX-512
+//! machines, the correctly rounded `fmaf` elsewhere, slower but equal), so
+//! the result is byte-identical on any x86-64; the AVX-512 instantiation is
+//! checked against the portable one in the tests.
 
 /// Two-sided tail mass of the Gaussian left out by the truncation.
 pub const TAIL: f64 = 1e-4;
@@ -151,7 +153,7 @@ pub fn hpass(ext: &[f32], out: &mut [f32], g: &[f32]) {
     assert_eq!(ext.len(), out.len() + 2 * h);
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
-        // SAFETY: the CPU supports AVX-512F (checked); the body is safe code.
+        // SAFETY: the CPU supports AVX-512F and FMA (checked); the body is safe code.
         unsafe { hpass_avx512(ext, out, g) };
         return;
     }
@@ -207,26 +209,27 @@ pub fn hpass_body(ext: &[f32], out: &mut [f32], g: &[f32]) {
 pub fn vpass(rows: &[&[f32]], out: &mut [f32], g: &[f32], cutoff: f32, above: &mut [u32], tile: usize, count: bool) {
     let h = g.len() - 1;
     assert!(rows.len() == 2 * h + 1 && rows.iter().all(|r| r.len() == out.len()));
+    assert!(CHUNK % tile == 0 && (!count || above.len() >= out.len().div_ceil(tile)));
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
-        // SAFETY: the CPU supports AVX-512F (checked); the body is safe code.
-        unsafe { vpass_avx512(rows, out, g) };
-        count_above(out, cutoff, above, tile, count);
+        // SAFETY: the CPU supports AVX-512F and FMA (checked); the body is
+        // safe code.
+        unsafe { vpass_avx512(rows, out, g, cutoff, above, tile, count) };
         return;
     }
-    vpass_body(rows, out, g);
-    count_above(out, cutoff, above, tile, count);
+    vpass_body(rows, out, g, cutoff, above, tile, count);
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,fma")]
-unsafe fn vpass_avx512(rows: &[&[f32]], out: &mut [f32], g: &[f32]) {
-    vpass_body(rows, out, g)
+unsafe fn vpass_avx512(rows: &[&[f32]], out: &mut [f32], g: &[f32], cutoff: f32, above: &mut [u32], tile: usize, count: bool) {
+    vpass_body(rows, out, g, cutoff, above, tile, count)
 }
 
-/// The portable body of [`vpass`] (see [`hpass_body`]).
+/// The portable body of [`vpass`] (see [`hpass_body`]); outputs are counted
+/// while still in registers.
 #[inline(always)]
-pub fn vpass_body(rows: &[&[f32]], out: &mut [f32], g: &[f32]) {
+pub fn vpass_body(rows: &[&[f32]], out: &mut [f32], g: &[f32], cutoff: f32, above: &mut [u32], tile: usize, count: bool) {
     let h = g.len() - 1;
     let n = out.len();
     let mut q0 = 0;
@@ -244,6 +247,11 @@ pub fn vpass_body(rows: &[&[f32]], out: &mut [f32], g: &[f32]) {
                 }
             }
             out[q0..q0 + CHUNK].copy_from_slice(&acc);
+            if count {
+                for (t, part) in acc.chunks_exact(tile).enumerate() {
+                    above[q0 / tile + t] += part.iter().map(|&v| (v > cutoff) as u32).sum::<u32>();
+                }
+            }
         } else {
             let tail = &mut out[q0..q0 + m];
             for (a, &x) in tail.iter_mut().zip(&rows[h][q0..q0 + m]) {
@@ -255,16 +263,13 @@ pub fn vpass_body(rows: &[&[f32]], out: &mut [f32], g: &[f32]) {
                     *a = gk.mul_add(x + y, *a);
                 }
             }
+            if count {
+                for (t, part) in tail.chunks(tile).enumerate() {
+                    above[q0 / tile + t] += part.iter().map(|&v| (v > cutoff) as u32).sum::<u32>();
+                }
+            }
         }
         q0 += m;
-    }
-}
-
-fn count_above(out: &[f32], cutoff: f32, above: &mut [u32], tile: usize, count: bool) {
-    if count {
-        for (t, chunk) in out.chunks(tile).enumerate() {
-            above[t] += chunk.iter().map(|&v| (v > cutoff) as u32).sum::<u32>();
-        }
     }
 }
 
@@ -313,7 +318,9 @@ mod tests {
             let refs: Vec<&[f32]> = rows.iter().map(|r| r.as_slice()).collect();
             let mut above = vec![0u32; n.div_ceil(32)];
             vpass(&refs, &mut a, &k.gy, 0.5, &mut above, 32, true);
-            vpass_body(&refs, &mut b, &k.gy);
+            let mut above_b = vec![0u32; n.div_ceil(32)];
+            vpass_body(&refs, &mut b, &k.gy, 0.5, &mut above_b, 32, true);
+            assert_eq!(above, above_b, "counts n={n}");
             assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "vpass n={n}");
             assert_eq!(above.iter().sum::<u32>() as usize, b.iter().filter(|&&v| v > 0.5).count());
         }
