@@ -111,7 +111,7 @@ fn regulation_first_connections_go_to_nearest_neighbours() {
 }
 
 #[test]
-#[ignore = "known shortfall: later_nnn_fraction measures 0.42-0.54 (goal >= 0.5); see README, Model status"]
+#[ignore = "known shortfall: later_nnn_fraction is 0.49 at these 16 seeds, 0.43 over 48 (goal >= 0.5); see README, Scenarios"]
 fn regulation_later_connections_reach_next_nearest_neighbours() {
     // Figure 12: after the feeding doubles, later connections go to NNN cells (>= 0.5).
     let v = scenario("regulation-29", 16);
