@@ -55,6 +55,19 @@ pub struct Params {
     /// Smallest soma radius, um (4: neuronal somata are at least ~8 um
     /// across; smaller bright blobs are debris or neurite junctions).
     pub soma_radius_min_um: f64,
+    /// Smallest radius of a small soma, um (2.75: the smallest neuronal
+    /// somata, cerebellar granule cells, are 5.5-8 um across; debris is
+    /// smaller). Regions between this and `soma_radius_min_um`
+    /// are found by a second, stricter pass: apart from other somata,
+    /// compact, with little of their surroundings above half their height
+    /// (`soma_small_ring_max`) and a peak `soma_threshold_z` noise sigmas
+    /// above them. At or above `soma_radius_min_um`: no such pass.
+    pub soma_radius_small_um: f64,
+    /// Largest fraction of a 2-pixel ring around a small soma that may lie
+    /// above half its height (0.15: each neurite leaving a small soma
+    /// covers 5-10% of the ring; the four arms where two neurites cross
+    /// cover 30-45% on synthetic cultures, a node of a dense mesh more).
+    pub soma_small_ring_max: f64,
     /// Largest soma radius, um (20: larger regions are clumps or glia).
     pub soma_radius_max_um: f64,
     /// Soma mask threshold above the background, in noise sigmas of the
@@ -111,6 +124,8 @@ impl Default for Params {
     fn default() -> Self {
         Params {
             soma_radius_min_um: 4.0,
+            soma_radius_small_um: 2.75,
+            soma_small_ring_max: 0.15,
             soma_radius_max_um: 20.0,
             soma_threshold_z: 2.5,
             background_radius_um: 20.0,
@@ -143,6 +158,8 @@ impl Params {
             Ok(())
         };
         pos("soma_radius_min_um", self.soma_radius_min_um, 1000.0)?;
+        pos("soma_radius_small_um", self.soma_radius_small_um, 1000.0)?;
+        pos("soma_small_ring_max", self.soma_small_ring_max, 1.0)?;
         pos("soma_radius_max_um", self.soma_radius_max_um, 1000.0)?;
         if self.soma_radius_max_um < self.soma_radius_min_um {
             return Err(Error::invalid(path, "soma_radius_max_um", self.soma_radius_max_um, "must be >= soma_radius_min_um"));
@@ -218,6 +235,8 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
             r_max: px(p.soma_radius_max_um, um_per_px),
             threshold_z: p.soma_threshold_z,
             local_max_factor: 1.5,
+            r_small: px(p.soma_radius_small_um, um_per_px),
+            small_ring_max: p.soma_small_ring_max,
         },
     )?;
     lap("somata", &mut timings);

@@ -2,6 +2,8 @@
 //! with a disc narrower than the smallest soma (neurites and debris vanish),
 //! split touching somata by a marker-controlled watershed on the distance
 //! transform, and keep regions whose area lies within the soma size limits.
+//! A second, stricter pass finds isolated small somata below the main
+//! pass's floor, which its opening removes.
 
 use super::cv::{self, cv_err};
 use super::load::Gray;
@@ -37,6 +39,11 @@ pub struct SomaPx {
     pub threshold_z: f64,
     /// Neighbourhood of the local maximum for the half-maximum cut, in r_min.
     pub local_max_factor: f64,
+    /// Smallest radius of the small-soma pass ([`small_somata`]); no such
+    /// pass when it is not below `r_min`.
+    pub r_small: f64,
+    /// Largest fraction of a small soma's surrounding ring above its half height.
+    pub small_ring_max: f64,
 }
 
 pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
@@ -249,8 +256,156 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
             blobs.push(Blob { label: new, x_px: sx[l] / a, y_px: sy[l] / a, area_px: area[l], inscribed_px: inscribed[l] as f64 });
         }
     }
-    let labels = labels.into_iter().map(|l| remap[l as usize]).collect();
+    let mut labels: Vec<u32> = labels.into_iter().map(|l| remap[l as usize]).collect();
+    if p.r_small < p.r_min {
+        let small = small_somata(&s, &mm, &labels, SmallPx { r_small: p.r_small, r_max: p.r_min, r_open_main: r_open, m, sd, threshold_z: p.threshold_z, ring_max: p.small_ring_max })?;
+        for (px, b) in small {
+            let label = blobs.len() as u32 + 1;
+            for i in px {
+                labels[i] = label;
+            }
+            blobs.push(Blob { label, ..b });
+        }
+    }
     Ok(Somata { labels, blobs })
+}
+
+/// What the small-soma pass needs, in pixels and in the units of `s`.
+#[derive(Debug, Clone, Copy)]
+struct SmallPx {
+    r_small: f64,
+    /// Candidates must be smaller than a disc of this radius (the main pass's floor).
+    r_max: f64,
+    /// Radius of the main pass's opening; the pass looks only at what it removed.
+    r_open_main: i32,
+    /// Background level and noise of `s`.
+    m: f32,
+    sd: f32,
+    threshold_z: f64,
+    /// Largest fraction of the ring above half the candidate's height.
+    ring_max: f64,
+}
+
+/// Small somata: regions of the core mask that the main pass's opening
+/// removed (narrower than 3/4 r_min) but that an opening scaled to
+/// `r_small` keeps. A region this small has only its shape and its
+/// surroundings to tell it from a bright spot on a neurite, a crossing or
+/// a node of a dense mesh, so the tests are stricter than for large ones:
+/// it must lie apart from every soma (a piece beside one is that soma's
+/// edge or a watershed fragment) and be compact; at most `ring_max` of a
+/// 2-pixel ring just outside it may lie above half its height (a soma is
+/// a dome whose half-maximum contour is its edge, crossed there only by
+/// the neurite or two that leave it; the four arms of a crossing, or a
+/// node of a bright mesh, cover far more); and its peak must rise
+/// `threshold_z` noise sigmas above the ring's median (the noise test
+/// against its own surroundings, not only the global background). Returns
+/// each region's pixels and blob (label left for the caller).
+fn small_somata(s: &Gray, mm: &Mat, labels: &[u32], p: SmallPx) -> Result<Vec<(Vec<usize>, Blob)>> {
+    let (w, h) = (s.w, s.h);
+    // Rounded to the nearest pixel, not up as in the main pass: this opening
+    // only proposes candidates, and rounding up would often make its disc
+    // the main pass's own, leaving nothing to find.
+    let r_open = (0.75 * p.r_small).round().max(1.0) as i32;
+    if r_open >= p.r_open_main {
+        return Ok(Vec::new());
+    }
+    let mut opened = Mat::default();
+    opencv::imgproc::morphology_ex_def(mm, &mut opened, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?).map_err(cv_err)?;
+    let mut cc = Mat::default();
+    let n = opencv::imgproc::connected_components(&opened, &mut cc, 8, opencv::core::CV_32S).map_err(cv_err)? as usize;
+    let cc = cv::mat_i32(&cc)?;
+    let mut members: Vec<Vec<usize>> = vec![Vec::new(); n];
+    let mut near_soma = vec![false; n];
+    for y in 0..h {
+        for x in 0..w {
+            let c = cc[y * w + x] as usize;
+            if c == 0 {
+                continue;
+            }
+            members[c].push(y * w + x);
+            if !near_soma[c] {
+                'n: for ny in y.saturating_sub(1)..(y + 2).min(h) {
+                    for nx in x.saturating_sub(1)..(x + 2).min(w) {
+                        if labels[ny * w + nx] != 0 {
+                            near_soma[c] = true;
+                            break 'n;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    // A region that is just one imprint of the opening's disc has the
+    // disc's size and roundness, not its own: all it says is that the disc
+    // fitted there once (a blob too small to be a soma, a neurite end or
+    // crossing just wide enough). It must be larger than the disc as well
+    // as than the smallest soma.
+    let disc_area = cv::mat_u8(&cv::disc(r_open)?)?.iter().filter(|&&v| v != 0).count();
+    let a_min = std::f64::consts::PI * p.r_small * p.r_small;
+    let a_max = std::f64::consts::PI * p.r_max * p.r_max;
+    let cand: Vec<usize> = (1..n)
+        .filter(|&c| {
+            let a = members[c].len();
+            !near_soma[c] && a > disc_area && a as f64 >= a_min && (a as f64) < a_max
+        })
+        .collect();
+    if cand.is_empty() {
+        return Ok(Vec::new());
+    }
+    // Distance transform and ring only where needed: each candidate's box
+    // grown by the ring, so large images with few candidates stay cheap.
+    let mut out = Vec::new();
+    for c in cand {
+        let px = &members[c];
+        let (mut x0, mut y0, mut x1, mut y1) = (w, h, 0, 0);
+        for &i in px {
+            let (x, y) = (i % w, i / w);
+            x0 = x0.min(x);
+            y0 = y0.min(y);
+            x1 = x1.max(x);
+            y1 = y1.max(y);
+        }
+        // Local planes with a margin of 3 pixels: the region (1), the rest (0).
+        let (bx0, by0) = (x0.saturating_sub(3), y0.saturating_sub(3));
+        let (bx1, by1) = ((x1 + 4).min(w), (y1 + 4).min(h));
+        let (bw, bh) = (bx1 - bx0, by1 - by0);
+        let mut local = vec![0u32; bw * bh];
+        for &i in px {
+            local[(i / w - by0) * bw + (i % w - bx0)] = 1;
+        }
+        // Inscribed radius as in the main pass: OpenCV's distance transform
+        // of the region alone.
+        let bin: Vec<u8> = local.iter().map(|&l| l as u8).collect();
+        let mut dt = Mat::default();
+        opencv::imgproc::distance_transform(
+            &cv::mask_to_mat(&bin, bw, bh)?,
+            &mut dt,
+            opencv::imgproc::DIST_L2,
+            opencv::imgproc::DIST_MASK_PRECISE,
+            opencv::core::CV_32F,
+        )
+        .map_err(cv_err)?;
+        let inscribed = cv::from_mat(&dt)?.data.iter().fold(0f32, |a, &b| a.max(b)) as f64;
+        let a = px.len() as f64;
+        // The main pass's compactness test.
+        if inscribed + 0.5 < 0.75 * (a / std::f64::consts::PI).sqrt() {
+            continue;
+        }
+        let ring_lab = super::graph::territory(&local, bw, bh, 2);
+        let ring: Vec<f32> = (0..bw * bh)
+            .filter(|&k| local[k] == 0 && ring_lab[k] != 0)
+            .map(|k| s.data[(by0 + k / bw) * w + bx0 + k % bw])
+            .collect();
+        let peak = px.iter().map(|&i| s.data[i]).fold(f32::MIN, f32::max);
+        let half = p.m + 0.5 * (peak - p.m);
+        let above = ring.iter().filter(|&&v| v > half).count();
+        if ring.is_empty() || above as f64 > p.ring_max * ring.len() as f64 || peak - cv::median(&ring) < p.threshold_z as f32 * p.sd {
+            continue;
+        }
+        let (sx, sy) = px.iter().fold((0f64, 0f64), |(sx, sy), &i| (sx + (i % w) as f64 + 0.5, sy + (i / w) as f64 + 0.5));
+        out.push((px.clone(), Blob { label: 0, x_px: sx / a, y_px: sy / a, area_px: px.len(), inscribed_px: inscribed }));
+    }
+    Ok(out)
 }
 
 /// Markers: local maxima of the distance transform, strongest first; a
@@ -405,13 +560,72 @@ mod tests {
     fn touching_discs_are_split_and_debris_dropped() {
         // Two touching discs (centre distance 1.8 r), one lone disc, one speck.
         let g = disc_image(120, 80, &[(30.0, 40.0, 8.0), (44.4, 40.0, 8.0), (90.0, 40.0, 8.0), (60.0, 10.0, 1.5)]);
-        let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 4.0, local_max_factor: 1.0 }).unwrap();
+        let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 4.0, local_max_factor: 1.0, r_small: 4.0, small_ring_max: 0.15 }).unwrap();
         assert_eq!(s.blobs.len(), 3, "{:?}", s.blobs);
         let mut xs: Vec<f64> = s.blobs.iter().map(|b| b.x_px).collect();
         xs.sort_by(f64::total_cmp);
         assert!((xs[0] - 30.0).abs() < 2.0 && (xs[1] - 44.4).abs() < 2.0 && (xs[2] - 90.0).abs() < 1.0, "{xs:?}");
     }
 }
+#[cfg(test)]
+mod small {
+    use super::*;
+
+    /// A soft-edged disc of radius `r` px at (cx, cy), height 30, on
+    /// deterministic pseudo-noise of unit scale, plus lines (x0, y0, x1, y1)
+    /// of Gaussian cross-section (sigma 1 px) and the same height.
+    fn scene(w: usize, h: usize, discs: &[(f32, f32, f32)], lines: &[(f32, f32, f32, f32)]) -> Gray {
+        let mut g = Gray::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let (px, py) = (x as f32 + 0.5, y as f32 + 0.5);
+                let mut v: f32 = 0.0;
+                for &(cx, cy, r) in discs {
+                    let d = ((px - cx).powi(2) + (py - cy).powi(2)).sqrt();
+                    v = v.max(1.0 / (1.0 + ((d - r) / 0.4).exp()));
+                }
+                for &(x0, y0, x1, y1) in lines {
+                    let (vx, vy) = (x1 - x0, y1 - y0);
+                    let t = (((px - x0) * vx + (py - y0) * vy) / (vx * vx + vy * vy)).clamp(0.0, 1.0);
+                    let d2 = (px - x0 - t * vx).powi(2) + (py - y0 - t * vy).powi(2);
+                    v = v.max((-d2 / 2.0).exp());
+                }
+                g.data[y * w + x] = 30.0 * v + (((x * 31 + y * 17) % 13) as f32 - 6.0) / 6.0;
+            }
+        }
+        g
+    }
+
+    fn found(g: &Gray, r_small: f64) -> Vec<(f64, f64)> {
+        found_ring(g, r_small, 0.15)
+    }
+
+    fn found_ring(g: &Gray, r_small: f64, small_ring_max: f64) -> Vec<(f64, f64)> {
+        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small, small_ring_max };
+        detect(g, p).unwrap().blobs.iter().map(|b| (b.x_px, b.y_px)).collect()
+    }
+
+    /// A lone disc of radius 3.2 px (below r_min = 4, above r_small = 2.75)
+    /// is found by the small pass, and only by it; a speck of radius 1.5 px
+    /// is not; nor is the crossing of two lines 2.4 px wide, nor a disc
+    /// of the same size sitting on such a crossing.
+    #[test]
+    fn lone_small_disc_is_found_crossings_and_specks_are_not() {
+        let lone = scene(60, 60, &[(30.0, 30.0, 3.2)], &[]);
+        let f = found(&lone, 2.75);
+        assert_eq!(f.len(), 1, "{f:?}");
+        assert!((f[0].0 - 30.0).abs() < 1.0 && (f[0].1 - 30.0).abs() < 1.0, "{f:?}");
+        assert!(found(&lone, 4.0).is_empty(), "the main pass alone must not find it");
+        assert!(found(&scene(60, 60, &[(30.0, 30.0, 1.5)], &[]), 2.75).is_empty());
+        let cross = [(5.0, 30.0, 55.0, 30.0), (30.0, 5.0, 30.0, 55.0)];
+        assert!(found(&scene(60, 60, &[], &cross), 2.75).is_empty());
+        let on_cross = scene(60, 60, &[(30.0, 30.0, 3.2)], &cross);
+        assert!(found(&on_cross, 2.75).is_empty());
+        // It is the ring test that tells it from a soma: the four arms.
+        assert_eq!(found_ring(&on_cross, 2.75, 1.0).len(), 1);
+    }
+}
+
 #[cfg(test)]
 mod peanut {
     use super::*;
@@ -430,7 +644,7 @@ mod peanut {
                 g.data[y * w + x] = 30.0 * v + (((x * 31 + y * 17) % 13) as f32 - 6.0) / 6.0;
             }
         }
-        let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 3.5, local_max_factor: 1.5 }).unwrap();
+        let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 3.5, local_max_factor: 1.5, r_small: 4.0, small_ring_max: 0.15 }).unwrap();
         assert_eq!(s.blobs.len(), 2, "{:?}", s.blobs);
     }
 }
