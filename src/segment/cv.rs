@@ -21,8 +21,13 @@ pub fn to_mat(g: &Gray) -> Result<Mat> {
 /// Copy a CV_32F `Mat` back into a plane.
 pub fn from_mat(m: &Mat) -> Result<Gray> {
     let (w, h) = (m.cols() as usize, m.rows() as usize);
-    let m = if m.is_continuous() { m.clone() } else { m.try_clone().map_err(cv_err)? };
-    let data = m.data_typed::<f32>().map_err(cv_err)?.to_vec();
+    // A continuous Mat is read in place (`Mat::clone` is a deep copy); only
+    // a view with row gaps is compacted first.
+    let data = if m.is_continuous() {
+        m.data_typed::<f32>().map_err(cv_err)?.to_vec()
+    } else {
+        m.try_clone().map_err(cv_err)?.data_typed::<f32>().map_err(cv_err)?.to_vec()
+    };
     Ok(Gray { w, h, data })
 }
 
