@@ -13,6 +13,7 @@ use crate::culture::{Culture, SomaKind};
 use crate::error::{Error, Result};
 use crate::network::{Connection, Contact, Fate, LatticeInfo, Replicate, WalkerRecord};
 use rand::Rng;
+use rayon::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::f64::consts::PI;
@@ -172,6 +173,50 @@ struct SomaState {
     t_own: Vec<(f64, [f64; 2])>,
 }
 
+/// What a walker senses at its position (see `run`).
+#[derive(Debug, Clone, Copy)]
+struct Sensed {
+    a: f64,
+    ga: [f64; 2],
+    r: f64,
+    gr: [f64; 2],
+}
+
+/// What walker `w` senses at time `t` where it stands: A (less its own
+/// soma's share, from that soma's recent quanta `own`) with its gradient,
+/// and R with its gradient, per um.
+fn sense(prep: &Prepared, a_dyn: &[f32], own: &[(f64, f64, [f64; 2])], w: &Walker, t: f64) -> Sensed {
+    let (p, dom) = (&prep.p, &prep.dom);
+    let a0 = p.a0_um;
+    let (lx, ly) = (w.pos[0] / a0, w.pos[1] / a0);
+    let (a_stat, ga_stat) = field::sample(dom, &prep.a_static, lx, ly);
+    let (a_dyn, ga_dyn) = field::sample(dom, a_dyn, lx, ly);
+    // Growth cones ignore their own soma's attractant (self-avoidance, as for
+    // the trigger): its share, estimated with the free-space Green's
+    // function, is taken off the sensed value and gradient.
+    let (mut own_a, mut own_g) = (0.0, [0.0, 0.0]);
+    for &(tq, q, x) in own {
+        let (dx, dy) = (w.pos[0] - x[0], w.pos[1] - x[1]);
+        let tau = t - tq;
+        let c = green(q, p.d_a, p.lambda_a, dx * dx + dy * dy, tau);
+        if tau > 0.0 {
+            own_a += c;
+            own_g[0] -= c * dx / (2.0 * p.d_a * tau);
+            own_g[1] -= c * dy / (2.0 * p.d_a * tau);
+        }
+    }
+    let (r, gr) = field::sample(dom, &prep.r_static, lx, ly);
+    Sensed {
+        a: (a_stat + a_dyn - own_a).max(0.0),
+        ga: [(ga_stat[0] + ga_dyn[0]) / a0 - own_g[0], (ga_stat[1] + ga_dyn[1]) / a0 - own_g[1]],
+        r,
+        gr: [gr[0] / a0, gr[1] / a0],
+    }
+}
+
+/// Growing walkers (or somata) from which sensing runs in parallel.
+const PARALLEL_SENSING: usize = 256;
+
 /// Bucket edge for recent T quanta. Contributions from farther than one
 /// bucket are below 1e-3 of the soma threshold for the default parameters
 /// (r^2 / 4 D tau > 5 for every age that still matters), so a soma reads only
@@ -308,11 +353,19 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             t_quanta.retain(t, quantum_life);
             let bursting = |k: usize| prep.n_burst_units > 0 && t < burst_end[prep.burst_unit[k]];
 
-            // --- Somata: answer triggers, burst, sprout.
+            // --- Somata: answer triggers, burst, sprout. What each senses of T
+            // is read before any of them acts (only walkers deposit T), in
+            // parallel on large cultures.
+            let t_at = |site: &SomaSite| field::sample(dom, &t_field.c, site.pos[0] / a0, site.pos[1] / a0).0;
+            let t_seen: Vec<f64> = if chemo && prep.somata.len() >= PARALLEL_SENSING {
+                prep.somata.par_iter().map(t_at).collect()
+            } else {
+                Vec::new()
+            };
             for (k, site) in prep.somata.iter().enumerate() {
                 let st = &mut somata[k];
                 if chemo {
-                    let (sensed, _) = field::sample(dom, &t_field.c, site.pos[0] / a0, site.pos[1] / a0);
+                    let sensed = if t_seen.is_empty() { t_at(site) } else { t_seen[k] };
                     if sensed > p.t_threshold && t >= st.refractory_until {
                         // A soma is blind to its own growth cones' trigger (self-
                         // avoidance). Their share is estimated with the free-space
@@ -377,31 +430,24 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             }
 
             // --- Walkers, in emission order.
-            for wi in 0..walkers.len() {
+            // Nothing a walker does in its turn changes what the others sense
+            // unless walkers emit A themselves, so on large cultures every
+            // growing walker senses in parallel first; the values are the same.
+            let growing: Vec<usize> = (0..walkers.len()).filter(|&wi| walkers[wi].fate == Fate::Growing).collect();
+            let sensed: Vec<Sensed> = if p.q_agc == 0.0 && growing.len() >= PARALLEL_SENSING {
+                growing.par_iter().map(|&wi| sense(prep, &a_field.c, &somata[walkers[wi].soma].a_quanta, &walkers[wi], t)).collect()
+            } else {
+                Vec::new()
+            };
+            for (g, &wi) in growing.iter().enumerate() {
                 if walkers[wi].fate != Fate::Growing {
                     continue;
                 }
                 let k = walkers[wi].soma;
                 let w = &walkers[wi];
                 let (lx, ly) = (w.pos[0] / a0, w.pos[1] / a0);
-                let (a_stat, ga_stat) = field::sample(dom, &prep.a_static, lx, ly);
-                let (a_dyn, ga_dyn) = field::sample(dom, &a_field.c, lx, ly);
-                // Growth cones ignore their own soma's attractant (self-avoidance,
-                // as for the trigger): its share, estimated with the free-space
-                // Green's function, is taken off the sensed value and gradient.
-                let (mut own_a, mut own_g) = (0.0, [0.0, 0.0]);
-                for &(tq, q, x) in &somata[k].a_quanta {
-                    let (dx, dy) = (w.pos[0] - x[0], w.pos[1] - x[1]);
-                    let tau = t - tq;
-                    let c = green(q, p.d_a, p.lambda_a, dx * dx + dy * dy, tau);
-                    if tau > 0.0 {
-                        own_a += c;
-                        own_g[0] -= c * dx / (2.0 * p.d_a * tau);
-                        own_g[1] -= c * dy / (2.0 * p.d_a * tau);
-                    }
-                }
-                let a_here = (a_stat + a_dyn - own_a).max(0.0);
-                let ga = [(ga_stat[0] + ga_dyn[0]) / a0 - own_g[0], (ga_stat[1] + ga_dyn[1]) / a0 - own_g[1]];
+                let here = if sensed.is_empty() { sense(prep, &a_field.c, &somata[k].a_quanta, w, t) } else { sensed[g] };
+                let (a_here, ga) = (here.a, here.ga);
                 let gamma = p.feeding(w.ordinal, somata[k].connections);
                 // K(A) = k_abs k_a / (k_a + A): uptake saturates like the receptors.
                 let dedt = gamma - p.omega - p.lambda_e * w.length + p.k_abs * p.k_a / (p.k_a + a_here) * a_here;
@@ -437,8 +483,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                     gain_a *= p.burst_gain;
                 }
                 let gain_r = p.g_r * sigmoid(x);
-                let (r_val, gr) = field::sample(dom, &prep.r_static, lx, ly);
-                let gr = [gr[0] / a0, gr[1] / a0];
+                let (r_val, gr) = (here.r, here.gr);
                 let s_r = p.k_r / (p.k_r + r_val).powi(2);
                 let s_a = p.k_a / (p.k_a + a_here).powi(2);
                 let on_stripe = stripes.map(|s| s.contains(w.pos[0], w.pos[1])).unwrap_or(false);
