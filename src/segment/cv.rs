@@ -3,6 +3,7 @@
 
 use super::load::Gray;
 use crate::error::{Error, Result};
+use opencv::boxed_ref::{BoxedRef, BoxedRefMut};
 use opencv::core::{self, Mat, Size};
 use opencv::prelude::*;
 
@@ -12,14 +13,32 @@ pub fn cv_err(e: opencv::Error) -> Error {
     Error::Usage(format!("OpenCV: {}", crate::io::one_line(&e.to_string())))
 }
 
-/// Copy a plane into a CV_32F `Mat`.
-pub fn to_mat(g: &Gray) -> Result<Mat> {
-    let m = Mat::new_rows_cols_with_data(g.h as i32, g.w as i32, &g.data).map_err(cv_err)?;
-    m.try_clone().map_err(cv_err)
+/// A CV_32F `Mat` header over a plane's own pixels: no copy, for inputs.
+pub fn to_mat(g: &Gray) -> Result<BoxedRef<'_, Mat>> {
+    Mat::new_rows_cols_with_data(g.h as i32, g.w as i32, &g.data).map_err(cv_err)
+}
+
+/// A `w` x `h` plane filled by `f`, which is given a CV_32F `Mat` header
+/// over the plane's pixels, so OpenCV writes its result in place instead of
+/// into a buffer of its own that would then be copied out. Should OpenCV
+/// reallocate the output anyway, its result is copied back.
+pub fn into_plane(w: usize, h: usize, f: impl FnOnce(&mut BoxedRefMut<Mat>) -> Result<()>) -> Result<Gray> {
+    let mut out = Gray::new(w, h);
+    let ptr = out.data.as_ptr();
+    let moved = {
+        let mut dst = Mat::new_rows_cols_with_data_mut(h as i32, w as i32, &mut out.data).map_err(cv_err)?;
+        f(&mut dst)?;
+        if dst.data() as *const f32 != ptr || dst.rows() != h as i32 || dst.cols() != w as i32 {
+            Some(from_mat(&dst)?)
+        } else {
+            None
+        }
+    };
+    Ok(moved.unwrap_or(out))
 }
 
 /// Copy a CV_32F `Mat` back into a plane.
-pub fn from_mat(m: &Mat) -> Result<Gray> {
+pub fn from_mat(m: &impl MatTraitConst) -> Result<Gray> {
     let (w, h) = (m.cols() as usize, m.rows() as usize);
     // A continuous Mat is read in place (`Mat::clone` is a deep copy); only
     // a view with row gaps is compacted first.
@@ -31,10 +50,9 @@ pub fn from_mat(m: &Mat) -> Result<Gray> {
     Ok(Gray { w, h, data })
 }
 
-/// Copy a 0/1 byte mask into a CV_8U `Mat`.
-pub fn mask_to_mat(m: &[u8], w: usize, h: usize) -> Result<Mat> {
-    let mat = Mat::new_rows_cols_with_data(h as i32, w as i32, m).map_err(cv_err)?;
-    mat.try_clone().map_err(cv_err)
+/// A CV_8U `Mat` header over a 0/1 byte mask: no copy, for inputs.
+pub fn mask_to_mat(m: &[u8], w: usize, h: usize) -> Result<BoxedRef<'_, Mat>> {
+    Mat::new_rows_cols_with_data(h as i32, w as i32, m).map_err(cv_err)
 }
 
 pub fn mat_u8(m: &Mat) -> Result<Vec<u8>> {
@@ -51,9 +69,9 @@ pub fn gauss(g: &Gray, sigma: f64) -> Result<Gray> {
         return Ok(g.clone());
     }
     let src = to_mat(g)?;
-    let mut dst = Mat::default();
-    opencv::imgproc::gaussian_blur(&src, &mut dst, Size::new(0, 0), sigma, sigma, core::BORDER_REFLECT).map_err(cv_err)?;
-    from_mat(&dst)
+    into_plane(g.w, g.h, |dst| {
+        opencv::imgproc::gaussian_blur(&src, dst, Size::new(0, 0), sigma, sigma, core::BORDER_REFLECT).map_err(cv_err)
+    })
 }
 
 /// Disc structuring element of radius `r` pixels.

@@ -137,10 +137,10 @@ fn background(g: &Gray, radius_px: f64) -> Result<Gray> {
     let s = (r as f64).max(1.0);
     opencv::imgproc::gaussian_blur(&opened, &mut smooth, Size::new(0, 0), s, s, opencv::core::BORDER_REFLECT)
         .map_err(cv_err)?;
-    let mut big = Mat::default();
-    opencv::imgproc::resize(&smooth, &mut big, Size::new(g.w as i32, g.h as i32), 0.0, 0.0, opencv::imgproc::INTER_LINEAR)
-        .map_err(cv_err)?;
-    cv::from_mat(&big)
+    cv::into_plane(g.w, g.h, |big| {
+        opencv::imgproc::resize(&smooth, big, Size::new(g.w as i32, g.h as i32), 0.0, 0.0, opencv::imgproc::INTER_LINEAR)
+            .map_err(cv_err)
+    })
 }
 
 /// Run the correction for `modality` with a background scale of `bg_radius_px`.
@@ -162,9 +162,8 @@ pub fn prepare(img: &Gray, modality: Modality, bg_radius_px: f64) -> Result<Prep
     // closer to Gaussian and a light Gaussian suffices.
     let den = if modality == Modality::Fluorescence {
         let src = cv::to_mat(&fg)?;
-        let mut dst = Mat::default();
-        opencv::imgproc::median_blur(&src, &mut dst, 3).map_err(cv_err)?;
-        cv::gauss(&cv::from_mat(&dst)?, 0.6)?
+        let med = cv::into_plane(fg.w, fg.h, |dst| opencv::imgproc::median_blur(&src, dst, 3).map_err(cv_err))?;
+        cv::gauss(&med, 0.6)?
     } else {
         cv::gauss(&fg, 0.8)?
     };

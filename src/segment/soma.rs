@@ -59,7 +59,6 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // blur stay outside, and touching somata keep a neck between them.
     let local_max = {
         let src = cv::to_mat(&s)?;
-        let mut dst = Mat::default();
         // A square window: separable, so fast on large images; the exact
         // shape of the neighbourhood does not matter for a half-maximum cut.
         let r = (p.local_max_factor * p.r_min).round().max(1.0) as i32;
@@ -69,8 +68,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
             opencv::core::Point::new(-1, -1),
         )
         .map_err(cv_err)?;
-        opencv::imgproc::dilate_def(&src, &mut dst, &k).map_err(cv_err)?;
-        cv::from_mat(&dst)?
+        cv::into_plane(w, h, |dst| opencv::imgproc::dilate_def(&src, dst, &k).map_err(cv_err))?
     };
     let mask: Vec<u8> = s
         .data
@@ -300,7 +298,7 @@ struct SmallPx {
 /// `threshold_z` noise sigmas above the ring's median (the noise test
 /// against its own surroundings, not only the global background). Returns
 /// each region's pixels and blob (label left for the caller).
-fn small_somata(s: &Gray, mm: &Mat, labels: &[u32], p: SmallPx) -> Result<Vec<(Vec<usize>, Blob)>> {
+fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, labels: &[u32], p: SmallPx) -> Result<Vec<(Vec<usize>, Blob)>> {
     let (w, h) = (s.w, s.h);
     // Rounded to the nearest pixel, not up as in the main pass: this opening
     // only proposes candidates, and rounding up would often make its disc

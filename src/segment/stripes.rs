@@ -79,7 +79,8 @@ pub fn detect(flat: &Gray, exclude: Option<&[u8]>, um_per_px: f64, p: StripePx) 
     for y in 0..sh {
         padded[y * pw..y * pw + sw].copy_from_slice(&g[y * sw..(y + 1) * sw]);
     }
-    let src = cv::to_mat(&Gray { w: pw, h: ph, data: padded })?;
+    let padded = Gray { w: pw, h: ph, data: padded };
+    let src = cv::to_mat(&padded)?;
     let mut spec = Mat::default();
     core::dft(&src, &mut spec, core::DFT_COMPLEX_OUTPUT, 0).map_err(cv_err)?;
     let c = spec.data_typed::<core::Vec2f>().map_err(cv_err)?;
