@@ -9,6 +9,7 @@ use super::cv::{self, cv_err};
 use super::load::Gray;
 use crate::error::Result;
 use opencv::core::Mat;
+use opencv::prelude::*;
 
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
@@ -112,11 +113,8 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     let mut opened = Mat::default();
     let r_open = (0.75 * p.r_min).ceil().max(1.0) as i32;
     opencv::imgproc::morphology_ex_def(&mm, &mut opened, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?).map_err(cv_err)?;
-    let mut dt = Mat::default();
-    opencv::imgproc::distance_transform(&opened, &mut dt, opencv::imgproc::DIST_L2, opencv::imgproc::DIST_MASK_PRECISE, opencv::core::CV_32F)
-        .map_err(cv_err)?;
-    let dt = cv::from_mat(&dt)?;
     let mask = cv::mat_u8(&opened)?;
+    let dt = distance(&mask, w, h)?;
     // Marker surface: the distance transform weighted by brightness relative
     // to the local maximum. Blur and the half-maximum cut fill the neck
     // between touching somata in the mask, but their brightness still dips
@@ -266,6 +264,69 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         }
     }
     Ok(Somata { labels, blobs })
+}
+
+/// OpenCV's exact Euclidean distance transform (`DIST_L2`, precise) of a
+/// 0/1 mask, computed per 8-connected region on its bounding box grown by
+/// one pixel, which is all a region's distances depend on: the nearest zero
+/// pixel to a region's pixel is never in another region (a pixel of one
+/// region is never 8-adjacent to another, so the step from it towards the
+/// pixel would be a nearer pixel outside the region), and lies within the
+/// grown box (a step towards the pixel from beyond the box is nearer and
+/// still outside the region). Somata cover a few percent of an image, so
+/// this does a few percent of the full-image transform's work. A region
+/// spanning the image's full height (where OpenCV's column pass would see no
+/// zero in the box) falls back to the full-image transform.
+pub fn distance(mask: &[u8], w: usize, h: usize) -> Result<Gray> {
+    let full = || -> Result<Gray> {
+        let src = cv::mask_to_mat(mask, w, h)?;
+        cv::into_plane(w, h, |dst| {
+            opencv::imgproc::distance_transform(&src, dst, opencv::imgproc::DIST_L2, opencv::imgproc::DIST_MASK_PRECISE, opencv::core::CV_32F)
+                .map_err(cv_err)
+        })
+    };
+    let mut cc = Mat::default();
+    let mut stats = Mat::default();
+    let mut centroids = Mat::default();
+    let n = opencv::imgproc::connected_components_with_stats(&cv::mask_to_mat(mask, w, h)?, &mut cc, &mut stats, &mut centroids, 8, opencv::core::CV_32S)
+        .map_err(cv_err)? as usize;
+    let cc = cc.data_typed::<i32>().map_err(cv_err)?;
+    let stats = stats.data_typed::<i32>().map_err(cv_err)?;
+    let bbox = |l: usize| -> (usize, usize, usize, usize) {
+        // Row l of the statistics: left, top, width, height, area.
+        let s = &stats[l * 5..l * 5 + 5];
+        let (x0, y0) = (s[0] as usize, s[1] as usize);
+        (x0.saturating_sub(1), y0.saturating_sub(1), (x0 + s[2] as usize + 1).min(w), (y0 + s[3] as usize + 1).min(h))
+    };
+    if (1..n).any(|l| {
+        let (_, y0, _, y1) = bbox(l);
+        y0 == 0 && y1 == h
+    }) {
+        return full();
+    }
+    let mut dt = Gray::new(w, h);
+    let mut local = Vec::new();
+    for l in 1..n {
+        let (x0, y0, x1, y1) = bbox(l);
+        let (bw, bh) = (x1 - x0, y1 - y0);
+        local.clear();
+        for y in y0..y1 {
+            local.extend(cc[y * w + x0..y * w + x1].iter().map(|&c| u8::from(c as usize == l)));
+        }
+        let src = cv::mask_to_mat(&local, bw, bh)?;
+        let d = cv::into_plane(bw, bh, |dst| {
+            opencv::imgproc::distance_transform(&src, dst, opencv::imgproc::DIST_L2, opencv::imgproc::DIST_MASK_PRECISE, opencv::core::CV_32F)
+                .map_err(cv_err)
+        })?;
+        for y in 0..bh {
+            for x in 0..bw {
+                if local[y * bw + x] != 0 {
+                    dt.data[(y0 + y) * w + x0 + x] = d.data[y * bw + x];
+                }
+            }
+        }
+    }
+    Ok(dt)
 }
 
 /// What the small-soma pass needs, in pixels and in the units of `s`.
@@ -621,6 +682,47 @@ mod small {
         assert!(found(&on_cross, 2.75).is_empty());
         // It is the ring test that tells it from a soma: the four arms.
         assert_eq!(found_ring(&on_cross, 2.75, 1.0).len(), 1);
+    }
+}
+
+#[cfg(test)]
+mod distance {
+    use super::*;
+
+    fn opencv_full(mask: &[u8], w: usize, h: usize) -> Vec<f32> {
+        let mut dt = Mat::default();
+        opencv::imgproc::distance_transform(&cv::mask_to_mat(mask, w, h).unwrap(), &mut dt, opencv::imgproc::DIST_L2, opencv::imgproc::DIST_MASK_PRECISE, opencv::core::CV_32F)
+            .unwrap();
+        cv::from_mat(&dt).unwrap().data
+    }
+
+    /// The per-region transform equals OpenCV's full-image one bit for bit,
+    /// on seeded random discs, ellipses and specks (touching, overlapping,
+    /// cut by the image edges) and on a region spanning the full height.
+    #[test]
+    fn per_region_transform_equals_the_full_image_one() {
+        use rand::{Rng, SeedableRng};
+        for seed in 0..6u64 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let (w, h) = (rng.random_range(40..400), rng.random_range(40..400));
+            let mut m = vec![0u8; w * h];
+            for _ in 0..rng.random_range(1..80) {
+                let (cx, cy) = (rng.random_range(-10.0..w as f64 + 10.0), rng.random_range(-10.0..h as f64 + 10.0));
+                let (rx, ry) = (rng.random_range(0.5..25.0), rng.random_range(0.5..25.0));
+                for y in 0..h {
+                    for x in 0..w {
+                        if ((x as f64 - cx) / rx).powi(2) + ((y as f64 - cy) / ry).powi(2) <= 1.0 {
+                            m[y * w + x] = 1;
+                        }
+                    }
+                }
+            }
+            assert_eq!(distance(&m, w, h).unwrap().data, opencv_full(&m, w, h), "seed {seed}");
+            for y in 0..h {
+                m[y * w + w / 2] = 1;
+            }
+            assert_eq!(distance(&m, w, h).unwrap().data, opencv_full(&m, w, h), "seed {seed}, full height");
+        }
     }
 }
 
