@@ -249,10 +249,9 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
     let near_px = px(p.bridge_um, um_per_px).ceil() as usize;
     let near = graph::territory_dist(&som.labels, w, h, near_px.max(attach * 2).max(3));
     let within = |r: usize| -> Vec<u32> { near.0.iter().zip(&near.1).map(|(&l, &d)| if d as usize <= r { l } else { 0 }).collect() };
-    let grown = within(1);
-    for i in 0..w * h {
-        if grown[i] != 0 {
-            r.data[i] = 0.0;
+    for ((v, &l), &d) in r.data.iter_mut().zip(&near.0).zip(&near.1) {
+        if l != 0 && d <= 1 {
+            *v = 0.0;
         }
     }
     // Noise level of the ridge response from its positive values: where the
@@ -321,11 +320,9 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
         }
         PatternSource::Image => {
             // Mask somata and neurites (grown by a few pixels) so only the substrate speaks.
-            let mut ex = vec![0u8; w * h];
-            let grow = within((attach * 2).max(3));
-            for i in 0..w * h {
-                ex[i] = u8::from(grow[i] != 0 || mask[i] != 0);
-            }
+            let grow = (attach * 2).max(3) as u32;
+            let ex: Vec<u8> =
+                near.0.iter().zip(&near.1).zip(&mask).map(|((&l, &d), &m)| u8::from((l != 0 && d <= grow) || m != 0)).collect();
             let ex = dilate(&ex, w, h, 2)?;
             stripes::detect(&prep.flat, Some(&ex), um_per_px, sp)?
         }

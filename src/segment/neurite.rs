@@ -16,17 +16,23 @@ use opencv::prelude::*;
 /// debris out of the neurite mask.
 pub fn ridge(z: &Gray, scales_px: &[f64]) -> Result<Gray> {
     let mut best = Gray::new(z.w, z.h);
+    let src = cv::to_mat(z)?;
+    // One set of planes serves every scale: OpenCV writes each scale's
+    // result over the last one's instead of allocating fresh planes.
+    let (mut g, mut xx, mut yy, mut xy) = (Mat::default(), Mat::default(), Mat::default(), Mat::default());
     for &s in scales_px {
-        let g = cv::gauss(z, s)?;
-        let src = cv::to_mat(&g)?;
-        let d = |dx: i32, dy: i32| -> Result<Mat> {
-            let mut out = Mat::default();
+        if s > 0.0 {
+            opencv::imgproc::gaussian_blur(&src, &mut g, opencv::core::Size::new(0, 0), s, s, opencv::core::BORDER_REFLECT).map_err(cv_err)?;
+        } else {
+            src.copy_to(&mut g).map_err(cv_err)?;
+        }
+        let d = |out: &mut Mat, dx: i32, dy: i32| -> Result<()> {
             // Sobel's 3x3 second derivative carries a smoothing weight of 4.
-            opencv::imgproc::sobel(&src, &mut out, opencv::core::CV_32F, dx, dy, 3, 0.25, 0.0, opencv::core::BORDER_REFLECT)
-                .map_err(cv_err)?;
-            Ok(out)
+            opencv::imgproc::sobel(&g, out, opencv::core::CV_32F, dx, dy, 3, 0.25, 0.0, opencv::core::BORDER_REFLECT).map_err(cv_err)
         };
-        let (xx, yy, xy) = (d(2, 0)?, d(0, 2)?, d(1, 1)?);
+        d(&mut xx, 2, 0)?;
+        d(&mut yy, 0, 2)?;
+        d(&mut xy, 1, 1)?;
         let s2 = (s * s) as f32;
         // Read the derivative planes in place rather than copying them out.
         let (xx, yy, xy) = (
@@ -34,15 +40,14 @@ pub fn ridge(z: &Gray, scales_px: &[f64]) -> Result<Gray> {
             yy.data_typed::<f32>().map_err(cv_err)?,
             xy.data_typed::<f32>().map_err(cv_err)?,
         );
-        for i in 0..best.data.len() {
-            let (a, b, c) = (xx[i], yy[i], xy[i]);
+        for (((o, &a), &b), &c) in best.data.iter_mut().zip(xx).zip(yy).zip(xy) {
             let mean = 0.5 * (a + b);
             let rad = (0.25 * (a - b) * (a - b) + c * c).sqrt();
             let l1 = mean + rad;
             let l2 = mean - rad;
             let r = s2 * (-l2 - l1.abs()).max(0.0);
-            if r > best.data[i] {
-                best.data[i] = r;
+            if r > *o {
+                *o = r;
             }
         }
     }

@@ -108,16 +108,10 @@ pub fn fit_quadratic(g: &Gray) -> Vec<f64> {
     solve(&keep).unwrap_or(c1).to_vec()
 }
 
-fn eval_quadratic(c: &[f64], g: &Gray) -> Gray {
-    let mut out = Gray::new(g.w, g.h);
-    for y in 0..g.h {
-        let v = y as f64 / g.h as f64 - 0.5;
-        for x in 0..g.w {
-            let u = x as f64 / g.w as f64 - 0.5;
-            out.data[y * g.w + x] = (c[0] + c[1] * u + c[2] * v + c[3] * u * u + c[4] * u * v + c[5] * v * v) as f32;
-        }
-    }
-    out
+/// The fitted illumination at (u, v), both in [-0.5, 0.5).
+#[inline]
+fn quadratic_at(c: &[f64], u: f64, v: f64) -> f32 {
+    (c[0] + c[1] * u + c[2] * v + c[3] * u * u + c[4] * u * v + c[5] * v * v) as f32
 }
 
 /// Background at the scale of `radius_px`: grey opening (objects narrower than
@@ -147,16 +141,15 @@ fn background(g: &Gray, radius_px: f64) -> Result<Gray> {
 pub fn prepare(img: &Gray, modality: Modality, bg_radius_px: f64) -> Result<Prepared> {
     let modality = if modality == Modality::Auto { detect_modality(img) } else { modality };
     // Everything below assumes bright objects: brightfield is dark on light.
-    let mut fg = img.clone();
-    if modality == Modality::Brightfield {
-        fg.data.iter_mut().for_each(|v| *v = 1.0 - *v);
-    }
     // Fluorescence is shot-noise limited: the square root (Anscombe's
     // transform up to scale) makes the noise level the same on bright
     // neurites as on the dark background, so one z threshold fits both.
-    if modality == Modality::Fluorescence {
-        fg.data.iter_mut().for_each(|v| *v = v.max(0.0).sqrt());
-    }
+    // Phase and DHM are used as they are, without a copy.
+    let fg: std::borrow::Cow<Gray> = match modality {
+        Modality::Brightfield => std::borrow::Cow::Owned(Gray { w: img.w, h: img.h, data: img.data.iter().map(|v| 1.0 - *v).collect() }),
+        Modality::Fluorescence => std::borrow::Cow::Owned(Gray { w: img.w, h: img.h, data: img.data.iter().map(|v| v.max(0.0).sqrt()).collect() }),
+        _ => std::borrow::Cow::Borrowed(img),
+    };
     // Denoising suited to the modality: shot noise and hot pixels in
     // fluorescence call for a median first; phase, DHM and brightfield noise is
     // closer to Gaussian and a light Gaussian suffices.
@@ -185,10 +178,16 @@ pub fn prepare(img: &Gray, modality: Modality, bg_radius_px: f64) -> Result<Prep
     corr.data.iter_mut().for_each(|v| *v = (*v - m) / s);
 
     let c = fit_quadratic(&den);
-    let q = eval_quadratic(&c, &den);
+    // The illumination fit is evaluated row by row as it is used, not
+    // stored as a plane of its own.
     let mut flat = Gray::new(img.w, img.h);
-    for i in 0..flat.data.len() {
-        flat.data[i] = if divide { den.data[i] / q.data[i].max(floor) - 1.0 } else { den.data[i] - q.data[i] };
+    for y in 0..img.h {
+        let v = y as f64 / img.h as f64 - 0.5;
+        let row = y * img.w..(y + 1) * img.w;
+        for (x, (o, &d)) in flat.data[row.clone()].iter_mut().zip(&den.data[row]).enumerate() {
+            let q = quadratic_at(&c, x as f64 / img.w as f64 - 0.5, v);
+            *o = if divide { d / q.max(floor) - 1.0 } else { d - q };
+        }
     }
     Ok(Prepared { z: corr, flat, modality })
 }
