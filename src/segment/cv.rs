@@ -59,10 +59,6 @@ pub fn mat_u8(m: &Mat) -> Result<Vec<u8>> {
     Ok(m.data_typed::<u8>().map_err(cv_err)?.to_vec())
 }
 
-pub fn mat_i32(m: &Mat) -> Result<Vec<i32>> {
-    Ok(m.data_typed::<i32>().map_err(cv_err)?.to_vec())
-}
-
 /// Gaussian blur with standard deviation `sigma` pixels (kernel +-3 sigma).
 pub fn gauss(g: &Gray, sigma: f64) -> Result<Gray> {
     if sigma <= 0.0 {

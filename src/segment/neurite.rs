@@ -62,7 +62,7 @@ pub fn hysteresis(r: &Gray, low: f32, high: f32, min_px: usize) -> Result<Vec<u8
     let m = cv::mask_to_mat(&lowm, w, h)?;
     let mut lab = Mat::default();
     let n = opencv::imgproc::connected_components(&m, &mut lab, 8, opencv::core::CV_32S).map_err(cv_err)? as usize;
-    let lab = cv::mat_i32(&lab)?;
+    let lab = lab.data_typed::<i32>().map_err(cv_err)?;
     let mut strong = vec![false; n];
     let mut count = vec![0usize; n];
     for i in 0..lab.len() {
@@ -234,12 +234,12 @@ pub fn drop_short(sk: &mut [u8], w: usize, h: usize, min_px: usize) -> Result<()
     let m = cv::mask_to_mat(sk, w, h)?;
     let mut lab = Mat::default();
     let n = opencv::imgproc::connected_components(&m, &mut lab, 8, opencv::core::CV_32S).map_err(cv_err)? as usize;
-    let lab = cv::mat_i32(&lab)?;
+    let lab = lab.data_typed::<i32>().map_err(cv_err)?;
     let mut count = vec![0usize; n];
-    for &l in &lab {
+    for &l in lab {
         count[l as usize] += 1;
     }
-    for (v, &l) in sk.iter_mut().zip(&lab) {
+    for (v, &l) in sk.iter_mut().zip(lab) {
         if l > 0 && count[l as usize] < min_px {
             *v = 0;
         }

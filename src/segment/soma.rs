@@ -86,7 +86,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         let mm = cv::mask_to_mat(&mask, w, h)?;
         let mut lab = Mat::default();
         let n = opencv::imgproc::connected_components(&mm, &mut lab, 8, opencv::core::CV_32S).map_err(cv_err)? as usize;
-        let lab = cv::mat_i32(&lab)?;
+        let lab = lab.data_typed::<i32>().map_err(cv_err)?;
         let mut members: Vec<Vec<usize>> = vec![Vec::new(); n];
         for i in 0..w * h {
             let l = lab[i] as usize;
@@ -372,7 +372,7 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, labels: &[u32], 
     opencv::imgproc::morphology_ex_def(mm, &mut opened, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?).map_err(cv_err)?;
     let mut cc = Mat::default();
     let n = opencv::imgproc::connected_components(&opened, &mut cc, 8, opencv::core::CV_32S).map_err(cv_err)? as usize;
-    let cc = cv::mat_i32(&cc)?;
+    let cc = cc.data_typed::<i32>().map_err(cv_err)?;
     let mut members: Vec<Vec<usize>> = vec![Vec::new(); n];
     let mut near_soma = vec![false; n];
     for y in 0..h {

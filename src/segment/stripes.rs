@@ -180,19 +180,44 @@ pub fn detect(flat: &Gray, exclude: Option<&[u8]>, um_per_px: f64, p: StripePx) 
 /// computed separably (row sums per fx, then column sums per fy).
 fn dtft_argmax(g: &[f32], w: usize, h: usize, fxs: &[f64], fys: &[f64]) -> (f64, f64) {
     let mut rows = vec![(0f64, 0f64); fxs.len() * h];
-    for (j, &fx) in fxs.iter().enumerate() {
-        let (cs, sn): (Vec<f64>, Vec<f64>) = (0..w).map(|x| {
-            let a = -2.0 * PI * fx * x as f64;
-            (a.cos(), a.sin())
-        }).unzip();
+    let tables: Vec<(Vec<f64>, Vec<f64>)> = fxs
+        .iter()
+        .map(|&fx| {
+            (0..w)
+                .map(|x| {
+                    let a = -2.0 * PI * fx * x as f64;
+                    (a.cos(), a.sin())
+                })
+                .unzip()
+        })
+        .collect();
+    // Four frequencies per pass over a row: each sum still adds its terms
+    // in x order (the same result), but the four chains of additions
+    // overlap instead of each waiting on its own latency.
+    const K: usize = 4;
+    for (c, chunk) in tables.chunks(K).enumerate() {
         for y in 0..h {
             let r = &g[y * w..(y + 1) * w];
-            let (mut re, mut im) = (0.0, 0.0);
-            for x in 0..w {
-                re += r[x] as f64 * cs[x];
-                im += r[x] as f64 * sn[x];
+            let mut acc = [(0f64, 0f64); K];
+            if chunk.len() == K {
+                for x in 0..w {
+                    let v = r[x] as f64;
+                    for t in 0..K {
+                        acc[t].0 += v * chunk[t].0[x];
+                        acc[t].1 += v * chunk[t].1[x];
+                    }
+                }
+            } else {
+                for (t, (cs, sn)) in chunk.iter().enumerate() {
+                    for x in 0..w {
+                        acc[t].0 += r[x] as f64 * cs[x];
+                        acc[t].1 += r[x] as f64 * sn[x];
+                    }
+                }
             }
-            rows[j * h + y] = (re, im);
+            for t in 0..chunk.len() {
+                rows[(c * K + t) * h + y] = acc[t];
+            }
         }
     }
     let mut best = (f64::MIN, fxs[0], fys[0]);
