@@ -36,6 +36,10 @@ pub const MIN_SIGMA2: f64 = 1.0;
 /// Lanes of one register-blocked chunk (four AVX-512 registers).
 const CHUNK: usize = 64;
 
+/// Lanes of one AVX-512 register: the remainder of a row is done a vector
+/// at a time.
+const LANES: usize = 16;
+
 /// A zeroed plane of `f32` rows that each start on a 64-byte boundary (the
 /// propagator's scratch: the vertical pass reads `2h + 1` rows per output
 /// row, and aligned rows spare it split cache-line loads).
@@ -171,24 +175,49 @@ unsafe fn hpass_avx512(ext: &[f32], out: &mut [f32], g: &[f32]) {
 /// per-output order of operations is the same in chunks and in the tail.
 #[inline(always)]
 pub fn hpass_body(ext: &[f32], out: &mut [f32], g: &[f32]) {
-    let h = g.len() - 1;
     let n = out.len();
     let mut q0 = 0;
     while q0 + CHUNK <= n {
-        let mut acc = [0.0f32; CHUNK];
-        let mid = &ext[q0 + h..q0 + h + CHUNK];
-        for (a, &x) in acc.iter_mut().zip(mid) {
-            *a = g[0] * x;
-        }
-        for (k, &gk) in g.iter().enumerate().skip(1) {
-            let (l, r) = (&ext[q0 + h - k..q0 + h - k + CHUNK], &ext[q0 + h + k..q0 + h + k + CHUNK]);
-            for ((a, &x), &y) in acc.iter_mut().zip(l).zip(r) {
-                *a = gk.mul_add(x + y, *a);
-            }
-        }
-        out[q0..q0 + CHUNK].copy_from_slice(&acc);
+        hblock::<CHUNK>(ext, out, g, q0);
         q0 += CHUNK;
     }
+    while q0 + LANES <= n {
+        hblock::<LANES>(ext, out, g, q0);
+        q0 += LANES;
+    }
+    if q0 < n {
+        if n >= LANES {
+            // One more whole vector ending at the row's end: the outputs it
+            // recomputes get the same bits again.
+            hblock::<LANES>(ext, out, g, n - LANES);
+        } else {
+            hblock_tail(ext, out, g, q0);
+        }
+    }
+}
+
+/// `W` outputs of [`hpass_body`] from `q0`, accumulated in registers.
+#[inline(always)]
+fn hblock<const W: usize>(ext: &[f32], out: &mut [f32], g: &[f32], q0: usize) {
+    let h = g.len() - 1;
+    let mut acc = [0.0f32; W];
+    for (a, &x) in acc.iter_mut().zip(&ext[q0 + h..q0 + h + W]) {
+        *a = g[0] * x;
+    }
+    for (k, &gk) in g.iter().enumerate().skip(1) {
+        let (l, r) = (&ext[q0 + h - k..q0 + h - k + W], &ext[q0 + h + k..q0 + h + k + W]);
+        for ((a, &x), &y) in acc.iter_mut().zip(l).zip(r) {
+            *a = gk.mul_add(x + y, *a);
+        }
+    }
+    out[q0..q0 + W].copy_from_slice(&acc);
+}
+
+/// The outputs of [`hpass_body`] from `q0` to the end of a row shorter than
+/// one vector.
+#[inline(always)]
+fn hblock_tail(ext: &[f32], out: &mut [f32], g: &[f32], q0: usize) {
+    let h = g.len() - 1;
     let tail = &mut out[q0..];
     let m = tail.len();
     for (a, &x) in tail.iter_mut().zip(&ext[q0 + h..q0 + h + m]) {
@@ -230,46 +259,71 @@ unsafe fn vpass_avx512(rows: &[&[f32]], out: &mut [f32], g: &[f32], cutoff: f32,
 /// while still in registers.
 #[inline(always)]
 pub fn vpass_body(rows: &[&[f32]], out: &mut [f32], g: &[f32], cutoff: f32, above: &mut [u32], tile: usize, count: bool) {
-    let h = g.len() - 1;
     let n = out.len();
     let mut q0 = 0;
-    while q0 < n {
-        let m = CHUNK.min(n - q0);
-        if m == CHUNK {
-            let mut acc = [0.0f32; CHUNK];
-            for (a, &x) in acc.iter_mut().zip(&rows[h][q0..q0 + CHUNK]) {
-                *a = g[0] * x;
-            }
-            for (k, &gk) in g.iter().enumerate().skip(1) {
-                let (u, d) = (&rows[h - k][q0..q0 + CHUNK], &rows[h + k][q0..q0 + CHUNK]);
-                for ((a, &x), &y) in acc.iter_mut().zip(u).zip(d) {
-                    *a = gk.mul_add(x + y, *a);
-                }
-            }
-            out[q0..q0 + CHUNK].copy_from_slice(&acc);
-            if count {
-                for (t, part) in acc.chunks_exact(tile).enumerate() {
-                    above[q0 / tile + t] += part.iter().map(|&v| (v > cutoff) as u32).sum::<u32>();
-                }
-            }
-        } else {
-            let tail = &mut out[q0..q0 + m];
-            for (a, &x) in tail.iter_mut().zip(&rows[h][q0..q0 + m]) {
-                *a = g[0] * x;
-            }
-            for (k, &gk) in g.iter().enumerate().skip(1) {
-                let (u, d) = (&rows[h - k][q0..q0 + m], &rows[h + k][q0..q0 + m]);
-                for ((a, &x), &y) in tail.iter_mut().zip(u).zip(d) {
-                    *a = gk.mul_add(x + y, *a);
-                }
-            }
-            if count {
-                for (t, part) in tail.chunks(tile).enumerate() {
-                    above[q0 / tile + t] += part.iter().map(|&v| (v > cutoff) as u32).sum::<u32>();
-                }
+    while q0 + CHUNK <= n {
+        let acc = vblock::<CHUNK>(rows, out, g, q0);
+        if count {
+            for (t, part) in acc.chunks_exact(tile).enumerate() {
+                above[q0 / tile + t] += part.iter().map(|&v| (v > cutoff) as u32).sum::<u32>();
             }
         }
-        q0 += m;
+        q0 += CHUNK;
+    }
+    let rest = q0;
+    while q0 + LANES <= n {
+        vblock::<LANES>(rows, out, g, q0);
+        q0 += LANES;
+    }
+    if q0 < n {
+        if n >= LANES {
+            // One more whole vector ending at the row's end (see hpass_body).
+            vblock::<LANES>(rows, out, g, n - LANES);
+        } else {
+            vblock_tail(rows, out, g, q0);
+        }
+    }
+    if count {
+        for (q, &v) in out.iter().enumerate().skip(rest) {
+            above[q / tile] += (v > cutoff) as u32;
+        }
+    }
+}
+
+/// `W` outputs of [`vpass_body`] from `q0`, accumulated in registers;
+/// returns them too.
+#[inline(always)]
+fn vblock<const W: usize>(rows: &[&[f32]], out: &mut [f32], g: &[f32], q0: usize) -> [f32; W] {
+    let h = g.len() - 1;
+    let mut acc = [0.0f32; W];
+    for (a, &x) in acc.iter_mut().zip(&rows[h][q0..q0 + W]) {
+        *a = g[0] * x;
+    }
+    for (k, &gk) in g.iter().enumerate().skip(1) {
+        let (u, d) = (&rows[h - k][q0..q0 + W], &rows[h + k][q0..q0 + W]);
+        for ((a, &x), &y) in acc.iter_mut().zip(u).zip(d) {
+            *a = gk.mul_add(x + y, *a);
+        }
+    }
+    out[q0..q0 + W].copy_from_slice(&acc);
+    acc
+}
+
+/// The outputs of [`vpass_body`] from `q0` to the end of a row shorter than
+/// one vector.
+#[inline(always)]
+fn vblock_tail(rows: &[&[f32]], out: &mut [f32], g: &[f32], q0: usize) {
+    let h = g.len() - 1;
+    let tail = &mut out[q0..];
+    let m = tail.len();
+    for (a, &x) in tail.iter_mut().zip(&rows[h][q0..q0 + m]) {
+        *a = g[0] * x;
+    }
+    for (k, &gk) in g.iter().enumerate().skip(1) {
+        let (u, d) = (&rows[h - k][q0..q0 + m], &rows[h + k][q0..q0 + m]);
+        for ((a, &x), &y) in tail.iter_mut().zip(u).zip(d) {
+            *a = gk.mul_add(x + y, *a);
+        }
     }
 }
 
