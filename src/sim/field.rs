@@ -110,6 +110,8 @@ pub struct Field {
     /// [`super::tick`]), and its scratch plane.
     tick: Option<TickKernel>,
     tmp: tick::AlignedPlane,
+    /// Tiles of `tmp` the last horizontal pass wrote (the rest is zero).
+    tmp_tiles: Vec<bool>,
 }
 
 impl Field {
@@ -140,6 +142,7 @@ impl Field {
             updates: 0,
             tick: None,
             tmp: tick::AlignedPlane::default(),
+            tmp_tiles: Vec::new(),
         }
     }
 
@@ -151,6 +154,7 @@ impl Field {
             return false;
         }
         self.tmp = tick::AlignedPlane::new(dom.nx, dom.ny);
+        self.tmp_tiles = vec![false; dom.tiles_x * dom.tiles_y];
         self.tick = Some(kernel);
         true
     }
@@ -338,8 +342,19 @@ impl Field {
         let parallel = nx * ny >= 250_000;
         let band_len = TILE * stride;
         let ts = self.tmp.stride;
+        // tmp must be zero outside this tick's horizontal pass: clear what
+        // the last one wrote and this one will not overwrite.
+        for (tile, (&was, &now)) in self.tmp_tiles.iter().zip(&hx).enumerate() {
+            if was && !now {
+                let (i0, t) = ((tile % tx) * TILE, tile / tx);
+                let i1 = (i0 + TILE).min(nx);
+                for j in t * TILE..((t + 1) * TILE).min(ny) {
+                    self.tmp.as_mut_slice()[j * ts + i0..j * ts + i1].fill(0.0);
+                }
+            }
+        }
         // Horizontal pass, c -> tmp, on the active tiles widened along x
-        // (elsewhere the result is zero, and tmp already holds zero there).
+        // (elsewhere the result is zero, and so is tmp).
         {
             let (c, gx) = (&self.c, &k.gx);
             let body = self.tmp.as_mut_slice();
@@ -401,16 +416,7 @@ impl Field {
                 body.chunks_mut(band_len).enumerate().map(work).collect()
             }
         };
-        // Back to zero where the horizontal pass wrote, for the next tick.
-        for t in 0..ty {
-            for (s0, s1) in runs(&hx[t * tx..(t + 1) * tx]) {
-                let (i0, i1) = (s0 * TILE, (s1 * TILE).min(nx));
-                for j in t * TILE..((t + 1) * TILE).min(ny) {
-                    let a = j * ts + i0;
-                    self.tmp.as_mut_slice()[a..a + i1 - i0].fill(0.0);
-                }
-            }
-        }
+        self.tmp_tiles = hx;
         self.finish(dom, results);
     }
 }
