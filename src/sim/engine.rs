@@ -341,264 +341,262 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
     let mut stop = "time-limit";
     while step < max_steps {
         let t = step as f64 * p.dt_s;
-        {
-            // --- Bursting units.
-            for u in 0..prep.n_burst_units {
-                if t >= burst_next[u] {
-                    burst_end[u] = burst_next[u] + p.burst_duration_s;
-                    let gap: f64 = -p.burst_period_s * (1.0 - rng.random::<f64>()).ln();
-                    burst_next[u] = burst_end[u] + gap;
+        // --- Bursting units.
+        for u in 0..prep.n_burst_units {
+            if t >= burst_next[u] {
+                burst_end[u] = burst_next[u] + p.burst_duration_s;
+                let gap: f64 = -p.burst_period_s * (1.0 - rng.random::<f64>()).ln();
+                burst_next[u] = burst_end[u] + gap;
+            }
+        }
+        t_quanta.retain(t, quantum_life);
+        let bursting = |k: usize| prep.n_burst_units > 0 && t < burst_end[prep.burst_unit[k]];
+
+        // --- Somata: answer triggers, burst, sprout. What each senses of T
+        // is read before any of them acts (only walkers deposit T), in
+        // parallel on large cultures.
+        let t_at = |site: &SomaSite| field::sample(dom, &t_field.c, site.pos[0] / a0, site.pos[1] / a0).0;
+        let t_seen: Vec<f64> = if chemo && prep.somata.len() >= PARALLEL_SENSING {
+            prep.somata.par_iter().map(t_at).collect()
+        } else {
+            Vec::new()
+        };
+        for (k, site) in prep.somata.iter().enumerate() {
+            let st = &mut somata[k];
+            if chemo {
+                let sensed = if t_seen.is_empty() { t_at(site) } else { t_seen[k] };
+                if sensed > p.t_threshold && t >= st.refractory_until {
+                    // A soma is blind to its own growth cones' trigger (self-
+                    // avoidance). Their share is estimated with the free-space
+                    // Green's function. Where it is small it is subtracted;
+                    // where it dominates, walls may have reflected it well
+                    // above the estimate, so the sensed value is split in the
+                    // ratio of the own and foreign estimates instead, which
+                    // reflections scale alike.
+                    let near = |q: &(f64, [f64; 2], usize)| {
+                        let tau = t - q.0;
+                        let r2 = (q.1[0] - site.pos[0]).powi(2) + (q.1[1] - site.pos[1]).powi(2);
+                        if tau > 0.0 && r2 < 64.0 * p.d_t * tau { green(p.q_t, p.d_t, p.lambda_t, r2, tau) } else { 0.0 }
+                    };
+                    st.t_own.retain(|q| t - q.0 < quantum_life);
+                    let own: f64 = st.t_own.iter().map(|&(tq, x)| near(&(tq, x, k))).sum();
+                    let foreign_share = if own <= 0.3 * sensed {
+                        sensed - own
+                    } else {
+                        let foreign: f64 = t_quanta.near(site.pos).filter(|q| q.2 != k).map(near).sum();
+                        sensed * foreign / (foreign + own)
+                    };
+                    if foreign_share > p.t_threshold {
+                        a_field.add_at(dom, site.pos[0] / a0, site.pos[1] / a0, (p.q_as / a2) as f32);
+                        st.a_quanta.push((t, p.q_as, site.pos));
+                        st.refractory_until = t + p.tau_a_s;
+                    }
                 }
             }
-            t_quanta.retain(t, quantum_life);
-            let bursting = |k: usize| prep.n_burst_units > 0 && t < burst_end[prep.burst_unit[k]];
-
-            // --- Somata: answer triggers, burst, sprout. What each senses of T
-            // is read before any of them acts (only walkers deposit T), in
-            // parallel on large cultures.
-            let t_at = |site: &SomaSite| field::sample(dom, &t_field.c, site.pos[0] / a0, site.pos[1] / a0).0;
-            let t_seen: Vec<f64> = if chemo && prep.somata.len() >= PARALLEL_SENSING {
-                prep.somata.par_iter().map(t_at).collect()
-            } else {
-                Vec::new()
-            };
-            for (k, site) in prep.somata.iter().enumerate() {
-                let st = &mut somata[k];
-                if chemo {
-                    let sensed = if t_seen.is_empty() { t_at(site) } else { t_seen[k] };
-                    if sensed > p.t_threshold && t >= st.refractory_until {
-                        // A soma is blind to its own growth cones' trigger (self-
-                        // avoidance). Their share is estimated with the free-space
-                        // Green's function. Where it is small it is subtracted;
-                        // where it dominates, walls may have reflected it well
-                        // above the estimate, so the sensed value is split in the
-                        // ratio of the own and foreign estimates instead, which
-                        // reflections scale alike.
-                        let near = |q: &(f64, [f64; 2], usize)| {
-                            let tau = t - q.0;
-                            let r2 = (q.1[0] - site.pos[0]).powi(2) + (q.1[1] - site.pos[1]).powi(2);
-                            if tau > 0.0 && r2 < 64.0 * p.d_t * tau { green(p.q_t, p.d_t, p.lambda_t, r2, tau) } else { 0.0 }
-                        };
-                        st.t_own.retain(|q| t - q.0 < quantum_life);
-                        let own: f64 = st.t_own.iter().map(|&(tq, x)| near(&(tq, x, k))).sum();
-                        let foreign_share = if own <= 0.3 * sensed {
-                            sensed - own
-                        } else {
-                            let foreign: f64 = t_quanta.near(site.pos).filter(|q| q.2 != k).map(near).sum();
-                            sensed * foreign / (foreign + own)
-                        };
-                        if foreign_share > p.t_threshold {
-                            a_field.add_at(dom, site.pos[0] / a0, site.pos[1] / a0, (p.q_as / a2) as f32);
-                            st.a_quanta.push((t, p.q_as, site.pos));
-                            st.refractory_until = t + p.tau_a_s;
-                        }
-                    }
-                }
-                if bursting(k) && p.burst_a_rate > 0.0 {
-                    a_field.add_at(dom, site.pos[0] / a0, site.pos[1] / a0, (p.burst_a_rate * tick / a2) as f32);
-                    st.a_quanta.push((t, p.burst_a_rate * tick, site.pos));
-                }
-                st.a_quanta.retain(|(tq, _, _)| t - tq < a_life);
-                if site.normal && st.walker.is_none() && (st.sent as f64) < p.max_neurites && t >= st.next_start {
-                    let th: f64 = rng.random_range(0.0..2.0 * PI);
-                    let start = [
-                        (site.pos[0] + site.radius * th.cos()).clamp(0.0, w_um),
-                        (site.pos[1] + site.radius * th.sin()).clamp(0.0, h_um),
-                    ];
-                    st.walker = Some(walkers.len());
-                    walkers.push(Walker {
-                        soma: k,
-                        ordinal: st.sent,
-                        pos: start,
-                        heading: th,
-                        counters: [0; 12],
-                        energy: p.e0 + (p.feeding(st.sent, st.connections) - p.omega) * p.prime_s,
-                        length: 0.0,
-                        fate: Fate::Growing,
-                        t_start: t,
-                        t_end: t,
-                        triggered: false,
-                        last_t: f64::NEG_INFINITY,
-                        t_quanta: 0,
-                        first_trigger: None,
-                        head_before: [0.0; 2],
-                        head_after: [0.0; 2],
-                        path: vec![site.pos, start],
-                    });
-                    st.sent += 1;
-                }
+            if bursting(k) && p.burst_a_rate > 0.0 {
+                a_field.add_at(dom, site.pos[0] / a0, site.pos[1] / a0, (p.burst_a_rate * tick / a2) as f32);
+                st.a_quanta.push((t, p.burst_a_rate * tick, site.pos));
             }
+            st.a_quanta.retain(|(tq, _, _)| t - tq < a_life);
+            if site.normal && st.walker.is_none() && (st.sent as f64) < p.max_neurites && t >= st.next_start {
+                let th: f64 = rng.random_range(0.0..2.0 * PI);
+                let start = [
+                    (site.pos[0] + site.radius * th.cos()).clamp(0.0, w_um),
+                    (site.pos[1] + site.radius * th.sin()).clamp(0.0, h_um),
+                ];
+                st.walker = Some(walkers.len());
+                walkers.push(Walker {
+                    soma: k,
+                    ordinal: st.sent,
+                    pos: start,
+                    heading: th,
+                    counters: [0; 12],
+                    energy: p.e0 + (p.feeding(st.sent, st.connections) - p.omega) * p.prime_s,
+                    length: 0.0,
+                    fate: Fate::Growing,
+                    t_start: t,
+                    t_end: t,
+                    triggered: false,
+                    last_t: f64::NEG_INFINITY,
+                    t_quanta: 0,
+                    first_trigger: None,
+                    head_before: [0.0; 2],
+                    head_after: [0.0; 2],
+                    path: vec![site.pos, start],
+                });
+                st.sent += 1;
+            }
+        }
 
-            // --- Walkers, in emission order.
-            // Nothing a walker does in its turn changes what the others sense
-            // unless walkers emit A themselves, so on large cultures every
-            // growing walker senses in parallel first; the values are the same.
-            let growing: Vec<usize> = (0..walkers.len()).filter(|&wi| walkers[wi].fate == Fate::Growing).collect();
-            let sensed: Vec<Sensed> = if p.q_agc == 0.0 && growing.len() >= PARALLEL_SENSING {
-                growing.par_iter().map(|&wi| sense(prep, &a_field.c, &somata[walkers[wi].soma].a_quanta, &walkers[wi], t)).collect()
-            } else {
-                Vec::new()
-            };
-            for (g, &wi) in growing.iter().enumerate() {
-                if walkers[wi].fate != Fate::Growing {
-                    continue;
+        // --- Walkers, in emission order.
+        // Nothing a walker does in its turn changes what the others sense
+        // unless walkers emit A themselves, so on large cultures every
+        // growing walker senses in parallel first; the values are the same.
+        let growing: Vec<usize> = (0..walkers.len()).filter(|&wi| walkers[wi].fate == Fate::Growing).collect();
+        let sensed: Vec<Sensed> = if p.q_agc == 0.0 && growing.len() >= PARALLEL_SENSING {
+            growing.par_iter().map(|&wi| sense(prep, &a_field.c, &somata[walkers[wi].soma].a_quanta, &walkers[wi], t)).collect()
+        } else {
+            Vec::new()
+        };
+        for (g, &wi) in growing.iter().enumerate() {
+            if walkers[wi].fate != Fate::Growing {
+                continue;
+            }
+            let k = walkers[wi].soma;
+            let w = &walkers[wi];
+            let (lx, ly) = (w.pos[0] / a0, w.pos[1] / a0);
+            let here = if sensed.is_empty() { sense(prep, &a_field.c, &somata[k].a_quanta, w, t) } else { sensed[g] };
+            let (a_here, ga) = (here.a, here.ga);
+            let gamma = p.feeding(w.ordinal, somata[k].connections);
+            // K(A) = k_abs k_a / (k_a + A): uptake saturates like the receptors.
+            let dedt = gamma - p.omega - p.lambda_e * w.length + p.k_abs * p.k_a / (p.k_a + a_here) * a_here;
+            let w = &mut walkers[wi];
+            w.energy += dedt * tick;
+            if w.energy <= 0.0 {
+                w.fate = Fate::Degenerated;
+                w.t_end = t;
+                somata[k].walker = None;
+                somata[k].next_start = t;
+                continue;
+            }
+            // Triggering agent: first when dE/dt turns negative, then every
+            // tau_T while it stays negative and too little A is sensed.
+            if chemo && dedt < 0.0 && (!w.triggered || (t - w.last_t >= p.tau_t_s && a_here < p.a_threshold)) {
+                t_field.add_at(dom, lx, ly, (p.q_t / a2) as f32);
+                if p.q_agc > 0.0 {
+                    a_field.add_at(dom, lx, ly, (p.q_agc / a2) as f32);
                 }
-                let k = walkers[wi].soma;
-                let w = &walkers[wi];
-                let (lx, ly) = (w.pos[0] / a0, w.pos[1] / a0);
-                let here = if sensed.is_empty() { sense(prep, &a_field.c, &somata[k].a_quanta, w, t) } else { sensed[g] };
-                let (a_here, ga) = (here.a, here.ga);
-                let gamma = p.feeding(w.ordinal, somata[k].connections);
-                // K(A) = k_abs k_a / (k_a + A): uptake saturates like the receptors.
-                let dedt = gamma - p.omega - p.lambda_e * w.length + p.k_abs * p.k_a / (p.k_a + a_here) * a_here;
-                let w = &mut walkers[wi];
-                w.energy += dedt * tick;
-                if w.energy <= 0.0 {
-                    w.fate = Fate::Degenerated;
-                    w.t_end = t;
-                    somata[k].walker = None;
-                    somata[k].next_start = t;
-                    continue;
+                if !w.triggered {
+                    w.first_trigger = Some((w.length, (gamma - p.omega) / p.lambda_e));
                 }
-                // Triggering agent: first when dE/dt turns negative, then every
-                // tau_T while it stays negative and too little A is sensed.
-                if chemo && dedt < 0.0 && (!w.triggered || (t - w.last_t >= p.tau_t_s && a_here < p.a_threshold)) {
-                    t_field.add_at(dom, lx, ly, (p.q_t / a2) as f32);
-                    if p.q_agc > 0.0 {
-                        a_field.add_at(dom, lx, ly, (p.q_agc / a2) as f32);
-                    }
-                    if !w.triggered {
-                        w.first_trigger = Some((w.length, (gamma - p.omega) / p.lambda_e));
-                    }
-                    w.triggered = true;
-                    w.last_t = t;
-                    w.t_quanta += 1;
-                    t_quanta.push((t, w.pos, k));
-                    somata[k].t_own.push((t, w.pos));
-                }
-                // Direction probabilities.
-                let x = (dedt / (p.lambda_e * p.gain_width_um)).clamp(-50.0, 50.0);
-                let mut gain_a = p.g_a * sigmoid(-x);
-                if prep.n_burst_units > 0 && t < burst_end[prep.burst_unit[k]] {
-                    gain_a *= p.burst_gain;
-                }
-                let gain_r = p.g_r * sigmoid(x);
-                let (r_val, gr) = (here.r, here.gr);
-                let s_r = p.k_r / (p.k_r + r_val).powi(2);
-                let s_a = p.k_a / (p.k_a + a_here).powi(2);
-                let on_stripe = stripes.map(|s| s.contains(w.pos[0], w.pos[1])).unwrap_or(false);
-                let mut prob = [0.0f64; 12];
-                let mut total = 0.0;
-                for n in 0..12 {
-                    let th = w.heading + n as f64 * PI / 6.0;
-                    let (c, s) = (th.cos(), th.sin());
-                    let end = [w.pos[0] + p.step_um * c, w.pos[1] + p.step_um * s];
-                    if end[0] < 0.0 || end[1] < 0.0 || end[0] > w_um || end[1] > h_um {
-                        continue;
-                    }
-                    let (ei, ej) = (((end[0] / a0) as usize).min(dom.nx - 1), ((end[1] / a0) as usize).min(dom.ny - 1));
-                    if !dom.is_open(ei, ej) {
-                        continue;
-                    }
-                    let mut base = p0[n];
-                    if let (Some(st), Some(ax)) = (stripes, axis) {
-                        if on_stripe && along_axis(th, ax) {
-                            base *= p.stripe_factor;
-                        }
-                        if p.off_stripe_factor < 1.0 && !st.contains(end[0], end[1]) {
-                            base *= p.off_stripe_factor;
-                        }
-                    }
-                    let mut v = base;
-                    if chemo {
-                        v += gain_a * s_a * (ga[0] * c + ga[1] * s) - gain_r * s_r * (gr[0] * c + gr[1] * s);
-                    }
-                    let v = v.max(0.0);
-                    prob[n] = v;
-                    total += v;
-                }
-                if total <= 0.0 {
-                    continue; // boxed in: wait
-                }
-                let mut u: f64 = rng.random::<f64>() * total;
-                let mut n = 11;
-                for (m, &v) in prob.iter().enumerate() {
-                    if u < v {
-                        n = m;
-                        break;
-                    }
-                    u -= v;
-                }
-                while prob[n] == 0.0 {
-                    n -= 1; // rounding fell past the last non-zero entry
-                }
-                w.counters[n] += 1;
-                if (w.counters[n] as f64) < p.n_c {
-                    continue;
-                }
-                // Move.
+                w.triggered = true;
+                w.last_t = t;
+                w.t_quanta += 1;
+                t_quanta.push((t, w.pos, k));
+                somata[k].t_own.push((t, w.pos));
+            }
+            // Direction probabilities.
+            let x = (dedt / (p.lambda_e * p.gain_width_um)).clamp(-50.0, 50.0);
+            let mut gain_a = p.g_a * sigmoid(-x);
+            if prep.n_burst_units > 0 && t < burst_end[prep.burst_unit[k]] {
+                gain_a *= p.burst_gain;
+            }
+            let gain_r = p.g_r * sigmoid(x);
+            let (r_val, gr) = (here.r, here.gr);
+            let s_r = p.k_r / (p.k_r + r_val).powi(2);
+            let s_a = p.k_a / (p.k_a + a_here).powi(2);
+            let on_stripe = stripes.map(|s| s.contains(w.pos[0], w.pos[1])).unwrap_or(false);
+            let mut prob = [0.0f64; 12];
+            let mut total = 0.0;
+            for n in 0..12 {
                 let th = w.heading + n as f64 * PI / 6.0;
-                let from = w.pos;
-                let to = [from[0] + p.step_um * th.cos(), from[1] + p.step_um * th.sin()];
-                w.counters = [0; 12];
-                w.heading = th.rem_euclid(2.0 * PI);
-                w.pos = to;
-                w.length += p.step_um;
-                w.path.push(to);
-                let lc_w = (p.feeding(w.ordinal, somata[k].connections) - p.omega) / p.lambda_e;
-                let hd = if w.length <= lc_w {
-                    &mut w.head_before
-                } else {
-                    &mut w.head_after
-                };
-                hd[0] += th.cos();
-                hd[1] += th.sin();
-                let seg = (w.path.len() - 2) as u32;
-                // Contacts: another cell's soma first, then another cell's neurite.
-                let soma_hit = prep.index.touched(from, to, k, p.soma_contact_um);
-                let neurite_hit = if soma_hit.is_none() {
-                    let ws = &walkers;
-                    grid.touched(
-                        from,
-                        to,
-                        p.contact_um,
-                        |o| ws[o as usize].soma != k && ws[o as usize].fate != Fate::Degenerated,
-                        |o, s| (ws[o as usize].path[s as usize], ws[o as usize].path[s as usize + 1]),
-                    )
-                } else {
-                    None
-                };
-                let target = soma_hit.map(|s| (s, Contact::Soma)).or(neurite_hit.map(|(o, _)| (walkers[o as usize].soma, Contact::Neurite)));
-                grid.insert(wi as u32, seg, from, to);
-                if let Some((target, contact)) = target {
-                    let w = &mut walkers[wi];
-                    w.fate = Fate::Connected;
-                    w.t_end = t;
-                    let (a, b) = (prep.somata[k].pos, prep.somata[target].pos);
-                    connections.push(Connection {
-                        from: prep.somata[k].id,
-                        to: prep.somata[target].id,
-                        contact,
-                        t,
-                        length_um: (a[0] - b[0]).hypot(a[1] - b[1]),
-                        walker: wi,
-                    });
-                    somata[k].connections += 1;
-                    somata[k].walker = None;
-                    somata[k].next_start = t;
+                let (c, s) = (th.cos(), th.sin());
+                let end = [w.pos[0] + p.step_um * c, w.pos[1] + p.step_um * s];
+                if end[0] < 0.0 || end[1] < 0.0 || end[0] > w_um || end[1] > h_um {
+                    continue;
                 }
+                let (ei, ej) = (((end[0] / a0) as usize).min(dom.nx - 1), ((end[1] / a0) as usize).min(dom.ny - 1));
+                if !dom.is_open(ei, ej) {
+                    continue;
+                }
+                let mut base = p0[n];
+                if let (Some(st), Some(ax)) = (stripes, axis) {
+                    if on_stripe && along_axis(th, ax) {
+                        base *= p.stripe_factor;
+                    }
+                    if p.off_stripe_factor < 1.0 && !st.contains(end[0], end[1]) {
+                        base *= p.off_stripe_factor;
+                    }
+                }
+                let mut v = base;
+                if chemo {
+                    v += gain_a * s_a * (ga[0] * c + ga[1] * s) - gain_r * s_r * (gr[0] * c + gr[1] * s);
+                }
+                let v = v.max(0.0);
+                prob[n] = v;
+                total += v;
             }
+            if total <= 0.0 {
+                continue; // boxed in: wait
+            }
+            let mut u: f64 = rng.random::<f64>() * total;
+            let mut n = 11;
+            for (m, &v) in prob.iter().enumerate() {
+                if u < v {
+                    n = m;
+                    break;
+                }
+                u -= v;
+            }
+            while prob[n] == 0.0 {
+                n -= 1; // rounding fell past the last non-zero entry
+            }
+            w.counters[n] += 1;
+            if (w.counters[n] as f64) < p.n_c {
+                continue;
+            }
+            // Move.
+            let th = w.heading + n as f64 * PI / 6.0;
+            let from = w.pos;
+            let to = [from[0] + p.step_um * th.cos(), from[1] + p.step_um * th.sin()];
+            w.counters = [0; 12];
+            w.heading = th.rem_euclid(2.0 * PI);
+            w.pos = to;
+            w.length += p.step_um;
+            w.path.push(to);
+            let lc_w = (p.feeding(w.ordinal, somata[k].connections) - p.omega) / p.lambda_e;
+            let hd = if w.length <= lc_w {
+                &mut w.head_before
+            } else {
+                &mut w.head_after
+            };
+            hd[0] += th.cos();
+            hd[1] += th.sin();
+            let seg = (w.path.len() - 2) as u32;
+            // Contacts: another cell's soma first, then another cell's neurite.
+            let soma_hit = prep.index.touched(from, to, k, p.soma_contact_um);
+            let neurite_hit = if soma_hit.is_none() {
+                let ws = &walkers;
+                grid.touched(
+                    from,
+                    to,
+                    p.contact_um,
+                    |o| ws[o as usize].soma != k && ws[o as usize].fate != Fate::Degenerated,
+                    |o, s| (ws[o as usize].path[s as usize], ws[o as usize].path[s as usize + 1]),
+                )
+            } else {
+                None
+            };
+            let target = soma_hit.map(|s| (s, Contact::Soma)).or(neurite_hit.map(|(o, _)| (walkers[o as usize].soma, Contact::Neurite)));
+            grid.insert(wi as u32, seg, from, to);
+            if let Some((target, contact)) = target {
+                let w = &mut walkers[wi];
+                w.fate = Fate::Connected;
+                w.t_end = t;
+                let (a, b) = (prep.somata[k].pos, prep.somata[target].pos);
+                connections.push(Connection {
+                    from: prep.somata[k].id,
+                    to: prep.somata[target].id,
+                    contact,
+                    t,
+                    length_um: (a[0] - b[0]).hypot(a[1] - b[1]),
+                    walker: wi,
+                });
+                somata[k].connections += 1;
+                somata[k].walker = None;
+                somata[k].next_start = t;
+            }
+        }
 
-            let growing = walkers.iter().any(|w| w.fate == Fate::Growing);
-            let can_sprout = prep
-                .somata
-                .iter()
-                .zip(&somata)
-                .any(|(s, st)| s.normal && (st.sent as f64) < p.max_neurites);
-            if !growing && !can_sprout {
-                stop = "quiescent";
-                break;
-            }
+        let growing = walkers.iter().any(|w| w.fate == Fate::Growing);
+        let can_sprout = prep
+            .somata
+            .iter()
+            .zip(&somata)
+            .any(|(s, st)| s.normal && (st.sent as f64) < p.max_neurites);
+        if !growing && !can_sprout {
+            stop = "quiescent";
+            break;
         }
         // The fields go on to the next tick. A last partial tick is not
         // stepped: nothing reads the fields after the run.
