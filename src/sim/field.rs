@@ -213,23 +213,7 @@ impl Field {
     pub fn step(&mut self, dom: &Domain, recount: bool) {
         let (tx, ty) = (dom.tiles_x, dom.tiles_y);
         // Tiles to update: active ones dilated by one tile.
-        let mut todo = vec![false; tx * ty];
-        let mut any = false;
-        for t in 0..ty {
-            for s in 0..tx {
-                if self.active[t * tx + s] {
-                    any = true;
-                    for dt in t.saturating_sub(1)..=(t + 1).min(ty - 1) {
-                        for ds in s.saturating_sub(1)..=(s + 1).min(tx - 1) {
-                            todo[dt * tx + ds] = true;
-                        }
-                    }
-                }
-            }
-        }
-        if !any {
-            return;
-        }
+        let Some(todo) = dilate(&self.active, tx, ty, 1, 1) else { return };
         let stride = dom.stride;
         let (c, r, cc, cutoff) = (&self.c, self.r, &self.cc, self.cutoff);
         let rows_per_band = TILE * stride;
