@@ -713,9 +713,10 @@ pub fn steady_state(dom: &Domain, d: f64, lambda: f64, sources: &[(f64, f64, f64
     let mut p = z.clone();
     let mut ap = vec![0.0f64; n];
     let mut rz = dot(&rres, &z);
-    // f32 output: a relative residual of 1e-9 bounds the relative error by
-    // about 1e-9 times the condition number (under 1e4 here), far below f32
-    // resolution.
+    // Stop at a relative residual of 1e-9: the relative error is at most
+    // that times the condition number, about (lambda + 8 D / a0^2) / lambda,
+    // which is under 2,000 for the default parameters (R and A), so the
+    // error stays below f32 resolution; a far smaller lambda loosens this.
     for _ in 0..20_000 {
         apply(&p, &mut ap);
         let pap = dot(&p, &ap);
