@@ -10,10 +10,11 @@
 //! with the decay folded into the vertical taps.
 //!
 //! Against the explicit nine-point steps it replaces (nine per tick by
-//! default), this does two passes over the data instead of nine and about
-//! half the arithmetic, and it is exact where the steps are only
-//! consistent: their per-tick error in the short-wavelength modes that point
-//! deposits excite is gone. The taps are the sampled Gaussian, truncated
+//! default), this makes two passes over the data instead of nine with
+//! about the same arithmetic (19 taps a pass against nine stencils), and
+//! `selfwire bench sim` measures it 1.6-1.8x faster; it is also exact where
+//! the steps are only consistent: their per-tick error in the
+//! short-wavelength modes that point deposits excite is gone. The taps are the sampled Gaussian, truncated
 //! where the two-sided tail mass drops below [`TAIL`] and renormalised, so
 //! mass is conserved to rounding; the sampled width is widened slightly so
 //! the taps' variance is `sigma^2` exactly (checked in the tests).
