@@ -376,7 +376,8 @@ impl Field {
                 let mut rows: Vec<&[f32]> = Vec::with_capacity(2 * h + 1);
                 for (s0, s1) in runs(&todo[t * tx..(t + 1) * tx]) {
                     let (i0, i1) = (s0 * TILE, (s1 * TILE).min(nx));
-                    let mut above = vec![0u32; s1 - s0];
+                    // Running maxima per column of the run, over the band's rows.
+                    let mut colmax = vec![f32::NEG_INFINITY; i1 - i0];
                     for j in j0..j1 {
                         rows.clear();
                         for d in 0..=2 * h {
@@ -384,12 +385,13 @@ impl Field {
                             rows.push(&tmp[a..a + i1 - i0]);
                         }
                         let o = (j - j0) * stride + 1;
-                        tick::vpass(&rows, &mut band[o + i0..o + i1], gy, cutoff, &mut above, TILE, true);
+                        tick::vpass(&rows, &mut band[o + i0..o + i1], gy, Some(&mut colmax));
                     }
                     for (q, tile) in (s0..s1).enumerate() {
                         let w = ((tile + 1) * TILE).min(nx) - tile * TILE;
                         n += (w * (j1 - j0)) as u64;
-                        flags.push((t * tx + tile, above[q] > 0));
+                        let on = colmax[q * TILE..q * TILE + w].iter().any(|&m| m > cutoff);
+                        flags.push((t * tx + tile, on));
                     }
                 }
                 (n, flags)

@@ -234,67 +234,74 @@ fn hblock_tail(ext: &[f32], out: &mut [f32], g: &[f32], q0: usize) {
 
 /// Vertical pass: `out[q] = g0 rows[h][q] + sum_k g_k (rows[h - k][q] +
 /// rows[h + k][q])`, with `rows` the `2h + 1` input rows centred on the
-/// output row. With `count`, adds to `above[q / tile]` how many outputs
-/// exceed `cutoff`.
-pub fn vpass(rows: &[&[f32]], out: &mut [f32], g: &[f32], cutoff: f32, above: &mut [u32], tile: usize, count: bool) {
+/// output row. With `colmax`, also raises `colmax[q]` to `out[q]` where that
+/// is larger (the caller's running column maxima, from which it tells which
+/// tiles still hold a value above the activity cutoff).
+pub fn vpass(rows: &[&[f32]], out: &mut [f32], g: &[f32], colmax: Option<&mut [f32]>) {
     let h = g.len() - 1;
     assert!(rows.len() == 2 * h + 1 && rows.iter().all(|r| r.len() == out.len()));
-    assert!(CHUNK % tile == 0 && (!count || above.len() >= out.len().div_ceil(tile)));
+    assert!(colmax.as_ref().is_none_or(|m| m.len() == out.len()));
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
         // SAFETY: the CPU supports AVX-512F and FMA (checked); the body is
         // safe code.
-        unsafe { vpass_avx512(rows, out, g, cutoff, above, tile, count) };
+        unsafe { vpass_avx512(rows, out, g, colmax) };
         return;
     }
-    vpass_body(rows, out, g, cutoff, above, tile, count);
+    vpass_body(rows, out, g, colmax);
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,fma")]
-unsafe fn vpass_avx512(rows: &[&[f32]], out: &mut [f32], g: &[f32], cutoff: f32, above: &mut [u32], tile: usize, count: bool) {
-    vpass_body(rows, out, g, cutoff, above, tile, count)
+unsafe fn vpass_avx512(rows: &[&[f32]], out: &mut [f32], g: &[f32], colmax: Option<&mut [f32]>) {
+    vpass_body(rows, out, g, colmax)
 }
 
-/// The portable body of [`vpass`] (see [`hpass_body`]); outputs are counted
-/// while still in registers.
+/// The portable body of [`vpass`] (see [`hpass_body`]); the column maxima
+/// are raised while the outputs are still in registers.
 #[inline(always)]
-pub fn vpass_body(rows: &[&[f32]], out: &mut [f32], g: &[f32], cutoff: f32, above: &mut [u32], tile: usize, count: bool) {
+pub fn vpass_body(rows: &[&[f32]], out: &mut [f32], g: &[f32], colmax: Option<&mut [f32]>) {
     let n = out.len();
+    let mut none = [0.0f32; 0];
+    let (track, colmax) = match colmax {
+        Some(m) => (true, m),
+        None => (false, &mut none[..]),
+    };
     let mut q0 = 0;
     while q0 + CHUNK <= n {
-        let acc = vblock::<CHUNK>(rows, out, g, q0);
-        if count {
-            for (t, part) in acc.chunks_exact(tile).enumerate() {
-                above[q0 / tile + t] += part.iter().map(|&v| (v > cutoff) as u32).sum::<u32>();
-            }
-        }
+        vblock::<CHUNK>(rows, out, g, q0, track, colmax);
         q0 += CHUNK;
     }
-    let rest = q0;
     while q0 + LANES <= n {
-        vblock::<LANES>(rows, out, g, q0);
+        vblock::<LANES>(rows, out, g, q0, track, colmax);
         q0 += LANES;
     }
     if q0 < n {
         if n >= LANES {
-            // One more whole vector ending at the row's end (see hpass_body).
-            vblock::<LANES>(rows, out, g, n - LANES);
+            // One more whole vector ending at the row's end (see hpass_body;
+            // raising a maximum twice to the same value changes nothing).
+            vblock::<LANES>(rows, out, g, n - LANES, track, colmax);
         } else {
             vblock_tail(rows, out, g, q0);
-        }
-    }
-    if count {
-        for (q, &v) in out.iter().enumerate().skip(rest) {
-            above[q / tile] += (v > cutoff) as u32;
+            if track {
+                raise(&mut colmax[q0..], &out[q0..]);
+            }
         }
     }
 }
 
-/// `W` outputs of [`vpass_body`] from `q0`, accumulated in registers;
-/// returns them too.
+/// `m[q] = max(m[q], v[q])`, written so that it is one `vmaxps` a vector.
 #[inline(always)]
-fn vblock<const W: usize>(rows: &[&[f32]], out: &mut [f32], g: &[f32], q0: usize) -> [f32; W] {
+fn raise(m: &mut [f32], v: &[f32]) {
+    for (m, &v) in m.iter_mut().zip(v) {
+        *m = if v > *m { v } else { *m };
+    }
+}
+
+/// `W` outputs of [`vpass_body`] from `q0`, accumulated in registers; with
+/// `track`, the column maxima from `q0` are raised to them.
+#[inline(always)]
+fn vblock<const W: usize>(rows: &[&[f32]], out: &mut [f32], g: &[f32], q0: usize, track: bool, colmax: &mut [f32]) {
     let h = g.len() - 1;
     let mut acc = [0.0f32; W];
     for (a, &x) in acc.iter_mut().zip(&rows[h][q0..q0 + W]) {
@@ -307,7 +314,9 @@ fn vblock<const W: usize>(rows: &[&[f32]], out: &mut [f32], g: &[f32], q0: usize
         }
     }
     out[q0..q0 + W].copy_from_slice(&acc);
-    acc
+    if track {
+        raise(&mut colmax[q0..q0 + W], &acc);
+    }
 }
 
 /// The outputs of [`vpass_body`] from `q0` to the end of a row shorter than
@@ -371,13 +380,18 @@ mod tests {
             assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "hpass n={n}");
             let rows: Vec<Vec<f32>> = (0..2 * h + 1).map(|_| (0..n).map(|_| rng.random::<f32>()).collect()).collect();
             let refs: Vec<&[f32]> = rows.iter().map(|r| r.as_slice()).collect();
-            let mut above = vec![0u32; n.div_ceil(32)];
-            vpass(&refs, &mut a, &k.gy, 0.5, &mut above, 32, true);
-            let mut above_b = vec![0u32; n.div_ceil(32)];
-            vpass_body(&refs, &mut b, &k.gy, 0.5, &mut above_b, 32, true);
-            assert_eq!(above, above_b, "counts n={n}");
+            let start: Vec<f32> = (0..n).map(|_| rng.random::<f32>() * 0.1).collect();
+            let mut ma = start.clone();
+            vpass(&refs, &mut a, &k.gy, Some(&mut ma));
+            let mut mb = start.clone();
+            vpass_body(&refs, &mut b, &k.gy, Some(&mut mb));
             assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "vpass n={n}");
-            assert_eq!(above.iter().sum::<u32>() as usize, b.iter().filter(|&&v| v > 0.5).count());
+            assert_eq!(ma, mb, "column maxima n={n}");
+            let want: Vec<f32> = start.iter().zip(&b).map(|(&m, &v)| m.max(v)).collect();
+            assert_eq!(mb, want, "column maxima n={n}");
+            let mut c = vec![0.0f32; n];
+            vpass(&refs, &mut c, &k.gy, None);
+            assert!(c.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "vpass without maxima n={n}");
         }
     }
 }
