@@ -369,6 +369,9 @@ impl Field {
         // Vertical pass with the decay, tmp -> next, on the dilated tiles.
         let results: Vec<(u64, Vec<(usize, bool)>)> = {
             let (tmp, gy, cutoff) = (self.tmp.as_slice(), &k.gy, self.cutoff);
+            // Row j - h + d of the extended plane is row mirror[j + d] of tmp.
+            let mirror: Vec<usize> = (0..ny + 2 * h).map(|j| tick::reflect(j as isize - h as isize, ny)).collect();
+            let mirror = &mirror;
             let body = &mut self.next[stride..stride + ny * stride];
             let work = |(t, band): (usize, &mut [f32])| -> (u64, Vec<(usize, bool)>) {
                 let (mut n, mut flags) = (0u64, Vec::new());
@@ -380,10 +383,7 @@ impl Field {
                     let mut colmax = vec![f32::NEG_INFINITY; i1 - i0];
                     for j in j0..j1 {
                         rows.clear();
-                        for d in 0..=2 * h {
-                            let a = tick::reflect(j as isize + d as isize - h as isize, ny) * ts + i0;
-                            rows.push(&tmp[a..a + i1 - i0]);
-                        }
+                        rows.extend(mirror[j..=j + 2 * h].iter().map(|&r| &tmp[r * ts + i0..r * ts + i1]));
                         let o = (j - j0) * stride + 1;
                         tick::vpass(&rows, &mut band[o + i0..o + i1], gy, Some(&mut colmax));
                     }
