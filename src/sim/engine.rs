@@ -355,7 +355,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
         // --- Somata: answer triggers, burst, sprout. What each senses of T
         // is read before any of them acts (only walkers deposit T), in
         // parallel on large cultures.
-        let t_at = |site: &SomaSite| field::sample(dom, &t_field.c, site.pos[0] / a0, site.pos[1] / a0).0;
+        let t_at = |site: &SomaSite| t_field.value_at(dom, site.pos[0] / a0, site.pos[1] / a0);
         let t_seen: Vec<f64> = if chemo && prep.somata.len() >= PARALLEL_SENSING {
             prep.somata.par_iter().map(t_at).collect()
         } else {

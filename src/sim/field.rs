@@ -191,6 +191,20 @@ impl Field {
         }
     }
 
+    /// The value of [`sample`] at lattice position (x, y), without reading
+    /// the sites when all of them lie in inactive tiles (which hold exactly
+    /// zero, so the sample is exactly zero too).
+    pub fn value_at(&self, dom: &Domain, x: f64, y: f64) -> f64 {
+        let ([i0, j0, i1, j1], _, _) = stencil_of(dom, x, y);
+        let tx = dom.tiles_x;
+        let live = |i: usize, j: usize| self.active[(j / TILE) * tx + i / TILE];
+        if live(i0, j0) || live(i1, j0) || live(i0, j1) || live(i1, j1) {
+            sample(dom, &self.c, x, y).0
+        } else {
+            0.0
+        }
+    }
+
     /// Whether any tile is active.
     pub fn any_active(&self) -> bool {
         self.active.iter().any(|&a| a)
@@ -761,19 +775,25 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     acc.iter().sum::<f64>() + tail
 }
 
-/// Bilinear sample of a padded array at lattice position (x, y) (site (i, j)
-/// has its centre at (i + 0.5, j + 0.5)); returns the value and gradient
-/// (per lattice unit). Closed cells contribute the nearest open value so a
-/// walker beside a barrier does not see a false gradient into it.
-pub fn sample(dom: &Domain, c: &[f32], x: f64, y: f64) -> (f64, [f64; 2]) {
+/// The sites `[i0, j0, i1, j1]` a bilinear sample at lattice position
+/// (x, y) reads and its weights `fx`, `fy` along x and y.
+#[inline]
+fn stencil_of(dom: &Domain, x: f64, y: f64) -> ([usize; 4], f64, f64) {
     let gx = (x - 0.5).clamp(0.0, (dom.nx - 1) as f64);
     let gy = (y - 0.5).clamp(0.0, (dom.ny - 1) as f64);
     let i0 = (gx.floor() as usize).min(dom.nx.saturating_sub(2));
     let j0 = (gy.floor() as usize).min(dom.ny.saturating_sub(2));
     let i1 = (i0 + 1).min(dom.nx - 1);
     let j1 = (j0 + 1).min(dom.ny - 1);
-    let fx = gx - i0 as f64;
-    let fy = gy - j0 as f64;
+    ([i0, j0, i1, j1], gx - i0 as f64, gy - j0 as f64)
+}
+
+/// Bilinear sample of a padded array at lattice position (x, y) (site (i, j)
+/// has its centre at (i + 0.5, j + 0.5)); returns the value and gradient
+/// (per lattice unit). Closed cells contribute the nearest open value so a
+/// walker beside a barrier does not see a false gradient into it.
+pub fn sample(dom: &Domain, c: &[f32], x: f64, y: f64) -> (f64, [f64; 2]) {
+    let ([i0, j0, i1, j1], fx, fy) = stencil_of(dom, x, y);
     let corners = [(i0, j0), (i1, j0), (i0, j1), (i1, j1)];
     let mut vals = [0.0f64; 4];
     let (mut sum, mut open) = (0.0, 0);
@@ -1161,5 +1181,30 @@ mod tests {
         }
         assert!(!g.any_active(), "a fast-decaying quantum must fade out");
         assert!(g.c.iter().all(|&v| v == 0.0));
+    }
+
+    /// `value_at` skips inactive tiles and still returns the bilinear
+    /// sample bit for bit, with either way of advancing, as the field
+    /// spreads and fades (positions include tile borders and lattice edges).
+    #[test]
+    fn value_at_equals_the_sample_everywhere() {
+        let dom = Domain::new(150, 90, |_, _| false);
+        for prop in [false, true] {
+            let mut f = if prop { propagated(&dom, 4.5, (-0.05f64 * 9.0).exp(), 1e-6) } else { Field::new(&dom, 0.25, 0.05, 1e-6) };
+            f.add(&dom, 40, 31, 1.0);
+            f.add(&dom, 149, 0, 0.5);
+            let (mut skipped, mut read) = (0, 0);
+            for tick in 0..30 {
+                f.advance(&dom, 9);
+                for k in 0..400 {
+                    let (x, y) = ((k * 37 % 1510) as f64 * 0.1, (k * 53 % 905) as f64 * 0.1);
+                    let want = sample(&dom, &f.c, x, y).0;
+                    let got = f.value_at(&dom, x, y);
+                    assert_eq!(got.to_bits(), want.to_bits(), "prop {prop} tick {tick} at ({x}, {y})");
+                    if want == 0.0 { skipped += 1 } else { read += 1 }
+                }
+            }
+            assert!(skipped > 0 && read > 0, "both cases exercised: {skipped} zero, {read} nonzero");
+        }
     }
 }
