@@ -92,9 +92,9 @@ impl Prepared {
         }
         let a2 = a0 * a0;
         let r_sources: Vec<(f64, f64, f64)> = somata.iter().map(|s| (s.pos[0] / a0, s.pos[1] / a0, p.gamma_r / a2)).collect();
-        let r_static = field::steady_state(&dom, p.d_r / a2, p.lambda_r, &r_sources);
+        let r_static = field::steady_state_cached(&dom, p.d_r / a2, p.lambda_r, &r_sources);
         let a_sources: Vec<(f64, f64, f64)> = culture.sources.iter().map(|s| (s.x_um / a0, s.y_um / a0, s.rate / a2)).collect();
-        let mut a_static = field::steady_state(&dom, p.d_a / a2, p.lambda_a, &a_sources);
+        let mut a_static = field::steady_state_cached(&dom, p.d_a / a2, p.lambda_a, &a_sources);
         if culture.background.a > 0.0 {
             for (v, o) in a_static.iter_mut().zip(&dom.open) {
                 if *o != 0.0 {

@@ -680,6 +680,45 @@ pub fn deposit_weights(dom: &Domain, x: f64, y: f64) -> ([(usize, usize, f64); 4
     (out, n)
 }
 
+/// [`steady_state`], remembered per process: the answer depends only on the
+/// domain, `d`, `lambda` and the sources, and the units of a plan, a
+/// calibration or a validation (spacings, widths, L_c, replicates) share
+/// the culture's somata and so its chemo-repellent. The key is compared in
+/// full (mask and sources bit for bit), so a hit returns the very bytes the
+/// solver would; a few recent lattices of moderate size are kept.
+pub fn steady_state_cached(dom: &Domain, d: f64, lambda: f64, sources: &[(f64, f64, f64)]) -> Vec<f32> {
+    use std::sync::Mutex;
+    type Key = (usize, usize, Vec<u32>, u64, u64, Vec<[u64; 3]>);
+    /// Entries kept, and the largest lattice kept (sites): a plan's lattice
+    /// is a few hundred thousand sites; huge single runs gain nothing.
+    const KEEP: usize = 4;
+    const MAX_SITES: usize = 1 << 21;
+    static CACHE: Mutex<Vec<(Key, Vec<f32>)>> = Mutex::new(Vec::new());
+    if dom.open.len() > MAX_SITES {
+        return steady_state(dom, d, lambda, sources);
+    }
+    let key: Key = (
+        dom.nx,
+        dom.ny,
+        dom.open.iter().map(|v| v.to_bits()).collect(),
+        d.to_bits(),
+        lambda.to_bits(),
+        sources.iter().map(|&(x, y, q)| [x.to_bits(), y.to_bits(), q.to_bits()]).collect(),
+    );
+    if let Some((_, v)) = CACHE.lock().unwrap_or_else(|e| e.into_inner()).iter().find(|(k, _)| *k == key) {
+        return v.clone();
+    }
+    let v = steady_state(dom, d, lambda, sources);
+    let mut cache = CACHE.lock().unwrap_or_else(|e| e.into_inner());
+    if !cache.iter().any(|(k, _)| *k == key) {
+        if cache.len() == KEEP {
+            cache.remove(0);
+        }
+        cache.push((key, v.clone()));
+    }
+    v
+}
+
 /// Steady state of `dC/dt = D lap C - lambda C + S` with the same discrete
 /// operator as [`Field::step`], by Jacobi-preconditioned conjugate gradients.
 /// `sources` are `(x, y, rate)`: lattice position and amount per second; `d` is D/a0^2 per second.
@@ -1181,6 +1220,22 @@ mod tests {
         }
         assert!(!g.any_active(), "a fast-decaying quantum must fade out");
         assert!(g.c.iter().all(|&v| v == 0.0));
+    }
+
+    /// The remembered steady state is the computed one, and a change of any
+    /// part of the key (a source, lambda, the mask) is not served from it.
+    #[test]
+    fn cached_steady_state_is_the_steady_state() {
+        let dom = Domain::new(40, 30, |_, _| false);
+        let walled = Domain::new(40, 30, |i, j| i == 20 && j < 25);
+        let src = [(10.5, 7.5, 1.0), (30.25, 20.0, 0.5)];
+        let moved = [(10.5, 7.5, 1.0), (30.25, 21.0, 0.5)];
+        for _ in 0..2 {
+            for (dm, s, l) in [(&dom, &src[..], 0.01), (&dom, &moved[..], 0.01), (&dom, &src[..], 0.02), (&walled, &src[..], 0.01)] {
+                let want = steady_state(dm, 1.0, l, s);
+                assert_eq!(steady_state_cached(dm, 1.0, l, s), want);
+            }
+        }
     }
 
     /// `value_at` skips inactive tiles and still returns the bilinear
