@@ -361,16 +361,31 @@ impl Field {
                 let (j0, j1) = (t * TILE, ((t + 1) * TILE).min(ny));
                 for (s0, s1) in runs(&hx[t * tx..(t + 1) * tx]) {
                     let (i0, i1) = (s0 * TILE, (s1 * TILE).min(nx));
-                    let (lo, hi) = (i0 as isize - h as isize, (i1 + h) as isize);
+                    // Outputs in [a, b) read the row in place; those whose
+                    // taps reach past an edge read a copy with the mirror
+                    // images, at least a vector wide (copying whole rows
+                    // cost 10% of a 2000 x 2000 run, in memmove).
+                    let e = h.max(tick::LANES);
+                    let a = if i0 < h { (i0 + e).min(i1) } else { i0 };
+                    let b = if i1 + h > nx { i1.saturating_sub(e).max(a) } else { i1 };
+                    // Mirror sources for the copies: [i0 - h, a + h) and [b - h, i1 + h).
+                    let mirrored = |p: usize, q: usize| -> Vec<usize> {
+                        if q > p { (p as isize - h as isize..(q + h) as isize).map(|i| tick::reflect(i, nx)).collect() } else { Vec::new() }
+                    };
+                    let (left, right) = (mirrored(i0, a), mirrored(b, i1));
                     for j in j0..j1 {
                         let row = &c[dom.idx(0, j)..dom.idx(0, j) + nx];
-                        // The row with its mirror images beyond the edges.
-                        ext.clear();
-                        ext.extend((lo..0).map(|i| row[tick::reflect(i, nx)]));
-                        ext.extend_from_slice(&row[lo.max(0) as usize..hi.min(nx as isize) as usize]);
-                        ext.extend((nx as isize..hi).map(|i| row[tick::reflect(i, nx)]));
                         let o = (j - j0) * ts;
-                        tick::hpass(&ext, &mut band[o + i0..o + i1], gx);
+                        if b > a {
+                            tick::hpass(&row[a - h..b + h], &mut band[o + a..o + b], gx);
+                        }
+                        for (p, q, src) in [(i0, a, &left), (b, i1, &right)] {
+                            if q > p {
+                                ext.clear();
+                                ext.extend(src.iter().map(|&i| row[i]));
+                                tick::hpass(&ext, &mut band[o + p..o + q], gx);
+                            }
+                        }
                     }
                 }
             };
@@ -1096,47 +1111,51 @@ mod tests {
     /// where most tiles stay inactive and tile runs end inside the lattice.
     #[test]
     fn tiled_propagator_equals_a_dense_convolution() {
-        let (nx, ny) = (150, 110);
-        let dom = Domain::new(nx, ny, |_, _| false);
-        let k = TickKernel::new(5.22, 0.98);
-        let mut f = propagated(&dom, 5.22, 0.98, 0.0);
-        let mut dense = vec![0.0f64; nx * ny];
-        let conv = |src: &[f64], g: &[f32], horizontal: bool| -> Vec<f64> {
-            let h = g.len() - 1;
-            let mut out = vec![0.0f64; nx * ny];
-            for j in 0..ny {
-                for i in 0..nx {
-                    let mut v = g[0] as f64 * src[j * nx + i];
-                    for (q, &gq) in g.iter().enumerate().skip(1) {
-                        let (a, b) = if horizontal {
-                            (j * nx + tick::reflect(i as isize - q as isize, nx), j * nx + tick::reflect(i as isize + q as isize, nx))
-                        } else {
-                            (tick::reflect(j as isize - q as isize, ny) * nx + i, tick::reflect(j as isize + q as isize, ny) * nx + i)
-                        };
-                        v += gq as f64 * (src[a] + src[b]);
+        // Wide, one-tile and narrower-than-the-kernel lattices: rows read in
+        // place, rows that are all edge, and mirror images folded twice.
+        for (nx, ny) in [(150usize, 110usize), (40, 33), (12, 7)] {
+            let dom = Domain::new(nx, ny, |_, _| false);
+            let k = TickKernel::new(5.22, 0.98);
+            let mut f = propagated(&dom, 5.22, 0.98, 0.0);
+            let mut dense = vec![0.0f64; nx * ny];
+            let conv = |src: &[f64], g: &[f32], horizontal: bool| -> Vec<f64> {
+                let h = g.len() - 1;
+                let mut out = vec![0.0f64; nx * ny];
+                for j in 0..ny {
+                    for i in 0..nx {
+                        let mut v = g[0] as f64 * src[j * nx + i];
+                        for (q, &gq) in g.iter().enumerate().skip(1) {
+                            let (a, b) = if horizontal {
+                                (j * nx + tick::reflect(i as isize - q as isize, nx), j * nx + tick::reflect(i as isize + q as isize, nx))
+                            } else {
+                                (tick::reflect(j as isize - q as isize, ny) * nx + i, tick::reflect(j as isize + q as isize, ny) * nx + i)
+                            };
+                            v += gq as f64 * (src[a] + src[b]);
+                        }
+                        out[j * nx + i] = v;
                     }
-                    out[j * nx + i] = v;
+                }
+                let _ = h;
+                out
+            };
+            let deposits = [[(5usize, 5usize, 1.0f32), (140, 100, 2.0)], [(70, 3, 0.5), (149, 50, 1.0)], [(20, 90, 1.5), (100, 60, 0.25)]];
+            for round in deposits {
+                for (i, j, a) in round {
+                    let (i, j) = (i % nx, j % ny);
+                    f.add(&dom, i, j, a);
+                    dense[j * nx + i] += a as f64;
+                }
+                for _ in 0..3 {
+                    f.advance(&dom, 9);
+                    dense = conv(&conv(&dense, &k.gx, true), &k.gy, false);
                 }
             }
-            let _ = h;
-            out
-        };
-        let deposits = [[(5usize, 5usize, 1.0f32), (140, 100, 2.0)], [(70, 3, 0.5), (149, 50, 1.0)], [(20, 90, 1.5), (100, 60, 0.25)]];
-        for round in deposits {
-            for (i, j, a) in round {
-                f.add(&dom, i, j, a);
-                dense[j * nx + i] += a as f64;
-            }
-            for _ in 0..3 {
-                f.advance(&dom, 9);
-                dense = conv(&conv(&dense, &k.gx, true), &k.gy, false);
-            }
-        }
-        let peak = dense.iter().cloned().fold(0.0, f64::max);
-        for j in 0..ny {
-            for i in 0..nx {
-                let (a, b) = (f.at(&dom, i, j) as f64, dense[j * nx + i]);
-                assert!((a - b).abs() <= 1e-5 * peak, "({i}, {j}): tiled {a} vs dense {b}");
+            let peak = dense.iter().cloned().fold(0.0, f64::max);
+            for j in 0..ny {
+                for i in 0..nx {
+                    let (a, b) = (f.at(&dom, i, j) as f64, dense[j * nx + i]);
+                    assert!((a - b).abs() <= 1e-5 * peak, "{nx} x {ny} ({i}, {j}): tiled {a} vs dense {b}");
+                }
             }
         }
     }

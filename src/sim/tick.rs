@@ -39,7 +39,7 @@ const CHUNK: usize = 64;
 
 /// Lanes of one AVX-512 register: the remainder of a row is done a vector
 /// at a time.
-const LANES: usize = 16;
+pub const LANES: usize = 16;
 
 /// A zeroed plane of `f32` rows that each start on a 64-byte boundary (the
 /// propagator's scratch: the vertical pass reads `2h + 1` rows per output
