@@ -217,6 +217,10 @@ fn sense(prep: &Prepared, a_dyn: &[f32], own: &[(f64, f64, [f64; 2])], w: &Walke
 /// Growing walkers (or somata) from which sensing runs in parallel.
 const PARALLEL_SENSING: usize = 256;
 
+/// Samples whose sites are prefetched together before they are read (six
+/// cache lines each at most: 12 KB, well inside L1).
+const PREFETCH_BATCH: usize = 32;
+
 /// Bucket edge for recent T quanta. Contributions from farther than one
 /// bucket are below 1e-3 of the soma threshold for the default parameters
 /// (r^2 / 4 D tau > 5 for every age that still matters), so a soma reads only
@@ -357,7 +361,15 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
         // parallel on large cultures.
         let t_at = |site: &SomaSite| t_field.value_at(dom, site.pos[0] / a0, site.pos[1] / a0);
         let t_seen: Vec<f64> = if chemo && prep.somata.len() >= PARALLEL_SENSING {
-            prep.somata.par_iter().map(t_at).collect()
+            prep.somata
+                .par_chunks(PREFETCH_BATCH)
+                .flat_map_iter(|batch| {
+                    for site in batch {
+                        t_field.prefetch_value(dom, site.pos[0] / a0, site.pos[1] / a0);
+                    }
+                    batch.iter().map(t_at)
+                })
+                .collect()
         } else {
             Vec::new()
         };
@@ -434,7 +446,19 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
         // growing walker senses in parallel first; the values are the same.
         let growing: Vec<usize> = (0..walkers.len()).filter(|&wi| walkers[wi].fate == Fate::Growing).collect();
         let sensed: Vec<Sensed> = if p.q_agc == 0.0 && growing.len() >= PARALLEL_SENSING {
-            growing.par_iter().map(|&wi| sense(prep, &a_field.c, &somata[walkers[wi].soma].a_quanta, &walkers[wi], t)).collect()
+            let (walkers, somata, a_dyn) = (&walkers, &somata, &a_field.c);
+            growing
+                .par_chunks(PREFETCH_BATCH)
+                .flat_map_iter(|batch| {
+                    for &wi in batch {
+                        let (x, y) = (walkers[wi].pos[0] / a0, walkers[wi].pos[1] / a0);
+                        for c in [&prep.a_static[..], a_dyn, &prep.r_static[..]] {
+                            field::prefetch(dom, c, x, y);
+                        }
+                    }
+                    batch.iter().map(move |&wi| sense(prep, a_dyn, &somata[walkers[wi].soma].a_quanta, &walkers[wi], t))
+                })
+                .collect()
         } else {
             Vec::new()
         };

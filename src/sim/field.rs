@@ -205,6 +205,15 @@ impl Field {
         }
     }
 
+    /// [`prefetch`] for [`Field::value_at`]: only where it will read.
+    #[inline]
+    pub fn prefetch_value(&self, dom: &Domain, x: f64, y: f64) {
+        let ([i0, j0, _, _], _, _) = stencil_of(dom, x, y);
+        if self.active[(j0 / TILE) * dom.tiles_x + i0 / TILE] {
+            prefetch(dom, &self.c, x, y);
+        }
+    }
+
     /// Whether any tile is active.
     pub fn any_active(&self) -> bool {
         self.active.iter().any(|&a| a)
@@ -840,6 +849,27 @@ fn stencil_of(dom: &Domain, x: f64, y: f64) -> ([usize; 4], f64, f64) {
     let i1 = (i0 + 1).min(dom.nx - 1);
     let j1 = (j0 + 1).min(dom.ny - 1);
     ([i0, j0, i1, j1], gx - i0 as f64, gy - j0 as f64)
+}
+
+/// Ask the cache for the sites [`sample`] at (x, y) would read from `c`,
+/// ahead of the read (a hint: it changes no value). Walkers and somata sit
+/// far apart on large lattices, so each sample is a cache miss otherwise.
+#[inline]
+pub fn prefetch(dom: &Domain, c: &[f32], x: f64, y: f64) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let ([i0, j0, _, j1], _, _) = stencil_of(dom, x, y);
+        for j in [j0, j1] {
+            let k = dom.idx(i0, j);
+            if k < c.len() {
+                // SAFETY: the pointer is inside `c`; a prefetch never faults
+                // and has no effect the program can observe.
+                unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(c.as_ptr().add(k).cast::<i8>()) };
+            }
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (dom, c, x, y);
 }
 
 /// Bilinear sample of a padded array at lattice position (x, y) (site (i, j)
