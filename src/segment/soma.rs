@@ -2,8 +2,11 @@
 //! with a disc narrower than the smallest soma (neurites and debris vanish),
 //! split touching somata by a marker-controlled watershed on the distance
 //! transform, and keep regions whose area lies within the soma size limits.
-//! A second, stricter pass finds isolated small somata below the main
-//! pass's floor, which its opening removes.
+//! A region that lies wholly below half the height of the brighter maximum
+//! whose intensity basin it belongs to (a flank of that object: the mesh
+//! or a neurite leaving a soma) is not a soma. A second, stricter pass
+//! finds isolated small somata below the main pass's floor, which its
+//! opening removes.
 
 use super::cv::{self, cv_err};
 use super::load::Gray;
@@ -149,12 +152,27 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // above the background; a flat patch of bright substrate that passed
     // the cuts does not.
     let mut peak = vec![f32::MIN; n + 1];
+    let mut peak_at = vec![0usize; n + 1];
     for i in 0..w * h {
         let l = labels[i] as usize;
-        if l > 0 {
-            peak[l] = peak[l].max(s.data[i]);
+        if l > 0 && s.data[i] > peak[l] {
+            peak[l] = s.data[i];
+            peak_at[l] = i;
         }
     }
+    // Flanks: the half-maximum cut above measures each pixel against the
+    // brightest pixel within 1.5 r_min, so a region beyond that reach keeps
+    // pixels that lie on the flank of a brighter object: a patch of dense
+    // neurite mesh running down from a soma, a neurite widening into it.
+    // The intensity basin of a region's peak (see [`basin_peaks`]) tells
+    // which maximum it belongs to, however far; a region whose own peak
+    // lies below half that maximum's height is its flank, outside its
+    // half-maximum contour, and not a soma. A dim soma beside a bright one
+    // keeps its own basin when its peak rises `threshold_z` noise sigmas
+    // above the saddle between them (the same test as against the
+    // background), and then is measured against itself.
+    let basin = basin_peaks(&s, thr, p.threshold_z as f32 * sd.max(1e-6), &peak_at);
+    let flank = |l: usize| -> bool { l > 0 && peak[l] < 0.5 * (basin[l] - m) + m };
     let ring_lab = super::graph::territory(&labels, w, h, 2);
     let mut ring: Vec<Vec<f32>> = vec![Vec::new(); n + 1];
     for i in 0..w * h {
@@ -246,7 +264,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         // A watershed fragment wedged between touching somata has no edge of
         // its own to grow into: the extent counts only for free regions.
         let size = if touches[l] { a } else { ext_area[l] as f64 };
-        if size >= a_min && a <= a_max && compact && stands_out(l) {
+        if size >= a_min && a <= a_max && compact && stands_out(l) && !flank(l) {
             let new = blobs.len() as u32 + 1;
             remap[l] = new;
             blobs.push(Blob { label: new, x_px: sx[l] / a, y_px: sy[l] / a, area_px: area[l], inscribed_px: inscribed[l] as f64 });
@@ -264,6 +282,85 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         }
     }
     Ok(Somata { labels, blobs })
+}
+
+/// The peak of the intensity basin of each pixel in `at` (a pixel at or
+/// below `thr` is its own peak). Pixels above `thr` are flooded in
+/// decreasing order, 4-connected, building the max-tree by union-find:
+/// where two basins meet, the lower joins the higher unless its peak rises
+/// at least `dynamic` above the meeting point (the saddle), so noise bumps
+/// and shoulders join the maximum they sit on and a separate maximum keeps
+/// its own basin. Ties are broken by pixel index, so the result is
+/// deterministic. Pixel indices are kept in 32 bits: on an image of 2^32
+/// pixels or more (far beyond the default limits) every pixel is its own
+/// peak, and no region is taken for a flank.
+pub fn basin_peaks(s: &Gray, thr: f32, dynamic: f32, at: &[usize]) -> Vec<f32> {
+    let (w, h) = (s.w, s.h);
+    if w * h >= u32::MAX as usize {
+        return at.iter().map(|&i| s.data[i]).collect();
+    }
+    // Sort keys: the value's bits mapped to an unsigned order (flipped, so
+    // brightest first) above the pixel index; sorting plain integers is
+    // several times faster than comparing through the image.
+    let mut order: Vec<u64> = (0..w * h)
+        .filter(|&i| s.data[i] > thr)
+        .map(|i| {
+            let b = s.data[i].to_bits();
+            let ord = if b >> 31 == 1 { !b } else { b | 0x8000_0000 };
+            (u64::from(!ord) << 32) | i as u64
+        })
+        .collect();
+    order.sort_unstable();
+    const NONE: u32 = u32::MAX;
+    // Basin of each flooded pixel (as first joined), parent links between
+    // basins and each basin's peak.
+    let mut basin = vec![NONE; w * h];
+    let mut parent: Vec<u32> = Vec::new();
+    let mut peak: Vec<f32> = Vec::new();
+    fn root(parent: &mut [u32], mut x: u32) -> u32 {
+        while parent[x as usize] != x {
+            let g = parent[parent[x as usize] as usize];
+            parent[x as usize] = g;
+            x = g;
+        }
+        x
+    }
+    let mut roots: Vec<u32> = Vec::with_capacity(4);
+    for &k in &order {
+        let i = (k & 0xFFFF_FFFF) as usize;
+        let v = s.data[i];
+        let (x, y) = (i % w, i / w);
+        let nb = [
+            if x > 0 { basin[i - 1] } else { NONE },
+            if x + 1 < w { basin[i + 1] } else { NONE },
+            if y > 0 { basin[i - w] } else { NONE },
+            if y + 1 < h { basin[i + w] } else { NONE },
+        ];
+        roots.clear();
+        for b in nb {
+            if b != NONE {
+                let r = root(&mut parent, b);
+                if !roots.contains(&r) {
+                    roots.push(r);
+                }
+            }
+        }
+        if roots.is_empty() {
+            basin[i] = parent.len() as u32;
+            parent.push(parent.len() as u32);
+            peak.push(v);
+            continue;
+        }
+        roots.sort_by(|&a, &b| peak[b as usize].total_cmp(&peak[a as usize]).then(a.cmp(&b)));
+        let top = roots[0];
+        basin[i] = top;
+        for &r in &roots[1..] {
+            if peak[r as usize] - v < dynamic {
+                parent[r as usize] = top;
+            }
+        }
+    }
+    at.iter().map(|&i| if basin[i] == NONE { s.data[i] } else { peak[root(&mut parent, basin[i]) as usize] }).collect()
 }
 
 /// OpenCV's exact Euclidean distance transform (`DIST_L2`, precise) of a
@@ -746,5 +843,74 @@ mod peanut {
         }
         let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 3.5, local_max_factor: 1.5, r_small: 4.0, small_ring_max: 0.15 }).unwrap();
         assert_eq!(s.blobs.len(), 2, "{:?}", s.blobs);
+    }
+}
+
+#[cfg(test)]
+mod flank {
+    use super::*;
+
+    /// A bright soft disc (radius 8 px, height 30) at (30, 30) on
+    /// deterministic pseudo-noise, and a dim patch (radius 7 px) centred at
+    /// (51, 30) whose brightness is `patch(x)`.
+    fn scene(patch: impl Fn(f32) -> f32, bridge: bool) -> Gray {
+        let (w, h) = (90, 60);
+        let mut g = Gray::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let (px, py) = (x as f32 + 0.5, y as f32 + 0.5);
+                let d1 = ((px - 30.0).powi(2) + (py - 30.0).powi(2)).sqrt();
+                let d2 = ((px - 51.0).powi(2) + (py - 30.0).powi(2)).sqrt();
+                let mut v = 30.0 / (1.0 + ((d1 - 8.0) / 0.5).exp());
+                let inside = d2 < 7.0 || (bridge && px > 36.0 && px < 46.0 && (py - 30.0).abs() < 5.0);
+                if inside {
+                    v = v.max(patch(px));
+                }
+                g.data[y * w + x] = v + (((x * 31 + y * 17) % 13) as f32 - 6.0) / 6.0;
+            }
+        }
+        g
+    }
+
+    fn found(g: &Gray) -> Vec<(f64, f64)> {
+        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small: 4.0, small_ring_max: 0.15 };
+        detect(g, p).unwrap().blobs.iter().map(|b| (b.x_px, b.y_px)).collect()
+    }
+
+    /// A patch that falls away from the disc without a dip (a flank: mesh
+    /// running down from a soma) lies beyond the reach of the half-maximum
+    /// window, so it passes that cut, but its basin is the disc's and its
+    /// peak is below half the disc's height: only the disc is a soma. The
+    /// same patch standing on its own (background between the two) is a
+    /// dim soma and is kept.
+    #[test]
+    fn flank_of_a_bright_soma_is_not_a_soma_but_a_dim_neighbour_is() {
+        let ramp = |x: f32| 13.0 - 0.2 * (x - 36.0);
+        let f = found(&scene(ramp, true));
+        assert_eq!(f.len(), 1, "{f:?}");
+        assert!((f[0].0 - 30.0).abs() < 1.5, "{f:?}");
+        let f = found(&scene(|_| 12.0, false));
+        assert_eq!(f.len(), 2, "{f:?}");
+    }
+
+    /// Basins: two maxima with background between them keep their own
+    /// peaks; a shoulder rising into a brighter maximum without a dip joins it.
+    #[test]
+    fn basin_peaks_separate_maxima_and_join_shoulders() {
+        let (w, h) = (40, 1);
+        let mut g = Gray::new(w, h);
+        for x in 0..w {
+            let xf = x as f32;
+            // Peak 10 at x = 5, background at 10..15, peak 20 at x = 25 with
+            // a shoulder (a plateau at 8, rising) at x = 30..35.
+            g.data[x] = (10.0 - 2.0 * (xf - 5.0).abs()).max(0.0).max(20.0 - 2.0 * (xf - 25.0).abs());
+            if (30..36).contains(&x) {
+                g.data[x] = g.data[x].max(8.0 - 0.1 * (xf - 30.0));
+            }
+        }
+        let at = [5usize, 25, 33];
+        assert_eq!(basin_peaks(&g, 0.5, 1.0, &at), vec![10.0, 20.0, 20.0]);
+        // A dynamic above the smaller peak's height joins it to the larger.
+        assert_eq!(basin_peaks(&g, -1.0, 50.0, &at), vec![20.0, 20.0, 20.0]);
     }
 }
