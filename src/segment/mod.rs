@@ -70,6 +70,17 @@ pub struct Params {
     pub soma_small_ring_max: f64,
     /// Largest soma radius, um (20: larger regions are clumps or glia).
     pub soma_radius_max_um: f64,
+    /// Side of the blocks in which the soma threshold is measured locally,
+    /// um (100: five background windows; a block holds dozens of soma
+    /// diameters, so somata and neurites stay a minority of its pixels and
+    /// its median and MAD measure the substrate, yet it is small against
+    /// the changes of culture density across a field). The threshold is
+    /// `soma_threshold_z` sigmas above each block's median, by its MAD,
+    /// interpolated between blocks, and never above the image-wide one:
+    /// dense neurite mesh inflates the image-wide noise figure, and dim
+    /// somata in sparser parts clear it only against their own
+    /// surroundings.
+    pub soma_noise_window_um: f64,
     /// Soma mask threshold above the background, in noise sigmas of the
     /// soma-scale smoothed image (2.5; the half-maximum cut, opening and
     /// compactness test reject what noise passes; higher loses dim somata
@@ -127,6 +138,7 @@ impl Default for Params {
             soma_radius_small_um: 2.75,
             soma_small_ring_max: 0.15,
             soma_radius_max_um: 20.0,
+            soma_noise_window_um: 100.0,
             soma_threshold_z: 2.5,
             background_radius_um: 20.0,
             neurite_scales_um: [0.8, 1.3, 2.0],
@@ -161,6 +173,7 @@ impl Params {
         pos("soma_radius_small_um", self.soma_radius_small_um, 1000.0)?;
         pos("soma_small_ring_max", self.soma_small_ring_max, 1.0)?;
         pos("soma_radius_max_um", self.soma_radius_max_um, 1000.0)?;
+        pos("soma_noise_window_um", self.soma_noise_window_um, 1.0e5)?;
         if self.soma_radius_max_um < self.soma_radius_min_um {
             return Err(Error::invalid(path, "soma_radius_max_um", self.soma_radius_max_um, "must be >= soma_radius_min_um"));
         }
@@ -237,6 +250,7 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
             local_max_factor: 1.5,
             r_small: px(p.soma_radius_small_um, um_per_px),
             small_ring_max: p.soma_small_ring_max,
+            noise_window: px(p.soma_noise_window_um, um_per_px),
         },
     )?;
     lap("somata", &mut timings);

@@ -48,6 +48,9 @@ pub struct SomaPx {
     pub r_small: f64,
     /// Largest fraction of a small soma's surrounding ring above its half height.
     pub small_ring_max: f64,
+    /// Side of the blocks in which the local noise threshold is measured
+    /// ([`local_threshold`]), pixels.
+    pub noise_window: f64,
 }
 
 pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
@@ -74,11 +77,19 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         .map_err(cv_err)?;
         cv::into_plane(w, h, |dst| opencv::imgproc::dilate_def(&src, dst, &k).map_err(cv_err))?
     };
+    // The image-wide noise figure is an upper bound: where dense neurite
+    // mesh covers much of the field its texture inflates the spread, and
+    // dim somata in the sparser parts fall below a threshold they clear
+    // against their own surroundings. The threshold is lowered, never
+    // raised, to the level measured in blocks of the image.
+    let thr_px = local_threshold(&s, p.noise_window.round().max(8.0) as usize, p.threshold_z as f32, 0.25 * sd, thr);
+    let thr_min = thr_px.iter().fold(thr, |a, &b| a.min(b));
     let mask: Vec<u8> = s
         .data
         .iter()
         .zip(&local_max.data)
-        .map(|(&v, &lm)| u8::from(v > thr && v >= 0.5 * (lm - m) + m))
+        .zip(&thr_px)
+        .map(|((&v, &lm), &thr)| u8::from(v > thr && v >= 0.5 * (lm - m) + m))
         .collect();
     // A region far larger than any soma is bright substrate (a stripe, a
     // glial carpet) that the background window could not follow, perhaps
@@ -171,7 +182,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // keeps its own basin when its peak rises `threshold_z` noise sigmas
     // above the saddle between them (the same test as against the
     // background), and then is measured against itself.
-    let basin = basin_peaks(&s, thr, p.threshold_z as f32 * sd.max(1e-6), &peak_at);
+    let basin = basin_peaks(&s, thr_min, p.threshold_z as f32 * sd.max(1e-6), &peak_at);
     let flank = |l: usize| -> bool { l > 0 && peak[l] < 0.5 * (basin[l] - m) + m };
     let ring_lab = super::graph::territory(&labels, w, h, 2);
     let mut ring: Vec<Vec<f32>> = vec![Vec::new(); n + 1];
@@ -200,7 +211,8 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
             .data
             .iter()
             .zip(&local_max.data)
-            .map(|(&v, &lm)| u8::from(v > thr && v >= 0.25 * (lm - m) + m))
+            .zip(&thr_px)
+            .map(|((&v, &lm), &thr)| u8::from(v > thr && v >= 0.25 * (lm - m) + m))
             .collect();
         let mut opened = Mat::default();
         opencv::imgproc::morphology_ex_def(&cv::mask_to_mat(&ext, w, h)?, &mut opened, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?)
@@ -282,6 +294,56 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         }
     }
     Ok(Somata { labels, blobs })
+}
+
+/// Per-pixel noise threshold, never above `thr_max` (the image-wide one):
+/// the median plus `z` times 1.4826 MAD of `s` in blocks of `win` pixels
+/// (every second pixel of every second row when the block is 32 pixels or
+/// more), interpolated bilinearly between block centres. The MAD is kept
+/// at or above `sd_floor`, so a flat or saturated block does not let
+/// every pixel above its median through. Somata and neurites in a block
+/// are a minority of its pixels and move its median and MAD little.
+pub fn local_threshold(s: &Gray, win: usize, z: f32, sd_floor: f32, thr_max: f32) -> Vec<f32> {
+    let (w, h) = (s.w, s.h);
+    if w == 0 || h == 0 {
+        return Vec::new();
+    }
+    let win = win.max(8);
+    let (bw, bh) = (w.div_ceil(win), h.div_ceil(win));
+    let step = if win >= 32 { 2 } else { 1 };
+    let mut bt = vec![0f32; bw * bh];
+    let mut v = Vec::with_capacity(win * win);
+    let mut dev = Vec::with_capacity(win * win);
+    for by in 0..bh {
+        for bx in 0..bw {
+            v.clear();
+            for y in (by * win..((by + 1) * win).min(h)).step_by(step) {
+                v.extend(s.data[y * w + bx * win..y * w + ((bx + 1) * win).min(w)].iter().step_by(step));
+            }
+            let med = cv::median(&v);
+            dev.clear();
+            dev.extend(v.iter().map(|x| (x - med).abs()));
+            bt[by * bw + bx] = (med + z * (1.4826 * cv::median(&dev)).max(sd_floor)).min(thr_max);
+        }
+    }
+    // Block index pair and weight of the second for pixel p along an axis of n blocks.
+    let coord = |p: usize, n: usize| -> (usize, usize, f32) {
+        let t = ((p as f32 + 0.5) / win as f32 - 0.5).max(0.0);
+        let i0 = (t.floor() as usize).min(n - 1);
+        let i1 = (i0 + 1).min(n - 1);
+        (i0, i1, (t - i0 as f32).clamp(0.0, 1.0))
+    };
+    let xs: Vec<(usize, usize, f32)> = (0..w).map(|x| coord(x, bw)).collect();
+    let mut out = vec![0f32; w * h];
+    for y in 0..h {
+        let (y0, y1, fy) = coord(y, bh);
+        for (o, &(x0, x1, fx)) in out[y * w..(y + 1) * w].iter_mut().zip(&xs) {
+            let a = bt[y0 * bw + x0] * (1.0 - fx) + bt[y0 * bw + x1] * fx;
+            let b = bt[y1 * bw + x0] * (1.0 - fx) + bt[y1 * bw + x1] * fx;
+            *o = (a * (1.0 - fy) + b * fy).min(thr_max);
+        }
+    }
+    out
 }
 
 /// The peak of the intensity basin of each pixel in `at` (a pixel at or
@@ -716,7 +778,7 @@ mod tests {
     fn touching_discs_are_split_and_debris_dropped() {
         // Two touching discs (centre distance 1.8 r), one lone disc, one speck.
         let g = disc_image(120, 80, &[(30.0, 40.0, 8.0), (44.4, 40.0, 8.0), (90.0, 40.0, 8.0), (60.0, 10.0, 1.5)]);
-        let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 4.0, local_max_factor: 1.0, r_small: 4.0, small_ring_max: 0.15 }).unwrap();
+        let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 4.0, local_max_factor: 1.0, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0 }).unwrap();
         assert_eq!(s.blobs.len(), 3, "{:?}", s.blobs);
         let mut xs: Vec<f64> = s.blobs.iter().map(|b| b.x_px).collect();
         xs.sort_by(f64::total_cmp);
@@ -757,7 +819,7 @@ mod small {
     }
 
     fn found_ring(g: &Gray, r_small: f64, small_ring_max: f64) -> Vec<(f64, f64)> {
-        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small, small_ring_max };
+        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small, small_ring_max, noise_window: 100.0 };
         detect(g, p).unwrap().blobs.iter().map(|b| (b.x_px, b.y_px)).collect()
     }
 
@@ -841,7 +903,7 @@ mod peanut {
                 g.data[y * w + x] = 30.0 * v + (((x * 31 + y * 17) % 13) as f32 - 6.0) / 6.0;
             }
         }
-        let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 3.5, local_max_factor: 1.5, r_small: 4.0, small_ring_max: 0.15 }).unwrap();
+        let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 3.5, local_max_factor: 1.5, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0 }).unwrap();
         assert_eq!(s.blobs.len(), 2, "{:?}", s.blobs);
     }
 }
@@ -873,7 +935,7 @@ mod flank {
     }
 
     fn found(g: &Gray) -> Vec<(f64, f64)> {
-        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small: 4.0, small_ring_max: 0.15 };
+        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0 };
         detect(g, p).unwrap().blobs.iter().map(|b| (b.x_px, b.y_px)).collect()
     }
 
