@@ -976,3 +976,31 @@ mod flank {
         assert_eq!(basin_peaks(&g, -1.0, 50.0, &at), vec![20.0, 20.0, 20.0]);
     }
 }
+
+#[cfg(test)]
+mod local_threshold_tests {
+    use super::*;
+
+    /// A field whose right half carries texture ten times the left half's
+    /// (a dense mesh beside sparse substrate): the threshold on the left
+    /// falls well below the image-wide one and below the right half's, and
+    /// nowhere does it exceed the image-wide one.
+    #[test]
+    fn threshold_falls_where_the_substrate_is_quiet_and_never_rises() {
+        let (w, h) = (200, 100);
+        let mut g = Gray::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let n = (((x * 31 + y * 17) % 13) as f32 - 6.0) / 6.0;
+                g.data[y * w + x] = if x < w / 2 { 0.1 * n } else { n };
+            }
+        }
+        let (m, sd) = cv::robust_stats(&g.data);
+        let thr = m + 2.5 * sd;
+        let t = local_threshold(&g, 50, 2.5, 0.25 * sd, thr);
+        assert!(t.iter().all(|&v| v <= thr));
+        let (left, right) = (t[50 * w + 10], t[50 * w + 190]);
+        assert!(left < 0.75 * thr && left < right, "{left} {right} vs {thr}");
+        assert!(local_threshold(&Gray::new(0, 0), 50, 2.5, 0.0, 1.0).is_empty());
+    }
+}
