@@ -4,6 +4,14 @@
 mod cli;
 
 fn main() {
+    // Rust ignores SIGPIPE, which turns a reader that went away (`| head`)
+    // into a panic in println!; the default action ends the process quietly.
+    #[cfg(unix)]
+    // SAFETY: called first thing, before any thread exists; SIG_DFL is a
+    // valid disposition for SIGPIPE.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let code = match cli::run() {
         Ok(code) => code,
         Err(e) => {

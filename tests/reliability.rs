@@ -321,3 +321,17 @@ fn a_jpeg_named_tif_is_read_by_its_content() {
     let c = selfwire::Culture::load(&tmp.path().join("c.json")).unwrap();
     assert!(!c.somata.is_empty());
 }
+
+/// A reader that goes away (`selfwire ... | head`) ends the process the
+/// Unix way, without a panic message.
+#[test]
+fn closed_stdout_is_not_a_panic() {
+    use std::process::{Command, Stdio};
+    for _ in 0..3 {
+        let mut child = Command::new(crate::common::bin()).args(["scenario", "list"]).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+        drop(child.stdout.take());
+        let out = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!err.contains("panicked"), "stderr: {err}");
+    }
+}
