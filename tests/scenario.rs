@@ -111,7 +111,6 @@ fn regulation_first_connections_go_to_nearest_neighbours() {
 }
 
 #[test]
-#[ignore = "known shortfall: later_nnn_fraction is 0.49 at these 16 seeds, 0.43 over 48 (goal >= 0.5); see README, Scenarios"]
 fn regulation_later_connections_reach_next_nearest_neighbours() {
     // Figure 12: after the feeding doubles, later connections go to NNN cells (>= 0.5).
     let v = scenario("regulation-29", 16);
@@ -155,6 +154,8 @@ fn connection_length_histograms() {
 #[test]
 fn correlated_activity_wires_cofiring_cells_first() {
     // Figure 19: first connections go to cells firing with the centre more often than chance.
-    let v = scenario("correlated-activity", 24);
+    // One first connection per seed: 48 seeds (about 0.07 of standard error) keep
+    // the figure above chance across base seeds; 24 did not (0.50 at base seed 1).
+    let v = scenario("correlated-activity", 48);
     assert!(f(&v, "default", "cofiring_first_fraction") > f(&v, "default", "cofiring_chance"), "{v}");
 }

@@ -481,13 +481,23 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             if prep.n_burst_units > 0 && t < burst_end[prep.burst_unit[k]] {
                 gain_a *= p.burst_gain;
             }
-            let gain_r = p.g_r * sigmoid(x);
+            // G_R rises linearly with dE/dt from zero (paper, sections 3.3 and
+            // 3.6: more sensitive to R the closer to its soma, i.e. the larger
+            // dE/dt; insensitive once dE/dt < 0), up to g_r. A soma that feeds
+            // faster therefore makes its walkers more repelled at every length,
+            // which is how doubled feeding sends them past the nearest
+            // neighbours (figure 12).
+            let gain_r = p.g_r * (dedt / (p.lambda_e * p.g_r_ramp_um)).clamp(0.0, 1.0);
             let (r_val, gr) = (here.r, here.gr);
             let s_r = p.k_r / (p.k_r + r_val).powi(2);
             let s_a = p.k_a / (p.k_a + a_here).powi(2);
             let on_stripe = stripes.map(|s| s.contains(w.pos[0], w.pos[1])).unwrap_or(false);
             let mut prob = [0.0f64; 12];
             let mut total = 0.0;
+            // P0 of the open directions, for a walker whose every open
+            // direction the gradients clip to zero.
+            let mut plain = [0.0f64; 12];
+            let mut plain_total = 0.0;
             for n in 0..12 {
                 let th = w.heading + n as f64 * PI / 6.0;
                 let (c, s) = (th.cos(), th.sin());
@@ -508,6 +518,8 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                         base *= p.off_stripe_factor;
                     }
                 }
+                plain[n] = base;
+                plain_total += base;
                 let mut v = base;
                 if chemo {
                     v += gain_a * s_a * (ga[0] * c + ga[1] * s) - gain_r * s_r * (gr[0] * c + gr[1] * s);
@@ -517,7 +529,15 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                 total += v;
             }
             if total <= 0.0 {
-                continue; // boxed in: wait
+                // Pressed against a wall or barrier by the repellent, with every
+                // open direction clipped: it would wait there for ever with
+                // dE/dt > 0 (never calling, never degenerating). It draws from
+                // P0 of the open directions instead and slides along.
+                if plain_total <= 0.0 {
+                    continue; // boxed in: wait
+                }
+                prob = plain;
+                total = plain_total;
             }
             let mut u: f64 = rng.random::<f64>() * total;
             let mut n = 11;

@@ -94,9 +94,10 @@ params! {
     p0_4: "walker.p0_4", "1", 0.0, 1.0, false, "P0 of turning by 120 degrees (each side).";
     p0_5: "walker.p0_5", "1", 0.0, 1.0, false, "P0 of turning by 150 degrees (each side).";
     p0_6: "walker.p0_6", "1", 0.0, 1.0, false, "P0 of moving backward (n = 6).";
-    g_r: "walker.g_r", "um", 0.0, 1.0e9, false, "Largest repellent gain G_R (reached for dE/dt >> 0).";
+    g_r: "walker.g_r", "um", 0.0, 1.0e9, false, "Largest repellent gain G_R, reached once dE/dt >= lambda g_r_ramp_um.";
+    g_r_ramp_um: "walker.g_r_ramp_um", "um", 1.0e-3, 1.0e6, false, "G_R = g_r min(1, max(0, dE/dt) / (lambda g_r_ramp_um)): zero for dE/dt <= 0, linear up to this surplus length.";
     g_a: "walker.g_a", "um", 0.0, 1.0e9, false, "Largest attractant gain G_A (reached for dE/dt << 0).";
-    gain_width_um: "walker.gain_width_um", "um", 1.0e-3, 1.0e6, false, "Width of the G_R/G_A switch, as neurite length around L_c.";
+    gain_width_um: "walker.gain_width_um", "um", 1.0e-3, 1.0e6, false, "Width of the logistic G_A switch, as neurite length around L_c.";
     tau_t_s: "walker.tau_t_s", "s", 1.0, 1.0e6, false, "Interval tau_T between the T quanta of a walker whose dE/dt stays negative.";
     a_threshold: "walker.a_threshold", "cu", 0.0, 1.0e9, false, "A concentration at which a walker stops emitting further T quanta.";
     contact_um: "walker.contact_um", "um", 0.0, 100.0, false, "Contact distance to another cell's neurite.";
