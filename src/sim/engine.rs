@@ -143,6 +143,9 @@ struct Walker {
     ordinal: u32,
     pos: [f64; 2],
     heading: f64,
+    /// `(cos, sin)` of the 12 directions relative to `heading` (see
+    /// [`directions`]): recomputed only when the heading changes.
+    dirs: [[f64; 2]; 12],
     counters: [u16; 12],
     energy: f64,
     length: f64,
@@ -212,6 +215,17 @@ fn sense(prep: &Prepared, a_dyn: &[f32], own: &[(f64, f64, [f64; 2])], w: &Walke
         r,
         gr: [gr[0] / a0, gr[1] / a0],
     }
+}
+
+/// `(cos, sin)` of `heading + n pi / 6` for the 12 directions n a walker
+/// chooses from, computed exactly as the step does, so caching them per
+/// walker changes no bit. A walker moves once every `n_c` draws or more,
+/// so this spares most of the 12 sin/cos pairs a tick would otherwise take.
+fn directions(heading: f64) -> [[f64; 2]; 12] {
+    std::array::from_fn(|n| {
+        let th = heading + n as f64 * PI / 6.0;
+        [th.cos(), th.sin()]
+    })
 }
 
 /// Growing walkers (or somata) from which sensing runs in parallel.
@@ -422,6 +436,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                     ordinal: st.sent,
                     pos: start,
                     heading: th,
+                    dirs: directions(th),
                     counters: [0; 12],
                     energy: p.e0 + (p.feeding(st.sent, st.connections) - p.omega) * p.prime_s,
                     length: 0.0,
@@ -524,7 +539,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             let mut plain_total = 0.0;
             for n in 0..12 {
                 let th = w.heading + n as f64 * PI / 6.0;
-                let (c, s) = (th.cos(), th.sin());
+                let [c, s] = w.dirs[n];
                 let end = [w.pos[0] + p.step_um * c, w.pos[1] + p.step_um * s];
                 if end[0] < 0.0 || end[1] < 0.0 || end[0] > w_um || end[1] > h_um {
                     continue;
@@ -581,10 +596,12 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             }
             // Move.
             let th = w.heading + n as f64 * PI / 6.0;
+            let [c, s] = w.dirs[n];
             let from = w.pos;
-            let to = [from[0] + p.step_um * th.cos(), from[1] + p.step_um * th.sin()];
+            let to = [from[0] + p.step_um * c, from[1] + p.step_um * s];
             w.counters = [0; 12];
             w.heading = th.rem_euclid(2.0 * PI);
+            w.dirs = directions(w.heading);
             w.pos = to;
             w.length += p.step_um;
             w.path.push(to);
@@ -594,8 +611,8 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             } else {
                 &mut w.head_after
             };
-            hd[0] += th.cos();
-            hd[1] += th.sin();
+            hd[0] += c;
+            hd[1] += s;
             let seg = (w.path.len() - 2) as u32;
             // Contacts: another cell's soma first, then another cell's neurite.
             let soma_hit = prep.index.touched(from, to, k, p.soma_contact_um);
