@@ -373,25 +373,40 @@ impl Field {
                     // Outputs in [a, b) read the row in place; those whose
                     // taps reach past an edge read a copy with the mirror
                     // images, at least a vector wide (copying whole rows
-                    // cost 10% of a 2000 x 2000 run, in memmove).
+                    // cost 10% of a 2000 x 2000 run, in memmove). Rows up
+                    // to COPY_ROWS_UP_TO sites are copied whole: then the
+                    // copy is cheap and one unbroken run of register-blocked
+                    // chunks is faster (see the constant).
                     let e = h.max(tick::LANES);
-                    let a = if i0 < h { (i0 + e).min(i1) } else { i0 };
-                    let b = if i1 + h > nx { i1.saturating_sub(e).max(a) } else { i1 };
-                    // Mirror sources for the copies: [i0 - h, a + h) and [b - h, i1 + h).
-                    let mirrored = |p: usize, q: usize| -> Vec<usize> {
-                        if q > p { (p as isize - h as isize..(q + h) as isize).map(|i| tick::reflect(i, nx)).collect() } else { Vec::new() }
+                    let (a, b) = if nx <= COPY_ROWS_UP_TO {
+                        (i1, i1)
+                    } else {
+                        let a = if i0 < h { (i0 + e).min(i1) } else { i0 };
+                        (a, if i1 + h > nx { i1.saturating_sub(e).max(a) } else { i1 })
                     };
-                    let (left, right) = (mirrored(i0, a), mirrored(b, i1));
+                    // The copies: [p - h, q + h) for (p, q) = (i0, a) and
+                    // (b, i1), as the mirrored sites before the row, the
+                    // part inside it (copied as a block), the mirrored
+                    // sites after it.
+                    let copy_of = |p: usize, q: usize| {
+                        let (lo, hi) = (p as isize - h as isize, (q + h) as isize);
+                        let before: Vec<usize> = (lo..0).map(|i| tick::reflect(i, nx)).collect();
+                        let after: Vec<usize> = (nx as isize..hi).map(|i| tick::reflect(i, nx)).collect();
+                        (p, q, before, lo.max(0) as usize..hi.min(nx as isize) as usize, after)
+                    };
+                    let copies = [copy_of(i0, a), copy_of(b, i1)];
                     for j in j0..j1 {
                         let row = &c[dom.idx(0, j)..dom.idx(0, j) + nx];
                         let o = (j - j0) * ts;
                         if b > a {
                             tick::hpass(&row[a - h..b + h], &mut band[o + a..o + b], gx);
                         }
-                        for (p, q, src) in [(i0, a, &left), (b, i1, &right)] {
+                        for (p, q, before, inside, after) in &copies {
                             if q > p {
                                 ext.clear();
-                                ext.extend(src.iter().map(|&i| row[i]));
+                                ext.extend(before.iter().map(|&i| row[i]));
+                                ext.extend_from_slice(&row[inside.clone()]);
+                                ext.extend(after.iter().map(|&i| row[i]));
                                 tick::hpass(&ext, &mut band[o + p..o + q], gx);
                             }
                         }
@@ -444,6 +459,15 @@ impl Field {
         self.finish(dom, results);
     }
 }
+
+/// Lattices up to this wide have their rows copied whole, with the mirror
+/// images, for the horizontal pass; wider ones are read in place and only
+/// their ends copied. Measured (a loop of ticks with every tile active,
+/// one core, quiet machine): at 200 sites copying is 1.1-1.2x faster
+/// (6,350-6,950 vs 5,680-5,710 M site-updates/s equivalent), at 400 the
+/// two are within noise, at 1,000 reading in place is 1.25x faster than
+/// copying (5,880-5,900 vs 4,590-4,740).
+const COPY_ROWS_UP_TO: usize = 400;
 
 /// `active` dilated by `mx` tiles along x and `my` along y; `None` if no
 /// tile is active.
@@ -1141,9 +1165,11 @@ mod tests {
     /// where most tiles stay inactive and tile runs end inside the lattice.
     #[test]
     fn tiled_propagator_equals_a_dense_convolution() {
-        // Wide, one-tile and narrower-than-the-kernel lattices: rows read in
-        // place, rows that are all edge, and mirror images folded twice.
-        for (nx, ny) in [(150usize, 110usize), (40, 33), (12, 7)] {
+        // Rows read in place (wider than COPY_ROWS_UP_TO), rows copied
+        // whole, one-tile rows that are all edge, and a lattice narrower
+        // than the kernel, whose mirror images fold twice.
+        assert!(450 > COPY_ROWS_UP_TO && 150 <= COPY_ROWS_UP_TO);
+        for (nx, ny) in [(450usize, 40usize), (150, 110), (40, 33), (12, 7)] {
             let dom = Domain::new(nx, ny, |_, _| false);
             let k = TickKernel::new(5.22, 0.98);
             let mut f = propagated(&dom, 5.22, 0.98, 0.0);
@@ -1168,7 +1194,7 @@ mod tests {
                 let _ = h;
                 out
             };
-            let deposits = [[(5usize, 5usize, 1.0f32), (140, 100, 2.0)], [(70, 3, 0.5), (149, 50, 1.0)], [(20, 90, 1.5), (100, 60, 0.25)]];
+            let deposits = [[(5usize, 5usize, 1.0f32), (140, 100, 2.0)], [(70, 3, 0.5), (149, 50, 1.0)], [(20, 90, 1.5), (449, 60, 0.25)]];
             for round in deposits {
                 for (i, j, a) in round {
                     let (i, j) = (i % nx, j % ny);
