@@ -299,7 +299,8 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
 /// Per-pixel noise threshold, never above `thr_max` (the image-wide one):
 /// the median plus `z` times 1.4826 MAD of `s` in blocks of `win` pixels
 /// (every second pixel of every second row when the block is 32 pixels or
-/// more), interpolated bilinearly between block centres. The MAD is kept
+/// more; [`cv::robust_stats`], which subsamples further only past 400,000
+/// pixels), interpolated bilinearly between block centres. The MAD is kept
 /// at or above `sd_floor`, so a flat or saturated block does not let
 /// every pixel above its median through. Somata and neurites in a block
 /// are a minority of its pixels and move its median and MAD little.
@@ -313,17 +314,14 @@ pub fn local_threshold(s: &Gray, win: usize, z: f32, sd_floor: f32, thr_max: f32
     let step = if win >= 32 { 2 } else { 1 };
     let mut bt = vec![0f32; bw * bh];
     let mut v = Vec::with_capacity(win * win);
-    let mut dev = Vec::with_capacity(win * win);
     for by in 0..bh {
         for bx in 0..bw {
             v.clear();
             for y in (by * win..((by + 1) * win).min(h)).step_by(step) {
                 v.extend(s.data[y * w + bx * win..y * w + ((bx + 1) * win).min(w)].iter().step_by(step));
             }
-            let med = cv::median(&v);
-            dev.clear();
-            dev.extend(v.iter().map(|x| (x - med).abs()));
-            bt[by * bw + bx] = (med + z * (1.4826 * cv::median(&dev)).max(sd_floor)).min(thr_max);
+            let (med, sd) = cv::robust_stats(&v);
+            bt[by * bw + bx] = (med + z * sd.max(sd_floor)).min(thr_max);
         }
     }
     // Block index pair and weight of the second for pixel p along an axis of n blocks.
