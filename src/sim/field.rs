@@ -389,6 +389,9 @@ impl Field {
                     // part inside it (copied as a block), the mirrored
                     // sites after it.
                     let copy_of = |p: usize, q: usize| {
+                        if q <= p {
+                            return (p, q, Vec::new(), 0..0, Vec::new());
+                        }
                         let (lo, hi) = (p as isize - h as isize, (q + h) as isize);
                         let before: Vec<usize> = (lo..0).map(|i| tick::reflect(i, nx)).collect();
                         let after: Vec<usize> = (nx as isize..hi).map(|i| tick::reflect(i, nx)).collect();
@@ -1175,7 +1178,6 @@ mod tests {
             let mut f = propagated(&dom, 5.22, 0.98, 0.0);
             let mut dense = vec![0.0f64; nx * ny];
             let conv = |src: &[f64], g: &[f32], horizontal: bool| -> Vec<f64> {
-                let h = g.len() - 1;
                 let mut out = vec![0.0f64; nx * ny];
                 for j in 0..ny {
                     for i in 0..nx {
@@ -1191,7 +1193,6 @@ mod tests {
                         out[j * nx + i] = v;
                     }
                 }
-                let _ = h;
                 out
             };
             let deposits = [[(5usize, 5usize, 1.0f32), (140, 100, 2.0)], [(70, 3, 0.5), (149, 50, 1.0)], [(20, 90, 1.5), (449, 60, 0.25)]];
