@@ -171,6 +171,10 @@ struct SomaState {
     /// Recent A quanta this soma emitted: (time, amount, position), so its own
     /// walkers can discount them.
     a_quanta: Vec<(f64, f64, [f64; 2])>,
+    /// Time of the oldest entry of `a_quanta` (infinite when empty), so the
+    /// expiry check does not have to reach every soma's list each tick (it
+    /// was a cache miss per soma per tick, 7% of a 10,000-soma run).
+    a_oldest: f64,
     /// Recent T quanta of this soma's own walkers: (time, position), so the
     /// soma can discount them without scanning everyone's.
     t_own: Vec<(f64, [f64; 2])>,
@@ -188,12 +192,12 @@ struct Sensed {
 /// What walker `w` senses at time `t` where it stands: A (less its own
 /// soma's share, from that soma's recent quanta `own`) with its gradient,
 /// and R with its gradient, per um.
-fn sense(prep: &Prepared, a_dyn: &[f32], own: &[(f64, f64, [f64; 2])], w: &Walker, t: f64) -> Sensed {
+fn sense(prep: &Prepared, a_dyn: &Field, own: &[(f64, f64, [f64; 2])], w: &Walker, t: f64) -> Sensed {
     let (p, dom) = (&prep.p, &prep.dom);
     let a0 = p.a0_um;
     let (lx, ly) = (w.pos[0] / a0, w.pos[1] / a0);
     let (a_stat, ga_stat) = field::sample(dom, &prep.a_static, lx, ly);
-    let (a_dyn, ga_dyn) = field::sample(dom, a_dyn, lx, ly);
+    let (a_dyn, ga_dyn) = a_dyn.sample(dom, lx, ly);
     // Growth cones ignore their own soma's attractant (self-avoidance, as for
     // the trigger): its share, estimated with the free-space Green's
     // function, is taken off the sensed value and gradient.
@@ -315,10 +319,16 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
     if p.tick_propagator != 0.0 {
         // Without barriers each field takes the exact kernel of a tick (see
         // `tick`); with barriers both keep the explicit steps.
+        // Both are propagated once every `propagate_every` ticks, with the
+        // sites walkers and somata read evaluated in between (see
+        // `field::Batch`).
         for (f, d, lambda) in [(&mut t_field, p.d_t, p.lambda_t), (&mut a_field, p.d_a, p.lambda_a)] {
             let sigma2 = 2.0 * d * tick / a2;
-            if sigma2 >= tick::MIN_SIGMA2 {
-                f.use_tick_kernel(dom, TickKernel::new(sigma2, (-lambda * tick).exp()));
+            if sigma2 >= tick::MIN_SIGMA2 && f.use_tick_kernel(dom, TickKernel::new(sigma2, (-lambda * tick).exp())) {
+                let every = p.propagate_every as usize;
+                if every > 1 {
+                    f.batch_ticks(dom, (1..=every).map(|a| TickKernel::new(a as f64 * sigma2, (-lambda * a as f64 * tick).exp())).collect());
+                }
             }
         }
     }
@@ -337,6 +347,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             next_start: rng.random_range(0.0..=p.start_jitter_s),
             refractory_until: 0.0,
             a_quanta: Vec::new(),
+            a_oldest: f64::INFINITY,
             t_own: Vec::new(),
         })
         .collect();
@@ -346,6 +357,9 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
     let mut burst_end: Vec<f64> = vec![f64::NEG_INFINITY; prep.n_burst_units];
 
     let mut walkers: Vec<Walker> = Vec::new();
+    // Indices of the walkers still growing, in emission order (scanning
+    // every walker ever emitted each tick reached 40,000 of them).
+    let mut growing: Vec<usize> = Vec::new();
     // Recent T quanta of all walkers, bucketed in space for the somata's
     // self-avoidance estimate.
     let mut t_quanta = QuantaGrid::new(w_um, h_um, QUANTA_CELL_UM);
@@ -373,7 +387,9 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
         // --- Somata: answer triggers, burst, sprout. What each senses of T
         // is read before any of them acts (only walkers deposit T), in
         // parallel on large cultures.
-        let t_at = |site: &SomaSite| t_field.value_at(dom, site.pos[0] / a0, site.pos[1] / a0);
+        // Only whether it exceeds the threshold matters, which spares most
+        // reads under batched propagation (see `Field::value_if_above`).
+        let t_at = |site: &SomaSite| t_field.value_if_above(dom, site.pos[0] / a0, site.pos[1] / a0, p.t_threshold);
         let t_seen: Vec<f64> = if chemo && prep.somata.len() >= PARALLEL_SENSING {
             prep.somata
                 .par_chunks(PREFETCH_BATCH)
@@ -415,6 +431,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                     if foreign_share > p.t_threshold {
                         a_field.add_at(dom, site.pos[0] / a0, site.pos[1] / a0, (p.q_as / a2) as f32);
                         st.a_quanta.push((t, p.q_as, site.pos));
+                        st.a_oldest = st.a_oldest.min(t);
                         st.refractory_until = t + p.tau_a_s;
                     }
                 }
@@ -422,8 +439,12 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             if bursting(k) && p.burst_a_rate > 0.0 {
                 a_field.add_at(dom, site.pos[0] / a0, site.pos[1] / a0, (p.burst_a_rate * tick / a2) as f32);
                 st.a_quanta.push((t, p.burst_a_rate * tick, site.pos));
+                st.a_oldest = st.a_oldest.min(t);
             }
-            st.a_quanta.retain(|(tq, _, _)| t - tq < a_life);
+            if t - st.a_oldest >= a_life {
+                st.a_quanta.retain(|(tq, _, _)| t - tq < a_life);
+                st.a_oldest = st.a_quanta.first().map_or(f64::INFINITY, |q| q.0);
+            }
             if site.normal && st.walker.is_none() && (st.sent as f64) < p.max_neurites && t >= st.next_start {
                 let th: f64 = rng.random_range(0.0..2.0 * PI);
                 let start = [
@@ -431,6 +452,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                     (site.pos[1] + site.radius * th.sin()).clamp(0.0, h_um),
                 ];
                 st.walker = Some(walkers.len());
+                growing.push(walkers.len());
                 walkers.push(Walker {
                     soma: k,
                     ordinal: st.sent,
@@ -459,17 +481,18 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
         // Nothing a walker does in its turn changes what the others sense
         // unless walkers emit A themselves, so on large cultures every
         // growing walker senses in parallel first; the values are the same.
-        let growing: Vec<usize> = (0..walkers.len()).filter(|&wi| walkers[wi].fate == Fate::Growing).collect();
+        growing.retain(|&wi| walkers[wi].fate == Fate::Growing);
         let sensed: Vec<Sensed> = if p.q_agc == 0.0 && growing.len() >= PARALLEL_SENSING {
-            let (walkers, somata, a_dyn) = (&walkers, &somata, &a_field.c);
+            let (walkers, somata, a_dyn) = (&walkers, &somata, &a_field);
             growing
                 .par_chunks(PREFETCH_BATCH)
                 .flat_map_iter(|batch| {
                     for &wi in batch {
                         let (x, y) = (walkers[wi].pos[0] / a0, walkers[wi].pos[1] / a0);
-                        for c in [&prep.a_static[..], a_dyn, &prep.r_static[..]] {
+                        for c in [&prep.a_static[..], &prep.r_static[..]] {
                             field::prefetch(dom, c, x, y);
                         }
+                        a_dyn.prefetch_value(dom, x, y);
                     }
                     batch.iter().map(move |&wi| sense(prep, a_dyn, &somata[walkers[wi].soma].a_quanta, &walkers[wi], t))
                 })
@@ -484,7 +507,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             let k = walkers[wi].soma;
             let w = &walkers[wi];
             let (lx, ly) = (w.pos[0] / a0, w.pos[1] / a0);
-            let here = if sensed.is_empty() { sense(prep, &a_field.c, &somata[k].a_quanta, w, t) } else { sensed[g] };
+            let here = if sensed.is_empty() { sense(prep, &a_field, &somata[k].a_quanta, w, t) } else { sensed[g] };
             let (a_here, ga) = (here.a, here.ga);
             let gamma = p.feeding(w.ordinal, somata[k].connections);
             // K(A) = k_abs k_a / (k_a + A): uptake saturates like the receptors.
@@ -649,13 +672,13 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             }
         }
 
-        let growing = walkers.iter().any(|w| w.fate == Fate::Growing);
+        let any_growing = growing.iter().any(|&wi| walkers[wi].fate == Fate::Growing);
         let can_sprout = prep
             .somata
             .iter()
             .zip(&somata)
             .any(|(s, st)| s.normal && (st.sent as f64) < p.max_neurites);
-        if !growing && !can_sprout {
+        if !any_growing && !can_sprout {
             stop = "quiescent";
             break;
         }

@@ -37,6 +37,10 @@ pub struct Domain {
     pub wsum: Vec<f32>,
     pub tiles_x: usize,
     pub tiles_y: usize,
+    /// No barrier cells: every site is open, so [`Domain::is_open`] needs
+    /// only the bounds (the mask lookup was a cache miss per walker
+    /// direction, 7% of a 10,000-soma run).
+    pub all_open: bool,
 }
 
 impl Domain {
@@ -63,6 +67,7 @@ impl Domain {
                 wsum[k] = W_EDGE * e + W_CORNER * c;
             }
         }
+        let all_open = (1..=ny).all(|j| open[j * stride + 1..j * stride + 1 + nx].iter().all(|&o| o != 0.0));
         Domain {
             nx,
             ny,
@@ -71,6 +76,7 @@ impl Domain {
             wsum,
             tiles_x: nx.div_ceil(TILE),
             tiles_y: ny.div_ceil(TILE),
+            all_open,
         }
     }
 
@@ -83,7 +89,7 @@ impl Domain {
     /// Whether site (i, j) is open.
     #[inline]
     pub fn is_open(&self, i: usize, j: usize) -> bool {
-        i < self.nx && j < self.ny && self.open[self.idx(i, j)] != 0.0
+        i < self.nx && j < self.ny && (self.all_open || self.open[self.idx(i, j)] != 0.0)
     }
 }
 
@@ -112,6 +118,40 @@ pub struct Field {
     tmp: tick::AlignedPlane,
     /// Tiles of `tmp` the last horizontal pass wrote (the rest is zero).
     tmp_tiles: Vec<bool>,
+    /// Propagation batched over several ticks, if set (see [`Batch`]).
+    batch: Option<Batch>,
+}
+
+/// Propagation of a barrier-free field batched over `every` ticks.
+///
+/// Nothing reads a transient field but a few hundred or thousand walkers and
+/// somata, each at the four sites of a bilinear sample, so the plane `c`
+/// need not be propagated every tick: it is propagated once every `every`
+/// ticks by the exact kernel of that many ticks (a Gaussian is the
+/// composition of Gaussians: variances add), which costs far fewer taps per
+/// tick (19 a tick for one tick, 37 for four, 9.25 a tick). In between, a
+/// read at age `j` (ticks since `c` was propagated) evaluates the `j`-tick
+/// kernel on the sites it needs only, and deposits wait in `pending` until
+/// the next propagation, when each is stamped with the kernel of its own
+/// age; reads add their contribution directly. The values are those of
+/// propagating every tick, up to rounding.
+#[derive(Debug, Clone)]
+struct Batch {
+    /// `kernels[a - 1]` propagates `a` ticks, for a = 1 ..= every.
+    kernels: Vec<TickKernel>,
+    /// The same taps, two-sided (`2h + 1`, centre in the middle), for
+    /// reads: horizontal, and vertical with the decay.
+    full: Vec<(Vec<f32>, Vec<f32>)>,
+    /// Ticks advanced since `c` was last propagated (0 ..= every - 1).
+    age: usize,
+    /// Deposits since then: (age at deposit, site i, site j, amount).
+    pending: Vec<(usize, usize, usize, f32)>,
+    /// Per tile, the indices in `pending` of the deposits in it.
+    by_tile: Vec<Vec<u32>>,
+    /// Tiles with an entry in `by_tile`.
+    touched: Vec<usize>,
+    /// Per tile, an upper bound of the plane `c` in it.
+    tile_max: Vec<f32>,
 }
 
 impl Field {
@@ -143,6 +183,7 @@ impl Field {
             tick: None,
             tmp: tick::AlignedPlane::default(),
             tmp_tiles: Vec::new(),
+            batch: None,
         }
     }
 
@@ -159,11 +200,52 @@ impl Field {
         true
     }
 
+    /// Propagate only every `kernels.len()` ticks, with `kernels[a - 1]` the
+    /// exact kernel of `a` ticks (see [`Batch`]). Needs a tick kernel (a
+    /// barrier-free domain); with one kernel this is the plain tick
+    /// propagator. Returns whether batching was taken.
+    pub fn batch_ticks(&mut self, dom: &Domain, kernels: Vec<TickKernel>) -> bool {
+        if self.tick.is_none() || kernels.is_empty() || kernels.iter().any(|k| k.h > MAX_BATCH_H) {
+            return false;
+        }
+        let every = kernels.len();
+        self.tick = Some(kernels[every - 1].clone());
+        if every == 1 {
+            return true;
+        }
+        let full = kernels
+            .iter()
+            .map(|k| {
+                let two_sided = |g: &[f32]| (0..=2 * k.h).map(|m| g[m.abs_diff(k.h)]).collect();
+                (two_sided(&k.gx), two_sided(&k.gy))
+            })
+            .collect();
+        self.batch = Some(Batch {
+            kernels,
+            full,
+            age: 0,
+            pending: Vec::new(),
+            by_tile: vec![Vec::new(); dom.tiles_x * dom.tiles_y],
+            touched: Vec::new(),
+            tile_max: vec![0.0; dom.tiles_x * dom.tiles_y],
+        });
+        true
+    }
+
     /// Advance by one walker tick of `steps` explicit steps: one propagation
     /// with the tick kernel if there is one, else `steps` stencil steps with
     /// activity recounted on the last.
     pub fn advance(&mut self, dom: &Domain, steps: usize) {
-        if self.tick.is_some() {
+        if let Some(b) = self.batch.as_mut() {
+            b.age += 1;
+            if b.age == b.kernels.len() {
+                if !self.active.iter().any(|&a| a) {
+                    b.tile_max.fill(0.0);
+                }
+                self.propagate(dom);
+                self.stamp_pending(dom);
+            }
+        } else if self.tick.is_some() {
             self.propagate(dom);
         } else {
             for s in 0..steps {
@@ -174,7 +256,16 @@ impl Field {
 
     /// Add `amount` (concentration x site area) at site (i, j) if it is open.
     pub fn add(&mut self, dom: &Domain, i: usize, j: usize, amount: f32) {
-        if dom.is_open(i, j) {
+        if let Some(b) = self.batch.as_mut() {
+            if dom.is_open(i, j) && amount != 0.0 {
+                let tile = (j / TILE) * dom.tiles_x + i / TILE;
+                if b.by_tile[tile].is_empty() {
+                    b.touched.push(tile);
+                }
+                b.by_tile[tile].push(b.pending.len() as u32);
+                b.pending.push((b.age, i, j, amount));
+            }
+        } else if dom.is_open(i, j) {
             let k = dom.idx(i, j);
             self.c[k] += amount;
             self.active[(j / TILE) * dom.tiles_x + i / TILE] = true;
@@ -191,10 +282,13 @@ impl Field {
         }
     }
 
-    /// The value of [`sample`] at lattice position (x, y), without reading
-    /// the sites when all of them lie in inactive tiles (which hold exactly
-    /// zero, so the sample is exactly zero too).
+    /// The value of [`Field::sample`] at lattice position (x, y), without
+    /// reading the sites when all of them lie in inactive tiles (which hold
+    /// exactly zero, so the sample is exactly zero too).
     pub fn value_at(&self, dom: &Domain, x: f64, y: f64) -> f64 {
+        if self.batch.is_some() {
+            return self.sample(dom, x, y).0;
+        }
         let ([i0, j0, i1, j1], _, _) = stencil_of(dom, x, y);
         let tx = dom.tiles_x;
         let live = |i: usize, j: usize| self.active[(j / TILE) * tx + i / TILE];
@@ -205,18 +299,156 @@ impl Field {
         }
     }
 
-    /// [`prefetch`] for [`Field::value_at`]: only where it will read.
+    /// [`Field::value_at`] where it may exceed `floor`; elsewhere some value
+    /// at most `floor` (zero), known without evaluating the sample. Under
+    /// batching the bound is the largest value in the tiles within the
+    /// kernel's reach (its taps sum to at most one) plus every deposit
+    /// waiting there, so a caller that only compares the value with `floor`
+    /// decides exactly as with the value itself.
+    pub fn value_if_above(&self, dom: &Domain, x: f64, y: f64, floor: f64) -> f64 {
+        let Some(b) = self.batch.as_ref().filter(|b| b.age > 0) else {
+            return self.value_at(dom, x, y);
+        };
+        let ([i0, j0, i1, j1], _, _) = stencil_of(dom, x, y);
+        let (nx, ny, tx) = (dom.nx, dom.ny, dom.tiles_x);
+        let h = b.kernels[b.age - 1].h;
+        let (ta, tb) = (i0.saturating_sub(h) / TILE, (i1 + h).min(nx - 1) / TILE);
+        let (ua, ub) = (j0.saturating_sub(h) / TILE, (j1 + h).min(ny - 1) / TILE);
+        let mut bound = 0.0f64;
+        let mut waiting = 0.0f64;
+        for u in ua..=ub {
+            for t in ta..=tb {
+                bound = bound.max(b.tile_max[u * tx + t] as f64);
+                waiting += b.by_tile[u * tx + t].iter().map(|&e| b.pending[e as usize].3 as f64).sum::<f64>();
+            }
+        }
+        // Rounding in the sums stays far inside this margin.
+        if (bound + waiting) * (1.0 + 1e-4) <= floor {
+            0.0
+        } else {
+            self.value_at(dom, x, y)
+        }
+    }
+
+    /// The bilinear sample of the field now (see the free [`sample`]): its
+    /// value and gradient per site at lattice position (x, y). With batched
+    /// propagation the four sites are evaluated at the current age.
+    pub fn sample(&self, dom: &Domain, x: f64, y: f64) -> (f64, [f64; 2]) {
+        match &self.batch {
+            Some(b) if b.age > 0 || !b.pending.is_empty() => {
+                let (st, fx, fy) = stencil_of(dom, x, y);
+                interpolate(dom, st, fx, fy, self.block_now(dom, b, st))
+            }
+            _ => sample(dom, &self.c, x, y),
+        }
+    }
+
+    /// [`prefetch`] for [`Field::value_at`] and [`Field::sample`]: only
+    /// where it will read the plane directly.
     #[inline]
     pub fn prefetch_value(&self, dom: &Domain, x: f64, y: f64) {
+        if self.batch.as_ref().is_some_and(|b| b.age > 0) {
+            return;
+        }
         let ([i0, j0, _, _], _, _) = stencil_of(dom, x, y);
         if self.active[(j0 / TILE) * dom.tiles_x + i0 / TILE] {
             prefetch(dom, &self.c, x, y);
         }
     }
 
-    /// Whether any tile is active.
+    /// Whether any tile is active (or a batched deposit is waiting).
     pub fn any_active(&self) -> bool {
-        self.active.iter().any(|&a| a)
+        self.active.iter().any(|&a| a) || self.batch.as_ref().is_some_and(|b| !b.pending.is_empty())
+    }
+
+    /// The values now at sites `(i0, j0), (i1, j0), (i0, j1), (i1, j1)`
+    /// under batching: the plane propagated by `b.age` ticks on just these
+    /// sites (separable: `2h + 2` row sums, then the column sums), plus
+    /// the waiting deposits, each propagated by its own age.
+    fn block_now(&self, dom: &Domain, b: &Batch, [i0, j0, i1, j1]: [usize; 4]) -> [f64; 4] {
+        let (nx, ny, tx) = (dom.nx, dom.ny, dom.tiles_x);
+        let corners = [(i0, j0), (i1, j0), (i0, j1), (i1, j1)];
+        let mut out = [0.0f64; 4];
+        if b.age == 0 {
+            out = corners.map(|(i, j)| self.c[dom.idx(i, j)] as f64);
+        } else {
+            let k = &b.kernels[b.age - 1];
+            let (h, g, gv) = (k.h, &b.full[b.age - 1].0, &b.full[b.age - 1].1);
+            let (lo_i, hi_i) = (i0 as isize - h as isize, i1 + h);
+            let (lo_j, hi_j) = (j0 as isize - h as isize, j1 + h);
+            // Tiles the window reaches (mirror images fold it onto itself).
+            let (ta, tb) = (lo_i.max(0) as usize / TILE, hi_i.min(nx - 1) / TILE);
+            let (ua, ub) = (lo_j.max(0) as usize / TILE, hi_j.min(ny - 1) / TILE);
+            if (ua..=ub).any(|u| (ta..=tb).any(|t| self.active[u * tx + t])) {
+                let win = Window { lo_i, lo_j, di: i1 - i0, dj: j1 - j0, nx, ny };
+                out = window_sums(dom, &self.c, &win, g, gv).map(|v| v as f64);
+            }
+        }
+        // Waiting deposits in the tiles within reach of the block.
+        let reach = b.kernels[b.age.max(1) - 1].h;
+        let (ta, tb) = (i0.saturating_sub(reach) / TILE, (i1 + reach).min(nx - 1) / TILE);
+        let (ua, ub) = (j0.saturating_sub(reach) / TILE, (j1 + reach).min(ny - 1) / TILE);
+        for u in ua..=ub {
+            for t in ta..=tb {
+                for &e in &b.by_tile[u * tx + t] {
+                    let (d, si, sj, amount) = b.pending[e as usize];
+                    let a = b.age - d;
+                    for (q, &(i, j)) in corners.iter().enumerate() {
+                        out[q] += if a == 0 {
+                            if (i, j) == (si, sj) { amount as f64 } else { 0.0 }
+                        } else {
+                            let k = &b.kernels[a - 1];
+                            (amount * mirrored_tap(&k.gx, i, si, nx) * mirrored_tap(&k.gy, j, sj, ny)) as f64
+                        };
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Stamp the waiting deposits into the just-propagated plane, each with
+    /// the kernel of the ticks it has waited, and restart the batch.
+    fn stamp_pending(&mut self, dom: &Domain) {
+        let Some(b) = self.batch.as_mut() else { return };
+        let (nx, ny, tx) = (dom.nx, dom.ny, dom.tiles_x);
+        let every = b.kernels.len();
+        for &(d, si, sj, amount) in &b.pending {
+            let a = every - d - 1;
+            let (k, gx) = (&b.kernels[a], &b.full[a].0);
+            let h = k.h as isize;
+            let inside = si >= k.h && si + k.h < nx;
+            for dy in -h..=h {
+                let j = tick::reflect(sj as isize + dy, ny);
+                let wy = amount * k.gy[dy.unsigned_abs()];
+                if inside {
+                    let row = &mut self.c[dom.idx(si - k.h, j)..][..gx.len()];
+                    for (c, &g) in row.iter_mut().zip(gx) {
+                        *c += wy * g;
+                    }
+                } else {
+                    for dx in -h..=h {
+                        let i = tick::reflect(si as isize + dx, nx);
+                        self.c[dom.idx(i, j)] += wy * k.gx[dx.unsigned_abs()];
+                    }
+                }
+            }
+            let (ta, tb) = (si.saturating_sub(k.h) / TILE, (si + k.h).min(nx - 1) / TILE);
+            let (ua, ub) = (sj.saturating_sub(k.h) / TILE, (sj + k.h).min(ny - 1) / TILE);
+            let peak = amount * k.gx[0] * k.gy[0];
+            for u in ua..=ub {
+                self.active[u * tx + ta..=u * tx + tb].fill(true);
+                for m in &mut b.tile_max[u * tx + ta..=u * tx + tb] {
+                    *m += peak;
+                }
+            }
+        }
+        b.pending.clear();
+        for &t in &b.touched {
+            b.by_tile[t].clear();
+        }
+        b.touched.clear();
+        b.age = 0;
     }
 
     /// Value at site (i, j).
@@ -423,14 +655,14 @@ impl Field {
             }
         }
         // Vertical pass with the decay, tmp -> next, on the dilated tiles.
-        let results: Vec<(u64, Vec<(usize, bool)>)> = {
+        let results: Vec<(u64, Vec<(usize, bool)>, Vec<f32>)> = {
             let (tmp, gy, cutoff) = (self.tmp.as_slice(), &k.gy, self.cutoff);
             // Row j - h + d of the extended plane is row mirror[j + d] of tmp.
             let mirror: Vec<usize> = (0..ny + 2 * h).map(|j| tick::reflect(j as isize - h as isize, ny)).collect();
             let mirror = &mirror;
             let body = &mut self.next[stride..stride + ny * stride];
-            let work = |(t, band): (usize, &mut [f32])| -> (u64, Vec<(usize, bool)>) {
-                let (mut n, mut flags) = (0u64, Vec::new());
+            let work = |(t, band): (usize, &mut [f32])| -> (u64, Vec<(usize, bool)>, Vec<f32>) {
+                let (mut n, mut flags, mut maxima) = (0u64, Vec::new(), Vec::new());
                 let (j0, j1) = (t * TILE, ((t + 1) * TILE).min(ny));
                 let mut rows: Vec<&[f32]> = Vec::with_capacity(2 * h + 1);
                 for (s0, s1) in runs(&todo[t * tx..(t + 1) * tx]) {
@@ -446,11 +678,12 @@ impl Field {
                     for (q, tile) in (s0..s1).enumerate() {
                         let w = ((tile + 1) * TILE).min(nx) - tile * TILE;
                         n += (w * (j1 - j0)) as u64;
-                        let on = colmax[q * TILE..q * TILE + w].iter().any(|&m| m > cutoff);
-                        flags.push((t * tx + tile, on));
+                        let max = colmax[q * TILE..q * TILE + w].iter().fold(f32::NEG_INFINITY, |a, &m| a.max(m));
+                        flags.push((t * tx + tile, max > cutoff));
+                        maxima.push(max);
                     }
                 }
-                (n, flags)
+                (n, flags, maxima)
             };
             if parallel {
                 body.par_chunks_mut(band_len).enumerate().map(work).collect()
@@ -459,7 +692,16 @@ impl Field {
             }
         };
         self.tmp_tiles = hx;
-        self.finish(dom, results);
+        if let Some(b) = self.batch.as_mut() {
+            // Tiles outside this pass hold zero.
+            b.tile_max.fill(0.0);
+            for (_, flags, maxima) in &results {
+                for (&(tile, on), &m) in flags.iter().zip(maxima) {
+                    b.tile_max[tile] = if on { m.max(0.0) } else { 0.0 };
+                }
+            }
+        }
+        self.finish(dom, results.into_iter().map(|(n, flags, _)| (n, flags)).collect());
     }
 }
 
@@ -904,15 +1146,23 @@ pub fn prefetch(dom: &Domain, c: &[f32], x: f64, y: f64) {
 /// (per lattice unit). Closed cells contribute the nearest open value so a
 /// walker beside a barrier does not see a false gradient into it.
 pub fn sample(dom: &Domain, c: &[f32], x: f64, y: f64) -> (f64, [f64; 2]) {
-    let ([i0, j0, i1, j1], fx, fy) = stencil_of(dom, x, y);
+    let (st, fx, fy) = stencil_of(dom, x, y);
+    let [i0, j0, i1, j1] = st;
+    let vals = [(i0, j0), (i1, j0), (i0, j1), (i1, j1)].map(|(i, j)| if dom.is_open(i, j) { c[dom.idx(i, j)] as f64 } else { 0.0 });
+    interpolate(dom, st, fx, fy, vals)
+}
+
+/// The bilinear value and gradient from the values at the four sites of
+/// [`stencil_of`] (closed sites' values are ignored).
+fn interpolate(dom: &Domain, [i0, j0, i1, j1]: [usize; 4], fx: f64, fy: f64, mut vals: [f64; 4]) -> (f64, [f64; 2]) {
     let corners = [(i0, j0), (i1, j0), (i0, j1), (i1, j1)];
-    let mut vals = [0.0f64; 4];
     let (mut sum, mut open) = (0.0, 0);
     for (q, &(i, j)) in corners.iter().enumerate() {
         if dom.is_open(i, j) {
-            vals[q] = c[dom.idx(i, j)] as f64;
             sum += vals[q];
             open += 1;
+        } else {
+            vals[q] = 0.0;
         }
     }
     if open > 0 && open < 4 {
@@ -930,6 +1180,159 @@ pub fn sample(dom: &Domain, c: &[f32], x: f64, y: f64) -> (f64, [f64; 2]) {
     let dx = if i1 > i0 { (v10 - v00) * (1.0 - fy) + (v11 - v01) * fy } else { 0.0 };
     let dy = if j1 > j0 { (v01 - v00) * (1.0 - fx) + (v11 - v10) * fx } else { 0.0 };
     (val, [dx, dy])
+}
+
+/// The largest kernel half-width a batched read serves (a batch of 16
+/// default ticks has h = 36).
+pub const MAX_BATCH_H: usize = 64;
+
+/// Lanes of the read kernel's column chunks.
+const RL: usize = 16;
+
+/// Chunks of [`RL`] columns a window of the widest batched kernel spans.
+const WINDOW_CHUNKS: usize = (2 * MAX_BATCH_H + 2).div_ceil(RL);
+
+/// A batched read's window: columns `lo_i ..` and rows `lo_j ..` (before
+/// mirroring) for the 2 x 2 (or narrower) block at offsets `di`, `dj`.
+struct Window {
+    lo_i: isize,
+    lo_j: isize,
+    di: usize,
+    dj: usize,
+    nx: usize,
+    ny: usize,
+}
+
+/// The block's four values under the taps `g` (horizontal) and `gv`
+/// (vertical, with the decay), both two-sided of length `2h + 1`. Vertical
+/// first, across the window's columns in `C` chunks of [`RL`] lanes (the
+/// columns are contiguous) held in registers, then one dot product per
+/// output. Every operation is a fused multiply-add or an add in a fixed
+/// order (as in [`super::tick`]), so every instantiation gives the same
+/// bytes.
+fn window_sums(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> [f32; 4] {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU has AVX-512F and FMA, checked just above.
+        return unsafe { window_sums_avx512(dom, c, win, g, gv) };
+    }
+    window_sums_chunks(dom, c, win, g, gv)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+unsafe fn window_sums_avx512(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> [f32; 4] {
+    window_sums_chunks(dom, c, win, g, gv)
+}
+
+#[inline(always)]
+fn window_sums_chunks(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> [f32; 4] {
+    match (g.len() + win.di).div_ceil(RL) {
+        1 => window_sums_body::<1>(dom, c, win, g, gv),
+        2 => window_sums_body::<2>(dom, c, win, g, gv),
+        3 => window_sums_body::<3>(dom, c, win, g, gv),
+        4 => window_sums_body::<4>(dom, c, win, g, gv),
+        5 => window_sums_body::<5>(dom, c, win, g, gv),
+        6 => window_sums_body::<6>(dom, c, win, g, gv),
+        7 => window_sums_body::<7>(dom, c, win, g, gv),
+        8 => window_sums_body::<8>(dom, c, win, g, gv),
+        _ => window_sums_body::<WINDOW_CHUNKS>(dom, c, win, g, gv),
+    }
+}
+
+#[inline(always)]
+fn window_sums_body<const C: usize>(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> [f32; 4] {
+    const N: usize = WINDOW_CHUNKS * RL;
+    let w = g.len();
+    let len = w + win.di;
+    let span = C * RL;
+    let inside = win.lo_i >= 0 && win.lo_i as usize + len <= win.nx;
+    // Mirrored column indices, once per read, where the window crosses an edge.
+    let mut cols = [0usize; N];
+    if !inside {
+        for (q, col) in cols[..len].iter_mut().enumerate() {
+            *col = tick::reflect(win.lo_i + q as isize, win.nx);
+        }
+    }
+    let mut ext = [0.0f32; N];
+    let (mut v0, mut v1) = ([[0.0f32; RL]; C], [[0.0f32; RL]; C]);
+    #[inline(always)]
+    fn fma<const C: usize>(v: &mut [[f32; RL]; C], a: f32, x: &[f32]) {
+        let x = &x[..C * RL];
+        for q in 0..C {
+            for l in 0..RL {
+                v[q][l] = a.mul_add(x[q * RL + l], v[q][l]);
+            }
+        }
+    }
+    for r in 0..w + win.dj {
+        let y = tick::reflect(win.lo_j + r as isize, win.ny);
+        let start = dom.idx(0, y);
+        // In place when the window is inside the row (lanes past its end
+        // read whatever follows in the plane; their sums are never used).
+        let x: &[f32] = if inside && start + win.lo_i as usize + span <= c.len() {
+            &c[start + win.lo_i as usize..][..span]
+        } else {
+            let row = &c[start..][..win.nx];
+            if inside {
+                ext[..len].copy_from_slice(&row[win.lo_i as usize..][..len]);
+            } else {
+                for (e, &col) in ext[..len].iter_mut().zip(&cols[..len]) {
+                    *e = row[col];
+                }
+            }
+            &ext[..span]
+        };
+        if r < w {
+            fma(&mut v0, gv[r], x);
+        }
+        if r >= win.dj && win.dj > 0 {
+            fma(&mut v1, gv[r - win.dj], x);
+        }
+    }
+    if win.dj == 0 {
+        v1 = v0;
+    }
+    #[inline(always)]
+    fn dot<const C: usize>(g: &[f32], v: &[[f32; RL]; C], o: usize) -> f32 {
+        let w = g.len();
+        let mut acc = [0.0f32; 8];
+        let mut m = 0;
+        while m + 8 <= w {
+            for l in 0..8 {
+                let q = o + m + l;
+                acc[l] = g[m + l].mul_add(v[q / RL][q % RL], acc[l]);
+            }
+            m += 8;
+        }
+        let mut tail = 0.0f32;
+        while m < w {
+            let q = o + m;
+            tail = g[m].mul_add(v[q / RL][q % RL], tail);
+            m += 1;
+        }
+        acc.iter().sum::<f32>() + tail
+    }
+    [dot(g, &v0, 0), dot(g, &v0, win.di), dot(g, &v1, 0), dot(g, &v1, win.di)]
+}
+
+/// The weight with which a unit at site `s` reaches site `i` under the
+/// one-sided taps `g` (`g[0] ..= g[h]`) with mirror edges on `0..n`: the sum
+/// over the window's offsets whose mirrored site is `s`.
+fn mirrored_tap(g: &[f32], i: usize, s: usize, n: usize) -> f32 {
+    let h = g.len() - 1;
+    if i >= h && i + h < n {
+        // No mirror image within reach.
+        return if i.abs_diff(s) <= h { g[i.abs_diff(s)] } else { 0.0 };
+    }
+    let h = h as isize;
+    let mut w = 0.0;
+    for d in -h..=h {
+        if tick::reflect(i as isize + d, n) == s {
+            w += g[d.unsigned_abs()];
+        }
+    }
+    w
 }
 
 #[cfg(test)]
@@ -1109,6 +1512,69 @@ mod tests {
             for v in along {
                 assert!((v / exact - 1.0).abs() < 0.02, "r={r}: {v} vs {exact}");
             }
+        }
+    }
+
+    /// Batched propagation reads what propagating every tick would give:
+    /// deposits at every age of a batch, near edges and corners and in the
+    /// open, read (values and gradients) at every age, on a lattice whose
+    /// activity comes and goes; and the threshold shortcut never hides a
+    /// value above its floor.
+    #[test]
+    fn batched_propagation_reads_what_every_tick_gives() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let (nx, ny) = (150, 97);
+        let dom = Domain::new(nx, ny, |_, _| false);
+        let (sigma2, decay) = (5.22, (-0.001f64 * 26.1).exp());
+        for every in [2usize, 4, 5] {
+            let mut plain = propagated(&dom, sigma2, decay, 1e-4);
+            let mut batched = propagated(&dom, sigma2, decay, 1e-4);
+            let kernels = (1..=every).map(|a| TickKernel::new(a as f64 * sigma2, decay.powi(a as i32))).collect();
+            assert!(batched.batch_ticks(&dom, kernels));
+            let (mut worst, mut checked, mut shortcut) = (0.0f64, 0, 0);
+            for tick in 0..60 {
+                // A burst of deposits early on and another later, so tiles
+                // switch on and off.
+                let n = if tick < 8 || (30..34).contains(&tick) { 3 } else { 0 };
+                for _ in 0..n {
+                    let (x, y) = match rng.random_range(0..4) {
+                        0 => (rng.random_range(0.0..3.0), rng.random_range(0.0..3.0)),
+                        1 => (nx as f64 - rng.random_range(0.0..3.0), rng.random_range(0.0..ny as f64)),
+                        _ => (rng.random_range(0.0..nx as f64), rng.random_range(0.0..ny as f64)),
+                    };
+                    let q = rng.random_range(0.5..5.0);
+                    plain.add_at(&dom, x, y, q);
+                    batched.add_at(&dom, x, y, q);
+                }
+                for _ in 0..40 {
+                    let (x, y) = (rng.random_range(0.0..nx as f64), rng.random_range(0.0..ny as f64));
+                    let (va, ga) = plain.sample(&dom, x, y);
+                    let (vb, gb) = batched.sample(&dom, x, y);
+                    // Relative to the value, and absolute to two cutoffs
+                    // (2e-3 of value + 0.1): a tile whose values fell below
+                    // the cutoff is dropped at the next propagation, which
+                    // comes later under batching; and the truncated tails
+                    // of one k-tick kernel and of k one-tick kernels differ
+                    // by a few 1e-6 far out.
+                    let scale = va.abs() + 0.1;
+                    worst = worst.max((va - vb).abs() / scale).max((ga[0] - gb[0]).abs() / scale).max((ga[1] - gb[1]).abs() / scale);
+                    checked += 1;
+                    let floor = va * rng.random_range(0.5..1.5);
+                    let v = batched.value_if_above(&dom, x, y, floor);
+                    if v == 0.0 && vb > 0.0 {
+                        shortcut += 1;
+                        assert!(vb <= floor, "shortcut hid {vb} above floor {floor}");
+                    } else {
+                        assert_eq!(v, vb);
+                    }
+                }
+                plain.advance(&dom, 9);
+                batched.advance(&dom, 9);
+            }
+            assert!(checked == 2400 && shortcut > 0, "every {every}: {shortcut} shortcuts");
+            assert!(worst < 2e-3, "every {every}: worst relative difference {worst}");
+            eprintln!("every {every}: worst {worst:.2e}, {shortcut} of {checked} threshold reads spared");
         }
     }
 

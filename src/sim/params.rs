@@ -64,6 +64,7 @@ params! {
     a0_um: "lattice.a0_um", "um", 1.0, 100.0, false, "Lattice constant a0; a soma occupies one cell.";
     dt_s: "lattice.dt_s", "s", 0.01, 60.0, false, "Field time step (must keep D dt / a0^2 <= 0.3).";
     t_max_s: "lattice.t_max_s", "s", 1.0, 1.0e7, false, "Simulated time limit.";
+    propagate_every: "lattice.propagate_every", "ticks", 1.0, 16.0, true, "With the tick propagator: propagate T and A once every this many walker ticks by the exact kernel of that many ticks, evaluating reads in between on the sites they need (the same values up to rounding).";
     max_sites: "lattice.max_sites", "sites", 1.0, 1.0e9, true, "Refuse lattices larger than this (memory guard).";
     tick_propagator: "lattice.tick_propagator", "0/1", 0.0, 1.0, true, "1: without barriers, advance T and A by the exact heat kernel of one walker tick; 0: explicit nine-point steps everywhere.";
 
