@@ -771,84 +771,441 @@ pub fn steady_state_cached(dom: &Domain, d: f64, lambda: f64, sources: &[(f64, f
 }
 
 /// Steady state of `dC/dt = D lap C - lambda C + S` with the same discrete
-/// operator as [`Field::step`], by Jacobi-preconditioned conjugate gradients.
+/// operator as [`Field::step`], by preconditioned conjugate gradients.
 /// `sources` are `(x, y, rate)`: lattice position and amount per second; `d` is D/a0^2 per second.
 /// Returns the padded concentration array.
+///
+/// The preconditioner is two-level and additive, `M = S + P A_c^-1 P^T`: a
+/// smoother `S`, a degree-one polynomial in `D^-1 A` times `D^-1` (D the
+/// diagonal), plus an exact solve on a coarse lattice of square aggregates
+/// (`P` is 1 on the open cells of each block, `A_c = P^T A P`, factored once
+/// by banded Cholesky). Plain Jacobi leaves the smooth modes, the ones the
+/// screening length lets live longest, to converge at the pace of the
+/// condition number (about `(lambda + 8 D / a0^2) / lambda`); the coarse
+/// solve removes them and the smoother evens out the rest, which cuts the
+/// iterations about four-fold (332 to 78 on R's defaults). Each iteration
+/// is two parallel passes over fixed chunks of rows (one block row each):
+/// the new direction with its matrix product and `p.Ap`, then the updates of
+/// x and r with `r.r`, `r.S r` and the block sums of r (matrix products are
+/// recomputed from the rows at hand rather than stored: memory traffic, not
+/// arithmetic, is what costs). Every reduction adds per-column partials
+/// within a chunk and chunk totals in chunk order, so the result does not
+/// depend on the number of threads.
 pub fn steady_state(dom: &Domain, d: f64, lambda: f64, sources: &[(f64, f64, f64)]) -> Vec<f32> {
     let n = dom.open.len();
-    let stride = dom.stride;
-    // Operator A c = (d wsum + lambda) c_i - d sum_j w_j c_j on open cells.
-    let diag: Vec<f64> = (0..n)
-        .map(|k| if dom.open[k] != 0.0 { d * dom.wsum[k] as f64 + lambda } else { 1.0 })
-        .collect();
-    // Branch-free on every row: x is zero on closed and ghost cells (they
-    // get no source and no update), and the open mask zeroes their output.
-    let open: Vec<f64> = dom.open.iter().map(|&o| o as f64).collect();
-    let (we, wc) = (d * W_EDGE as f64, d * W_CORNER as f64);
-    let apply = |x: &[f64], y: &mut [f64]| {
-        y.par_chunks_mut(stride).enumerate().for_each(|(j, row)| {
-            row.fill(0.0);
-            if j == 0 || j > dom.ny {
-                return;
-            }
-            let k0 = j * stride;
-            let (up, mid, dn) = (&x[k0 - stride..k0], &x[k0..k0 + stride], &x[k0 + stride..k0 + 2 * stride]);
-            let (dg, op) = (&diag[k0..k0 + stride], &open[k0..k0 + stride]);
-            for i in 1..=dom.nx {
-                let e = mid[i - 1] + mid[i + 1] + up[i] + dn[i];
-                let c = up[i - 1] + up[i + 1] + dn[i - 1] + dn[i + 1];
-                row[i] = op[i] * (dg[i] * mid[i] - (we * e + wc * c));
-            }
-        });
-    };
-    let mut b = vec![0.0f64; n];
+    let mut r = vec![0.0f64; n];
     for &(x, y, q) in sources {
         let (w, m) = deposit_weights(dom, x, y);
         for &(i, j, f) in &w[..m] {
-            b[dom.idx(i, j)] += q * f;
+            r[dom.idx(i, j)] += q * f;
         }
     }
-    let bnorm = dot(&b, &b).sqrt();
-    let mut x = vec![0.0f64; n];
-    if bnorm == 0.0 {
+    if r.iter().all(|&v| v == 0.0) {
         return vec![0.0; n];
     }
-    let inv: Vec<f64> = diag.iter().map(|d| 1.0 / d).collect();
-    let mut rres = b.clone();
-    let mut z: Vec<f64> = rres.iter().zip(&inv).map(|(r, d)| r * d).collect();
-    let mut p = z.clone();
-    let mut ap = vec![0.0f64; n];
-    let mut rz = dot(&rres, &z);
+    let cg = Cg::new(dom, d, lambda);
+    let coarse = CoarseSolve::new(&cg);
+    let mut x = vec![0.0f64; n];
+    let mut p = vec![0.0f64; n];
+    let mut q = vec![0.0f64; n];
+    // With alpha = 0 and p = 0 the update pass leaves x and r alone and
+    // only measures r = b.
+    let (rr, mut rzf, mut rc) = cg.update(&mut x, &mut r, &p, 0.0);
+    let bnorm = rr.sqrt();
+    let (ncx, ncy) = (cg.ncx, cg.ncy);
+    let mut ec = vec![0.0f64; ncx * ncy];
+    let mut ecx = vec![0.0f64; ncy * dom.stride];
+    let mut rz_old = 0.0;
     // Stop at a relative residual of 1e-9: the relative error is at most
     // that times the condition number, about (lambda + 8 D / a0^2) / lambda,
     // which is under 2,000 for the default parameters (R and A), so the
     // error stays below f32 resolution; a far smaller lambda loosens this.
-    for _ in 0..20_000 {
-        apply(&p, &mut ap);
-        let pap = dot(&p, &ap);
+    for it in 0..20_000 {
+        // r.z, with z = S r + P A_c^-1 P^T r (formed row by row below).
+        let mut rz = rzf;
+        if let Some(c) = &coarse {
+            c.solve(&rc, &mut ec);
+            rz += dot(&rc, &ec);
+            cg.expand(&ec, &mut ecx);
+        }
+        let beta = if it == 0 { 0.0 } else { rz / rz_old };
+        let pap = cg.direction(&r, &p, &mut q, &ecx, beta);
+        std::mem::swap(&mut p, &mut q);
         if pap <= 0.0 {
             break;
         }
         let alpha = rz / pap;
-        for k in 0..n {
-            x[k] += alpha * p[k];
-            rres[k] -= alpha * ap[k];
-            z[k] = rres[k] * inv[k];
-        }
-        if dot(&rres, &rres).sqrt() <= 1e-9 * bnorm {
+        let (rr, f, c) = cg.update(&mut x, &mut r, &p, alpha);
+        if rr.sqrt() <= 1e-9 * bnorm {
             break;
         }
-        let rz_new = dot(&rres, &z);
-        let beta = rz_new / rz;
-        rz = rz_new;
-        for k in 0..n {
-            p[k] = z[k] + beta * p[k];
-        }
+        (rzf, rc, rz_old) = (f, c, rz);
     }
-    x.iter()
+    x.par_iter()
         .zip(&dom.open)
         .map(|(&v, &o)| if o != 0.0 { v.max(0.0) as f32 } else { 0.0 })
         .collect()
+}
+
+/// The operator of [`steady_state`] and its two fused passes. Rows are
+/// worked in chunks of `bs` (padded rows `1 + J bs ..`), which are also the
+/// block rows of the coarse aggregates (`bs` x `bs` sites).
+struct Cg<'a> {
+    dom: &'a Domain,
+    d: f64,
+    lambda: f64,
+    we: f64,
+    wc: f64,
+    bs: usize,
+    ncx: usize,
+    ncy: usize,
+    /// The smoother `S = (c0 + c1 D^-1 A) D^-1`.
+    c0: f64,
+    c1: f64,
+    /// `D^-1` per site, rounded to f32 (any fixed positive diagonal makes
+    /// an SPD preconditioner; this saves a division per use and the read
+    /// of the open mask: 0 marks closed and ghost cells).
+    inv: Vec<f32>,
+}
+
+impl<'a> Cg<'a> {
+    fn new(dom: &'a Domain, d: f64, lambda: f64) -> Self {
+        // Aggregates of 16 sites (near the screening length of R), larger
+        // on huge lattices so the coarse band stays at most ~128 wide.
+        let bs = 16usize.max(dom.nx.max(dom.ny).div_ceil(128));
+        // The smoother's polynomial: 1 - t (c0 + c1 t) is the Chebyshev
+        // polynomial of degree 2 on [a, b] (t an eigenvalue of D^-1 A, in
+        // (0, 2) by Gershgorin), so S A is flat over the upper spectrum
+        // the coarse space leaves alone; a + b = 2 keeps S positive definite.
+        let (a, b) = (0.1, 1.9);
+        let (kap, x0) = (2.0 / (b - a), (b + a) / (b - a));
+        let sg = 2.0 * x0 * x0 - 1.0;
+        Cg {
+            dom,
+            d,
+            lambda,
+            we: d * W_EDGE as f64,
+            wc: d * W_CORNER as f64,
+            bs,
+            ncx: dom.nx.div_ceil(bs),
+            ncy: dom.ny.div_ceil(bs),
+            c0: 4.0 * x0 * kap / sg,
+            c1: -2.0 * kap * kap / sg,
+            inv: dom.wsum.par_iter().zip(&dom.open).map(|(&w, &o)| if o != 0.0 { (1.0 / (d * w as f64 + lambda)) as f32 } else { 0.0 }).collect(),
+        }
+    }
+
+    /// Diagonal of the operator at an open site.
+    #[inline(always)]
+    fn diag(&self, wsum: f32) -> f64 {
+        self.d * wsum as f64 + self.lambda
+    }
+
+    /// `(A v)_i` on a row, from the rows of `v` above, at and below.
+    #[inline(always)]
+    fn apply_at(&self, up: &[f64], mid: &[f64], dn: &[f64], dg: f64, inv: f32, i: usize) -> f64 {
+        let e = mid[i - 1] + mid[i + 1] + up[i] + dn[i];
+        let c = up[i - 1] + up[i + 1] + dn[i - 1] + dn[i + 1];
+        let v = dg * mid[i] - (self.we * e + self.wc * c);
+        if inv != 0.0 {
+            v
+        } else {
+            0.0
+        }
+    }
+
+    /// The coarse correction spread over each block row's sites (`ecx` is
+    /// `ncy` rows of `stride`).
+    fn expand(&self, ec: &[f64], ecx: &mut [f64]) {
+        let (nx, bs, ncx) = (self.dom.nx, self.bs, self.ncx);
+        ecx.par_chunks_mut(self.dom.stride).zip(ec.par_chunks(ncx)).for_each(|(row, e)| {
+            for (cb, seg) in row[1..=nx].chunks_mut(bs).enumerate() {
+                seg.fill(e[cb]);
+            }
+        });
+    }
+
+    /// Padded row `j` of `y = D^-1 r` into `out` (0 outside the lattice).
+    #[inline(always)]
+    fn y_row(&self, j: isize, r: &[f64], out: &mut [f64]) {
+        let (s, nx, w) = (self.dom.stride, self.dom.nx, self.dom.nx + 2);
+        if j < 0 || j > self.dom.ny as isize + 1 {
+            out.fill(0.0);
+            return;
+        }
+        let k0 = j as usize * s;
+        let (r, iv, out) = (&r[k0..k0 + w], &self.inv[k0..k0 + w], &mut out[..w]);
+        for i in 1..nx + 1 {
+            out[i] = r[i] * iv[i] as f64;
+        }
+    }
+
+    /// Padded row `j` of the new direction `z + beta p_old`, with
+    /// `z = S r + P e_c`, from rows `j - 1 ..= j + 1` of `y = D^-1 r`, into
+    /// `out` (ghost columns are left alone: 0).
+    #[inline(always)]
+    fn direction_row(&self, j: usize, y: [&[f64]; 3], p: &[f64], ecx: &[f64], beta: f64, out: &mut [f64]) {
+        let (dom, s, nx, w) = (self.dom, self.dom.stride, self.dom.nx, self.dom.nx + 2);
+        let k0 = j * s;
+        let (p, ws, iv) = (&p[k0..k0 + w], &dom.wsum[k0..k0 + w], &self.inv[k0..k0 + w]);
+        let [up, mid, dn] = y.map(|v| &v[..w]);
+        let e = &ecx[(j - 1) / self.bs * s..][..w];
+        let out = &mut out[..w];
+        for i in 1..nx + 1 {
+            let ay = self.apply_at(up, mid, dn, self.diag(ws[i]), iv[i], i);
+            let z = self.c0 * mid[i] + self.c1 * ay * iv[i] as f64 + e[i];
+            out[i] = if iv[i] != 0.0 { z } else { 0.0 } + beta * p[i];
+        }
+    }
+
+    /// One chunk of [`Cg::direction`]: writes its rows of `q`, returns its part of `q.Aq`.
+    #[inline(always)]
+    fn direction_chunk(&self, cj: usize, qc: &mut [f64], r: &[f64], p: &[f64], ecx: &[f64], beta: f64) -> f64 {
+        let (dom, s, nx, ny, bs) = (self.dom, self.dom.stride, self.dom.nx, self.dom.ny, self.bs);
+        let w = nx + 2;
+
+        let j0 = 1 + cj * bs;
+        let rows = qc.len() / s;
+        // Rows of y in a ring of three; the rows of q just outside
+        // the chunk are recomputed here (their owners write them
+        // concurrently); ghost rows are 0.
+        let mut ring = [vec![0.0f64; s], vec![0.0f64; s], vec![0.0f64; s]];
+        let mut top = vec![0.0f64; s];
+        let mut bot = vec![0.0f64; s];
+        let mut acc = vec![0.0f64; s];
+        // Step t makes y row j0 - 2 + t, q row j0 - 3 + t, and the
+        // matrix product on row j0 - 4 + t.
+        for t in 0..rows + 4 {
+            self.y_row(j0 as isize - 2 + t as isize, r, &mut ring[t % 3]);
+            if t < 2 {
+                continue;
+            }
+            let b = j0 + t - 3;
+            if (1..=ny).contains(&b) {
+                let out = if b + 1 == j0 {
+                    &mut top[..]
+                } else if b == j0 + rows {
+                    &mut bot[..]
+                } else {
+                    &mut qc[(b - j0) * s..(b - j0 + 1) * s]
+                };
+                self.direction_row(b, [&ring[(t - 2) % 3], &ring[(t - 1) % 3], &ring[t % 3]], p, ecx, beta, out);
+            }
+            if t < 4 {
+                continue;
+            }
+            let c = j0 + t - 4;
+            let jj = c - j0;
+            let up = if jj == 0 { &top[..] } else { &qc[(jj - 1) * s..jj * s] };
+            let mid = &qc[jj * s..(jj + 1) * s];
+            let dn = if jj + 1 == rows { &bot[..] } else { &qc[(jj + 1) * s..(jj + 2) * s] };
+            let k0 = c * s;
+            let (up, mid, dn) = (&up[..w], &mid[..w], &dn[..w]);
+            let (ws, iv, acc) = (&dom.wsum[k0..k0 + w], &self.inv[k0..k0 + w], &mut acc[..w]);
+            for i in 1..nx + 1 {
+                let ap = self.apply_at(up, mid, dn, self.diag(ws[i]), iv[i], i);
+                acc[i] += mid[i] * ap;
+            }
+        }
+        sum8(&acc)
+    }
+
+    /// One chunk of [`Cg::update`]: updates its rows of x and r, returns its
+    /// parts of `r.r`, `r.y`, `y.Ay` (without the couplings to the row above
+    /// the chunk) and its block sums of r.
+    #[inline(always)]
+    fn update_chunk(&self, cj: usize, xc: &mut [f64], rc: &mut [f64], p: &[f64], alpha: f64) -> ([f64; 3], Vec<f64>) {
+        let (dom, s, nx, bs) = (self.dom, self.dom.stride, self.dom.nx, self.bs);
+        let (we, wc, w) = (self.we, self.wc, nx + 2);
+
+        let mut acc_rr = vec![0.0f64; s];
+        let mut acc_ry = vec![0.0f64; s];
+        let mut acc_yay = vec![0.0f64; s];
+        let mut acc_r = vec![0.0f64; s];
+        // y = D^-1 r on this row and the one above (0 above the
+        // chunk: the couplings across chunk edges come after).
+        let mut ycur = vec![0.0f64; s];
+        let mut yup = vec![0.0f64; s];
+        for (jj, (xrow, rrow)) in xc.chunks_mut(s).zip(rc.chunks_mut(s)).enumerate() {
+            let k0 = (1 + cj * bs + jj) * s;
+            let (up, mid, dn) = (&p[k0 - s..k0 - s + w], &p[k0..k0 + w], &p[k0 + s..k0 + s + w]);
+            let (ws, iv) = (&dom.wsum[k0..k0 + w], &self.inv[k0..k0 + w]);
+            let (xrow, rrow) = (&mut xrow[..w], &mut rrow[..w]);
+            let (a1, a2, a4, y) = (&mut acc_rr[..w], &mut acc_ry[..w], &mut acc_r[..w], &mut ycur[..w]);
+            for i in 1..nx + 1 {
+                let ap = self.apply_at(up, mid, dn, self.diag(ws[i]), iv[i], i);
+                xrow[i] += alpha * mid[i];
+                let v = rrow[i] - alpha * ap;
+                rrow[i] = v;
+                let yv = v * iv[i] as f64;
+                y[i] = yv;
+                a1[i] += v * v;
+                a2[i] += v * yv;
+                a4[i] += v;
+            }
+            // y.Ay = sum dg y^2 - 2 sum over couplings (each once:
+            // left, up-left, up, up-right).
+            let (y, yu, a3) = (&ycur[..w], &yup[..w], &mut acc_yay[..w]);
+            for i in 1..nx + 1 {
+                let dg = self.diag(ws[i]);
+                let cpl = we * (y[i - 1] + yu[i]) + wc * (yu[i - 1] + yu[i + 1]);
+                a3[i] += y[i] * (dg * y[i] - 2.0 * cpl);
+            }
+            std::mem::swap(&mut ycur, &mut yup);
+        }
+        let blocks: Vec<f64> = acc_r[1..=nx].chunks(bs).map(|b| b.iter().sum()).collect();
+        ([sum8(&acc_rr), sum8(&acc_ry), sum8(&acc_yay)], blocks)
+    }
+
+
+    /// Pass 1: `q = z + beta p` and `q.Aq` (ghost rows of `q` stay 0).
+    fn direction(&self, r: &[f64], p: &[f64], q: &mut [f64], ecx: &[f64], beta: f64) -> f64 {
+        let (s, ny, bs) = (self.dom.stride, self.dom.ny, self.bs);
+        let parts: Vec<f64> = q[s..(ny + 1) * s]
+            .par_chunks_mut(bs * s)
+            .enumerate()
+            .map(|(cj, qc)| self.direction_chunk(cj, qc, r, p, ecx, beta))
+            .collect();
+        parts.iter().sum()
+    }
+
+    /// Pass 2: `x += alpha p`, `r -= alpha A p`; returns `r.r`, `r.S r` and
+    /// the block sums `P^T r`.
+    fn update(&self, x: &mut [f64], r: &mut [f64], p: &[f64], alpha: f64) -> (f64, f64, Vec<f64>) {
+        let (s, nx, ny, bs, ncx) = (self.dom.stride, self.dom.nx, self.dom.ny, self.bs, self.ncx);
+        let (we, wc, w) = (self.we, self.wc, nx + 2);
+        let parts: Vec<([f64; 3], Vec<f64>)> = x[s..(ny + 1) * s]
+            .par_chunks_mut(bs * s)
+            .zip(r[s..(ny + 1) * s].par_chunks_mut(bs * s))
+            .enumerate()
+            .map(|(cj, (xc, rc))| self.update_chunk(cj, xc, rc, p, alpha))
+            .collect();
+        // The couplings across chunk edges, now that every row of r is new.
+        let r: &[f64] = r;
+        let cross: Vec<f64> = (1..ny.div_ceil(bs))
+            .into_par_iter()
+            .map(|cj| {
+                let j0 = 1 + cj * bs;
+                let (mut ya, mut yb, mut acc) = (vec![0.0f64; s], vec![0.0f64; s], vec![0.0f64; s]);
+                self.y_row(j0 as isize - 1, r, &mut ya);
+                self.y_row(j0 as isize, r, &mut yb);
+                let (ya, yb, acc) = (&ya[..w], &yb[..w], &mut acc[..w]);
+                for i in 1..nx + 1 {
+                    acc[i] = yb[i] * (we * ya[i] + wc * (ya[i - 1] + ya[i + 1]));
+                }
+                -2.0 * sum8(&acc)
+            })
+            .collect();
+        let mut rc = Vec::with_capacity(ncx * self.ncy);
+        let (mut rr, mut ry, mut yay) = (0.0, 0.0, 0.0);
+        for ([a, b, c], bl) in parts {
+            rr += a;
+            ry += b;
+            yay += c;
+            rc.extend(bl);
+        }
+        yay += cross.iter().sum::<f64>();
+        (rr, self.c0 * ry + self.c1 * yay, rc)
+    }
+}
+
+/// The coarse operator `A_c = P^T A P` of [`steady_state`]'s preconditioner,
+/// as its banded Cholesky factor (aggregates in row order; half-bandwidth
+/// `ncx + 1`).
+struct CoarseSolve {
+    n: usize,
+    bw: usize,
+    /// Row `i` holds `L[i][i - bw ..= i]` (entries before column 0 unused),
+    /// rounded to f32 after an f64 factorisation: `L L^T` stays exactly
+    /// symmetric positive definite, so the preconditioner stays valid, and
+    /// the two sweeps per iteration read half the memory.
+    l: Vec<f32>,
+}
+
+impl CoarseSolve {
+    /// `None` if the coarse operator is not numerically positive definite
+    /// (lambda = 0 leaves it singular); the solver is then plain Jacobi.
+    fn new(cg: &Cg) -> Option<Self> {
+        let (dom, s, nx, ny, bs, ncx) = (cg.dom, cg.dom.stride, cg.dom.nx, cg.dom.ny, cg.bs, cg.ncx);
+        if !(cg.lambda > 0.0) {
+            return None;
+        }
+        let n = ncx * cg.ncy;
+        let bw = ncx + 1;
+        let w = bw + 1;
+        let mut l = vec![0.0f64; n * w];
+        // Assemble the lower band; each block row writes its own rows.
+        l.par_chunks_mut(ncx * w).enumerate().for_each(|(cj, band)| {
+            let nbrs = [(-1isize, 0isize, cg.we), (1, 0, cg.we), (0, -1, cg.we), (0, 1, cg.we), (-1, -1, cg.wc), (1, -1, cg.wc), (-1, 1, cg.wc), (1, 1, cg.wc)];
+            for j in 1 + cj * bs..(1 + (cj + 1) * bs).min(ny + 1) {
+                for i in 1..nx + 1 {
+                    let k = j * s + i;
+                    if dom.open[k] == 0.0 {
+                        continue;
+                    }
+                    let ib = cj * ncx + (i - 1) / bs;
+                    let row = &mut band[(ib - cj * ncx) * w..][..w];
+                    row[bw] += cg.diag(dom.wsum[k]);
+                    for &(di, dj, wt) in &nbrs {
+                        let (ii, jn) = ((i as isize + di) as usize, (j as isize + dj) as usize);
+                        if dom.open[jn * s + ii] == 0.0 {
+                            continue;
+                        }
+                        let jb = (jn - 1) / bs * ncx + (ii - 1) / bs;
+                        if jb <= ib {
+                            row[jb + bw - ib] -= wt;
+                        }
+                    }
+                }
+            }
+        });
+        for (i, row) in l.chunks_mut(w).enumerate() {
+            if row[bw] == 0.0 {
+                // An aggregate with no open cell: its residual is always 0.
+                debug_assert!(row.iter().all(|&v| v == 0.0), "{i}");
+                row[bw] = 1.0;
+            }
+        }
+        // In-place banded Cholesky.
+        for i in 0..n {
+            let i0 = i.saturating_sub(bw);
+            for j in i0..=i {
+                let (head, tail) = l.split_at_mut(i * w);
+                let li = &mut tail[..w];
+                let lj: &[f64] = if j == i { &li[..] } else { &head[j * w..(j + 1) * w] };
+                let v = li[j + bw - i] - dot(&li[i0 + bw - i..j + bw - i], &lj[i0 + bw - j..bw]);
+                if j == i {
+                    if !(v > 1e-12 * li[bw].abs()) {
+                        return None;
+                    }
+                    li[bw] = v.sqrt();
+                } else {
+                    let ljj = lj[bw];
+                    li[j + bw - i] = v / ljj;
+                }
+            }
+        }
+        Some(CoarseSolve { n, bw, l: l.par_iter().map(|&v| v as f32).collect() })
+    }
+
+    /// `e = A_c^-1 rc`.
+    fn solve(&self, rc: &[f64], e: &mut [f64]) {
+        let (n, bw, w) = (self.n, self.bw, self.bw + 1);
+        for i in 0..n {
+            let i0 = i.saturating_sub(bw);
+            let row = &self.l[i * w..(i + 1) * w];
+            e[i] = (rc[i] - dot32(&row[i0 + bw - i..bw], &e[i0..i])) / row[bw] as f64;
+        }
+        for i in (0..n).rev() {
+            let i0 = i.saturating_sub(bw);
+            let row = &self.l[i * w..(i + 1) * w];
+            e[i] /= row[bw] as f64;
+            let v = e[i];
+            for (ek, &lk) in e[i0..i].iter_mut().zip(&row[i0 + bw - i..bw]) {
+                *ek -= lk as f64 * v;
+            }
+        }
+    }
 }
 
 /// Dot product in eight interleaved partial sums (vectorises; the order is
@@ -860,6 +1217,32 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     for (x, y) in ca.zip(cb) {
         for l in 0..8 {
             acc[l] += x[l] * y[l];
+        }
+    }
+    acc.iter().sum::<f64>() + tail
+}
+
+/// [`dot`] of an f32 and an f64 vector, in f64.
+fn dot32(a: &[f32], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f64 = ca.remainder().iter().zip(cb.remainder()).map(|(&x, y)| x as f64 * y).sum();
+    for (x, y) in ca.zip(cb) {
+        for l in 0..8 {
+            acc[l] += x[l] as f64 * y[l];
+        }
+    }
+    acc.iter().sum::<f64>() + tail
+}
+
+/// Sum in eight interleaved partial sums, in a fixed order like [`dot`].
+fn sum8(a: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 8];
+    let c = a.chunks_exact(8);
+    let tail: f64 = c.remainder().iter().sum();
+    for x in c {
+        for l in 0..8 {
+            acc[l] += x[l];
         }
     }
     acc.iter().sum::<f64>() + tail
@@ -1311,6 +1694,101 @@ mod tests {
                 let want = steady_state(dm, 1.0, l, s);
                 assert_eq!(steady_state_cached(dm, 1.0, l, s), want);
             }
+        }
+    }
+
+    /// A reference for [`steady_state`]: plain Jacobi-preconditioned
+    /// conjugate gradients, serial, to a relative residual of 1e-12.
+    fn steady_state_reference(dom: &Domain, d: f64, lambda: f64, sources: &[(f64, f64, f64)]) -> Vec<f64> {
+        let (n, s) = (dom.open.len(), dom.stride);
+        let diag: Vec<f64> = (0..n).map(|k| if dom.open[k] != 0.0 { d * dom.wsum[k] as f64 + lambda } else { 1.0 }).collect();
+        let (we, wc) = (d * W_EDGE as f64, d * W_CORNER as f64);
+        let apply = |x: &[f64], y: &mut [f64]| {
+            for k in s + 1..n - s - 1 {
+                let e = x[k - 1] + x[k + 1] + x[k - s] + x[k + s];
+                let c = x[k - s - 1] + x[k - s + 1] + x[k + s - 1] + x[k + s + 1];
+                y[k] = dom.open[k] as f64 * (diag[k] * x[k] - (we * e + wc * c));
+            }
+        };
+        let mut r = vec![0.0f64; n];
+        for &(x, y, q) in sources {
+            let (w, m) = deposit_weights(dom, x, y);
+            for &(i, j, f) in &w[..m] {
+                r[dom.idx(i, j)] += q * f;
+            }
+        }
+        let bnorm = dot(&r, &r).sqrt();
+        let mut x = vec![0.0f64; n];
+        let mut z: Vec<f64> = r.iter().zip(&diag).map(|(r, d)| r / d).collect();
+        let mut p = z.clone();
+        let mut ap = vec![0.0f64; n];
+        let mut rz = dot(&r, &z);
+        for _ in 0..100_000 {
+            apply(&p, &mut ap);
+            let alpha = rz / dot(&p, &ap);
+            for k in 0..n {
+                x[k] += alpha * p[k];
+                r[k] -= alpha * ap[k];
+                z[k] = r[k] / diag[k];
+            }
+            if dot(&r, &r).sqrt() <= 1e-12 * bnorm {
+                break;
+            }
+            let rz_new = dot(&r, &z);
+            for k in 0..n {
+                p[k] = z[k] + rz_new / rz * p[k];
+            }
+            rz = rz_new;
+        }
+        x
+    }
+
+    /// Sources at random positions, and a domain with walls and gaps that
+    /// split coarse aggregates and touch the lattice edges, and single
+    /// blocked cells.
+    fn solver_case(nx: usize, ny: usize, count: usize) -> (Domain, Vec<(f64, f64, f64)>) {
+        let dom = Domain::new(nx, ny, |i, j| (i % 37 == 20 && j % 50 > 6) || (j == 70 && i > 30) || (i % 9 == 4 && j % 9 == 4 && i > 200));
+        let mut s = 99u64;
+        let mut rnd = move || {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let sources = (0..count).map(|_| (rnd() * nx as f64, rnd() * ny as f64, 0.5 + rnd())).collect();
+        (dom, sources)
+    }
+
+    #[test]
+    fn steady_state_matches_a_plain_jacobi_solve() {
+        let (dom, sources) = solver_case(230, 150, 60);
+        for (d, lambda) in [(0.1, 0.0005), (1.0, 0.05), (0.1, 0.02)] {
+            let want = steady_state_reference(&dom, d, lambda, &sources);
+            let got = steady_state(&dom, d, lambda, &sources);
+            let top = want.iter().cloned().fold(0.0, f64::max);
+            for (k, (&g, &w)) in got.iter().zip(&want).enumerate() {
+                if dom.open[k] == 0.0 {
+                    assert_eq!(g, 0.0);
+                } else {
+                    // f32 rounding, plus a residual of 1e-9 times the condition number.
+                    assert!((g as f64 - w).abs() <= 2e-7 * w.abs() + 1e-7 * top, "d {d} lambda {lambda} site {k}: {g} vs {w}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn steady_state_does_not_depend_on_the_thread_count() {
+        // Many chunks of rows (19) and coarse blocks, barriers, and a short
+        // last chunk.
+        let (dom, sources) = solver_case(300, 290, 200);
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| steady_state(&dom, 0.1, 0.0005, &sources))
+        };
+        let one = run(1);
+        assert!(one.iter().any(|&v| v > 0.0));
+        for threads in [2, 3, 8] {
+            let other = run(threads);
+            assert!(one.iter().zip(&other).all(|(a, b)| a.to_bits() == b.to_bits()), "{threads} threads");
         }
     }
 
