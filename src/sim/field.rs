@@ -393,13 +393,19 @@ impl Field {
                 for &e in &b.by_tile[u * tx + t] {
                     let (d, si, sj, amount) = b.pending[e as usize];
                     let a = b.age - d;
-                    for (q, &(i, j)) in corners.iter().enumerate() {
-                        out[q] += if a == 0 {
-                            if (i, j) == (si, sj) { amount as f64 } else { 0.0 }
-                        } else {
-                            let k = &b.kernels[a - 1];
-                            (amount * mirrored_tap(&k.gx, i, si, nx) * mirrored_tap(&k.gy, j, sj, ny)) as f64
-                        };
+                    if a == 0 {
+                        for (q, &(i, j)) in corners.iter().enumerate() {
+                            if (i, j) == (si, sj) {
+                                out[q] += amount as f64;
+                            }
+                        }
+                    } else {
+                        let k = &b.kernels[a - 1];
+                        let wx = [mirrored_tap(&k.gx, i0, si, nx), mirrored_tap(&k.gx, i1, si, nx)];
+                        let wy = [mirrored_tap(&k.gy, j0, sj, ny), mirrored_tap(&k.gy, j1, sj, ny)];
+                        for (q, (x, y)) in [(0, 0), (1, 0), (0, 1), (1, 1)].into_iter().enumerate() {
+                            out[q] += (amount * wx[x] * wy[y]) as f64;
+                        }
                     }
                 }
             }
@@ -1594,88 +1600,125 @@ struct Window {
 /// order (as in [`super::tick`]), so every instantiation gives the same
 /// bytes.
 fn window_sums(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> [f32; 4] {
+    // Windows inside the rows (most) read the plane in place with the
+    // column sums in AVX-512 registers; the others gather their rows.
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
-        // SAFETY: the CPU has AVX-512F and FMA, checked just above.
-        return unsafe { window_sums_avx512(dom, c, win, g, gv) };
+    {
+        let (len, chunks) = (g.len() + win.di, (g.len() + win.di).div_ceil(RL));
+        let in_place = win.lo_i >= 0 && win.lo_i as usize + len <= win.nx && dom.idx(0, win.ny - 1) + win.lo_i as usize + chunks * RL <= c.len();
+        if in_place && chunks <= 4 && std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU has AVX-512F and FMA, checked just above; every
+            // row's span lies inside `c` (checked for the last row).
+            return unsafe {
+                match chunks {
+                    1 => window_sums_avx512::<1>(dom, c, win, g, gv),
+                    2 => window_sums_avx512::<2>(dom, c, win, g, gv),
+                    3 => window_sums_avx512::<3>(dom, c, win, g, gv),
+                    _ => window_sums_avx512::<4>(dom, c, win, g, gv),
+                }
+            };
+        }
+        if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: as above.
+            return unsafe { window_sums_gathered_avx512(dom, c, win, g, gv) };
+        }
     }
-    window_sums_chunks(dom, c, win, g, gv)
+    window_sums_portable(dom, c, win, g, gv)
 }
 
+/// [`window_sums_portable`] compiled for AVX-512 and FMA (the fused
+/// multiply-adds in hardware, the same bytes).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,fma")]
-unsafe fn window_sums_avx512(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> [f32; 4] {
-    window_sums_chunks(dom, c, win, g, gv)
+unsafe fn window_sums_gathered_avx512(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> [f32; 4] {
+    window_sums_portable(dom, c, win, g, gv)
 }
 
+/// [`window_sums`] without vector intrinsics (the reference the AVX-512
+/// path is checked against, bit for bit).
 #[inline(always)]
-fn window_sums_chunks(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> [f32; 4] {
+fn window_sums_portable(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> [f32; 4] {
     match (g.len() + win.di).div_ceil(RL) {
         1 => window_sums_body::<1>(dom, c, win, g, gv),
         2 => window_sums_body::<2>(dom, c, win, g, gv),
         3 => window_sums_body::<3>(dom, c, win, g, gv),
         4 => window_sums_body::<4>(dom, c, win, g, gv),
-        5 => window_sums_body::<5>(dom, c, win, g, gv),
-        6 => window_sums_body::<6>(dom, c, win, g, gv),
-        7 => window_sums_body::<7>(dom, c, win, g, gv),
-        8 => window_sums_body::<8>(dom, c, win, g, gv),
         _ => window_sums_body::<WINDOW_CHUNKS>(dom, c, win, g, gv),
     }
 }
 
-#[inline(always)]
-fn window_sums_body<const C: usize>(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> [f32; 4] {
-    const N: usize = WINDOW_CHUNKS * RL;
-    let w = g.len();
-    let len = w + win.di;
-    let span = C * RL;
-    let inside = win.lo_i >= 0 && win.lo_i as usize + len <= win.nx;
-    // Mirrored column indices, once per read, where the window crosses an edge.
-    let mut cols = [0usize; N];
-    if !inside {
-        for (q, col) in cols[..len].iter_mut().enumerate() {
-            *col = tick::reflect(win.lo_i + q as isize, win.nx);
-        }
-    }
-    let mut ext = [0.0f32; N];
-    let (mut v0, mut v1) = ([[0.0f32; RL]; C], [[0.0f32; RL]; C]);
+/// Lanes of a read window: the widest kernel's `2h + 2` columns, rounded up.
+const WINDOW_LANES: usize = WINDOW_CHUNKS * RL;
+
+/// How each row of a read window is gathered: in place inside the row, or
+/// from the row and one mirror image (past the left or the right edge), or
+/// through the mirrored column indices (a window wider than the lattice).
+struct RowSource {
+    inside: bool,
+    left: bool,
+    right: bool,
+    len: usize,
+    cols: [usize; WINDOW_LANES],
+}
+
+impl RowSource {
     #[inline(always)]
-    fn fma<const C: usize>(v: &mut [[f32; RL]; C], a: f32, x: &[f32]) {
-        let x = &x[..C * RL];
-        for q in 0..C {
-            for l in 0..RL {
-                v[q][l] = a.mul_add(x[q * RL + l], v[q][l]);
+    fn new(win: &Window, len: usize) -> Self {
+        let (lo, nx) = (win.lo_i, win.nx as isize);
+        let end = lo + len as isize;
+        let inside = lo >= 0 && end <= nx;
+        let left = lo < 0 && -lo <= nx && end <= nx;
+        let right = lo >= 0 && lo < nx && end > nx && end - nx <= nx;
+        let mut cols = [0usize; WINDOW_LANES];
+        if !inside && !left && !right {
+            for (q, col) in cols[..len].iter_mut().enumerate() {
+                *col = tick::reflect(lo + q as isize, win.nx);
             }
         }
+        RowSource { inside, left, right, len, cols }
     }
-    for r in 0..w + win.dj {
-        let y = tick::reflect(win.lo_j + r as isize, win.ny);
-        let start = dom.idx(0, y);
-        // In place when the window is inside the row (lanes past its end
-        // read whatever follows in the plane; their sums are never used).
-        let x: &[f32] = if inside && start + win.lo_i as usize + span <= c.len() {
-            &c[start + win.lo_i as usize..][..span]
-        } else {
-            let row = &c[start..][..win.nx];
-            if inside {
-                ext[..len].copy_from_slice(&row[win.lo_i as usize..][..len]);
-            } else {
-                for (e, &col) in ext[..len].iter_mut().zip(&cols[..len]) {
-                    *e = row[col];
-                }
-            }
-            &ext[..span]
-        };
-        if r < w {
-            fma(&mut v0, gv[r], x);
+}
+
+/// Row `r` of the window, `span` lanes (at least the window's length): in
+/// place when the window is inside the row (lanes past its end read
+/// whatever follows in the plane; their sums are never used), else
+/// gathered into `ext`.
+#[inline(always)]
+fn window_row<'a>(dom: &Domain, c: &'a [f32], win: &Window, src: &RowSource, r: usize, span: usize, ext: &'a mut [f32; WINDOW_LANES]) -> &'a [f32] {
+    let y = tick::reflect(win.lo_j + r as isize, win.ny);
+    let start = dom.idx(0, y);
+    let (lo, len) = (win.lo_i, src.len);
+    if src.inside && start + lo as usize + span <= c.len() {
+        return &c[start + lo as usize..][..span];
+    }
+    let row = &c[start..][..win.nx];
+    if src.inside {
+        ext[..len].copy_from_slice(&row[lo as usize..][..len]);
+    } else if src.left {
+        // Mirrored sites before the row, then the row.
+        let m = (-lo) as usize;
+        for (e, &v) in ext[..m].iter_mut().zip(row[..m].iter().rev()) {
+            *e = v;
         }
-        if r >= win.dj && win.dj > 0 {
-            fma(&mut v1, gv[r - win.dj], x);
+        ext[m..len].copy_from_slice(&row[..len - m]);
+    } else if src.right {
+        // The row to its end, then its mirror image.
+        let m = win.nx - lo as usize;
+        ext[..m].copy_from_slice(&row[lo as usize..]);
+        for (e, &v) in ext[m..len].iter_mut().zip(row.iter().rev()) {
+            *e = v;
+        }
+    } else {
+        for (e, &col) in ext[..len].iter_mut().zip(&src.cols[..len]) {
+            *e = row[col];
         }
     }
-    if win.dj == 0 {
-        v1 = v0;
-    }
+    &ext[..span]
+}
+
+/// The four outputs from the column sums `v0` (row j0) and `v1` (row j1).
+#[inline(always)]
+fn window_dots<const C: usize>(g: &[f32], win: &Window, v0: &[[f32; RL]; C], v1: &[[f32; RL]; C]) -> [f32; 4] {
     #[inline(always)]
     fn dot<const C: usize>(g: &[f32], v: &[[f32; RL]; C], o: usize) -> f32 {
         let w = g.len();
@@ -1696,7 +1739,94 @@ fn window_sums_body<const C: usize>(dom: &Domain, c: &[f32], win: &Window, g: &[
         }
         acc.iter().sum::<f32>() + tail
     }
-    [dot(g, &v0, 0), dot(g, &v0, win.di), dot(g, &v1, 0), dot(g, &v1, win.di)]
+    let v1 = if win.dj == 0 { v0 } else { v1 };
+    [dot(g, v0, 0), dot(g, v0, win.di), dot(g, v1, 0), dot(g, v1, win.di)]
+}
+
+#[inline(always)]
+fn window_sums_body<const C: usize>(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> [f32; 4] {
+    let w = g.len();
+    let src = RowSource::new(win, w + win.di);
+    let mut ext = [0.0f32; WINDOW_LANES];
+    let (mut v0, mut v1) = ([[0.0f32; RL]; C], [[0.0f32; RL]; C]);
+    #[inline(always)]
+    fn fma<const C: usize>(v: &mut [[f32; RL]; C], a: f32, x: &[f32]) {
+        let x = &x[..C * RL];
+        for q in 0..C {
+            for l in 0..RL {
+                v[q][l] = a.mul_add(x[q * RL + l], v[q][l]);
+            }
+        }
+    }
+    for r in 0..w + win.dj {
+        let x = window_row(dom, c, win, &src, r, C * RL, &mut ext);
+        if r < w {
+            fma(&mut v0, gv[r], x);
+        }
+        if r >= win.dj && win.dj > 0 {
+            fma(&mut v1, gv[r - win.dj], x);
+        }
+    }
+    window_dots(g, win, &v0, &v1)
+}
+
+/// [`window_sums_body`] with the column sums in AVX-512 registers (the
+/// same fused multiply-adds in the same order, so the same bytes).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+unsafe fn window_sums_avx512<const C: usize>(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> [f32; 4] {
+    use std::arch::x86_64::*;
+    let w = g.len();
+    // Accumulators as named registers, four chunks each at most (64 lanes,
+    // kernels of h <= 31), and no call inside the loop: an array of them,
+    // or a row copy, kept them in memory, each row waiting on a store.
+    let z = _mm512_setzero_ps();
+    let (mut a0, mut a1, mut a2, mut a3) = (z, z, z, z);
+    let (mut b0, mut b1, mut b2, mut b3) = (z, z, z, z);
+    let base = c.as_ptr().wrapping_add(win.lo_i as usize);
+    for r in 0..w + win.dj {
+        let y = tick::reflect(win.lo_j + r as isize, win.ny);
+        // SAFETY: the caller checked that C * RL lanes from column lo_i of
+        // any row lie inside `c`; chunk q is read only when q < C.
+        let p = unsafe { base.add(dom.idx(0, y)) };
+        let ld = |q: usize| unsafe { _mm512_loadu_ps(p.add(q * RL)) };
+        let (x0, x1, x2, x3) = (ld(0), if C > 1 { ld(1) } else { z }, if C > 2 { ld(2) } else { z }, if C > 3 { ld(3) } else { z });
+        if r < w {
+            let a = _mm512_set1_ps(gv[r]);
+            a0 = _mm512_fmadd_ps(a, x0, a0);
+            if C > 1 {
+                a1 = _mm512_fmadd_ps(a, x1, a1);
+            }
+            if C > 2 {
+                a2 = _mm512_fmadd_ps(a, x2, a2);
+            }
+            if C > 3 {
+                a3 = _mm512_fmadd_ps(a, x3, a3);
+            }
+        }
+        if r >= win.dj && win.dj > 0 {
+            let a = _mm512_set1_ps(gv[r - win.dj]);
+            b0 = _mm512_fmadd_ps(a, x0, b0);
+            if C > 1 {
+                b1 = _mm512_fmadd_ps(a, x1, b1);
+            }
+            if C > 2 {
+                b2 = _mm512_fmadd_ps(a, x2, b2);
+            }
+            if C > 3 {
+                b3 = _mm512_fmadd_ps(a, x3, b3);
+            }
+        }
+    }
+    let (mut s0, mut s1) = ([[0.0f32; RL]; C], [[0.0f32; RL]; C]);
+    for (q, (va, vb)) in [(a0, b0), (a1, b1), (a2, b2), (a3, b3)].into_iter().take(C).enumerate() {
+        // SAFETY: each destination is RL = 16 floats.
+        unsafe {
+            _mm512_storeu_ps(s0[q].as_mut_ptr(), va);
+            _mm512_storeu_ps(s1[q].as_mut_ptr(), vb);
+        }
+    }
+    window_dots(g, win, &s0, &s1)
 }
 
 /// The weight with which a unit at site `s` reaches site `i` under the
@@ -1894,6 +2024,34 @@ mod tests {
             let exact = decay * gauss2(r * r, var);
             for v in along {
                 assert!((v / exact - 1.0).abs() < 0.02, "r={r}: {v} vs {exact}");
+            }
+        }
+    }
+
+    /// The AVX-512 read windows (in place and gathered) write the same
+    /// bytes as the portable ones, inside the plane and across every edge.
+    #[test]
+    fn read_window_paths_agree_bit_for_bit() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for (nx, ny) in [(150usize, 97usize), (40, 23), (9, 7)] {
+            let dom = Domain::new(nx, ny, |_, _| false);
+            let mut c = vec![0.0f32; dom.open.len()];
+            for j in 0..ny {
+                for i in 0..nx {
+                    c[dom.idx(i, j)] = rng.random_range(0.0..2.0);
+                }
+            }
+            for a in [1usize, 2, 3, 4, 6] {
+                let k = TickKernel::new(a as f64 * 5.22, 0.97f64.powi(a as i32));
+                let two = |g: &[f32]| (0..=2 * k.h).map(|m| g[m.abs_diff(k.h)]).collect::<Vec<f32>>();
+                let (g, gv) = (two(&k.gx), two(&k.gy));
+                for _ in 0..200 {
+                    let (i0, j0) = (rng.random_range(0..nx - 1), rng.random_range(0..ny - 1));
+                    let win = Window { lo_i: i0 as isize - k.h as isize, lo_j: j0 as isize - k.h as isize, di: 1, dj: 1, nx, ny };
+                    let (fast, slow) = (window_sums(&dom, &c, &win, &g, &gv), window_sums_portable(&dom, &c, &win, &g, &gv));
+                    assert_eq!(fast.map(f32::to_bits), slow.map(f32::to_bits), "{nx} x {ny}, {a} ticks, block at ({i0}, {j0})");
+                }
             }
         }
     }
