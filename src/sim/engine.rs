@@ -492,7 +492,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                         for c in [&prep.a_static[..], &prep.r_static[..]] {
                             field::prefetch(dom, c, x, y);
                         }
-                        a_dyn.prefetch_value(dom, x, y);
+                        a_dyn.prefetch_sample(dom, x, y);
                     }
                     batch.iter().map(move |&wi| sense(prep, a_dyn, &somata[walkers[wi].soma].a_quanta, &walkers[wi], t))
                 })

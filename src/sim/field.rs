@@ -356,6 +356,35 @@ impl Field {
         }
     }
 
+    /// [`Field::prefetch_value`] for a read of [`Field::sample`] that will
+    /// happen: under batching, the rows of the window it will sum. (Somata
+    /// do not use it: most of their batched reads are spared by
+    /// [`Field::value_if_above`].)
+    #[inline]
+    pub fn prefetch_sample(&self, dom: &Domain, x: f64, y: f64) {
+        let Some(b) = self.batch.as_ref().filter(|b| b.age > 0) else {
+            return self.prefetch_value(dom, x, y);
+        };
+        #[cfg(target_arch = "x86_64")]
+        {
+            let ([i0, j0, i1, j1], _, _) = stencil_of(dom, x, y);
+            let h = b.kernels[b.age - 1].h;
+            let (lo, hi) = (i0.saturating_sub(h), (i1 + h).min(dom.nx - 1));
+            for j in j0.saturating_sub(h)..=(j1 + h).min(dom.ny - 1) {
+                let row = dom.idx(0, j);
+                let mut k = row + lo;
+                while k <= row + hi {
+                    // SAFETY: the index is inside `c`; a prefetch never
+                    // faults and has no effect the program can observe.
+                    unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T1 }>(self.c.as_ptr().add(k).cast::<i8>()) };
+                    k += 16;
+                }
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = (b, dom, x, y);
+    }
+
     /// Whether any tile is active (or a batched deposit is waiting).
     pub fn any_active(&self) -> bool {
         self.active.iter().any(|&a| a) || self.batch.as_ref().is_some_and(|b| !b.pending.is_empty())
