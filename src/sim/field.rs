@@ -1820,31 +1820,28 @@ unsafe fn window_sums_avx512<const C: usize>(dom: &Domain, c: &[f32], win: &Wind
         let p = unsafe { base.add(dom.idx(0, y)) };
         let ld = |q: usize| unsafe { _mm512_loadu_ps(p.add(q * RL)) };
         let (x0, x1, x2, x3) = (ld(0), if C > 1 { ld(1) } else { z }, if C > 2 { ld(2) } else { z }, if C > 3 { ld(3) } else { z });
+        // One weight times the row's chunks into four accumulators (a
+        // macro, so they stay named registers).
+        macro_rules! fma4 {
+            ($g:expr, $v0:ident, $v1:ident, $v2:ident, $v3:ident) => {{
+                let a = _mm512_set1_ps($g);
+                $v0 = _mm512_fmadd_ps(a, x0, $v0);
+                if C > 1 {
+                    $v1 = _mm512_fmadd_ps(a, x1, $v1);
+                }
+                if C > 2 {
+                    $v2 = _mm512_fmadd_ps(a, x2, $v2);
+                }
+                if C > 3 {
+                    $v3 = _mm512_fmadd_ps(a, x3, $v3);
+                }
+            }};
+        }
         if r < w {
-            let a = _mm512_set1_ps(gv[r]);
-            a0 = _mm512_fmadd_ps(a, x0, a0);
-            if C > 1 {
-                a1 = _mm512_fmadd_ps(a, x1, a1);
-            }
-            if C > 2 {
-                a2 = _mm512_fmadd_ps(a, x2, a2);
-            }
-            if C > 3 {
-                a3 = _mm512_fmadd_ps(a, x3, a3);
-            }
+            fma4!(gv[r], a0, a1, a2, a3);
         }
         if r >= win.dj && win.dj > 0 {
-            let a = _mm512_set1_ps(gv[r - win.dj]);
-            b0 = _mm512_fmadd_ps(a, x0, b0);
-            if C > 1 {
-                b1 = _mm512_fmadd_ps(a, x1, b1);
-            }
-            if C > 2 {
-                b2 = _mm512_fmadd_ps(a, x2, b2);
-            }
-            if C > 3 {
-                b3 = _mm512_fmadd_ps(a, x3, b3);
-            }
+            fma4!(gv[r - win.dj], b0, b1, b2, b3);
         }
     }
     let (mut s0, mut s1) = ([[0.0f32; RL]; C], [[0.0f32; RL]; C]);
