@@ -122,6 +122,33 @@ pub struct Field {
     batch: Option<Batch>,
 }
 
+/// A deposit waiting in a batch: `amount` spread with the separable
+/// cloud-in-cell weights `wx` over columns `i` and `wy` over rows `j` (a
+/// deposit at one site has weights 1 and 0), made at batch age `age`.
+#[derive(Debug, Clone, Copy)]
+struct Deposit {
+    age: usize,
+    i: [usize; 2],
+    j: [usize; 2],
+    wx: [f32; 2],
+    wy: [f32; 2],
+    amount: f32,
+}
+
+impl Deposit {
+    /// Its weight at site `i` (columns) under the taps `g` after `a` ticks:
+    /// the taps of each of its two columns, mirrored, by their weights
+    /// (`a = 0`: the weights themselves).
+    #[inline]
+    fn profile(a: usize, g: &[f32], at: usize, sites: [usize; 2], w: [f32; 2], n: usize) -> f32 {
+        if a == 0 {
+            (if at == sites[0] { w[0] } else { 0.0 }) + (if at == sites[1] { w[1] } else { 0.0 })
+        } else {
+            w[0] * mirrored_tap(g, at, sites[0], n) + w[1] * mirrored_tap(g, at, sites[1], n)
+        }
+    }
+}
+
 /// Propagation of a barrier-free field batched over `every` ticks.
 ///
 /// Nothing reads a transient field but a few hundred or thousand walkers and
@@ -144,14 +171,27 @@ struct Batch {
     full: Vec<(Vec<f32>, Vec<f32>)>,
     /// Ticks advanced since `c` was last propagated (0 ..= every - 1).
     age: usize,
-    /// Deposits since then: (age at deposit, site i, site j, amount).
-    pending: Vec<(usize, usize, usize, f32)>,
+    /// Deposits since then.
+    pending: Vec<Deposit>,
     /// Per tile, the indices in `pending` of the deposits in it.
     by_tile: Vec<Vec<u32>>,
     /// Tiles with an entry in `by_tile`.
     touched: Vec<usize>,
     /// Per tile, an upper bound of the plane `c` in it.
     tile_max: Vec<f32>,
+}
+
+impl Batch {
+    /// Keep `d` until the next propagation, filed under the tile of its
+    /// first site (lookups reach one site further for the second).
+    fn wait(&mut self, dom: &Domain, d: Deposit) {
+        let tile = (d.j[0] / TILE) * dom.tiles_x + d.i[0] / TILE;
+        if self.by_tile[tile].is_empty() {
+            self.touched.push(tile);
+        }
+        self.by_tile[tile].push(self.pending.len() as u32);
+        self.pending.push(d);
+    }
 }
 
 impl Field {
@@ -258,12 +298,7 @@ impl Field {
     pub fn add(&mut self, dom: &Domain, i: usize, j: usize, amount: f32) {
         if let Some(b) = self.batch.as_mut() {
             if dom.is_open(i, j) && amount != 0.0 {
-                let tile = (j / TILE) * dom.tiles_x + i / TILE;
-                if b.by_tile[tile].is_empty() {
-                    b.touched.push(tile);
-                }
-                b.by_tile[tile].push(b.pending.len() as u32);
-                b.pending.push((b.age, i, j, amount));
+                b.wait(dom, Deposit { age: b.age, i: [i, i], j: [j, j], wx: [1.0, 0.0], wy: [1.0, 0.0], amount });
             }
         } else if dom.is_open(i, j) {
             let k = dom.idx(i, j);
@@ -276,6 +311,29 @@ impl Field {
     /// open cells with cloud-in-cell weights, so the discrete field is centred
     /// on the true position (site (i, j) has its centre at (i + 0.5, j + 0.5)).
     pub fn add_at(&mut self, dom: &Domain, x: f64, y: f64, amount: f32) {
+        if let Some(b) = self.batch.as_mut() {
+            // Batching runs on barrier-free lattices only, where the
+            // weights are the product of one pair along x and one along y
+            // (as in `deposit_weights`): one separable deposit.
+            let gx = (x - 0.5).clamp(0.0, (dom.nx - 1) as f64);
+            let gy = (y - 0.5).clamp(0.0, (dom.ny - 1) as f64);
+            let (i0, j0) = (gx.floor() as usize, gy.floor() as usize);
+            let (fx, fy) = (gx - i0 as f64, gy - j0 as f64);
+            if amount != 0.0 {
+                b.wait(
+                    dom,
+                    Deposit {
+                        age: b.age,
+                        i: [i0, (i0 + 1).min(dom.nx - 1)],
+                        j: [j0, (j0 + 1).min(dom.ny - 1)],
+                        wx: [(1.0 - fx) as f32, fx as f32],
+                        wy: [(1.0 - fy) as f32, fy as f32],
+                        amount,
+                    },
+                );
+            }
+            return;
+        }
         let (w, n) = deposit_weights(dom, x, y);
         for &(i, j, f) in &w[..n] {
             self.add(dom, i, j, amount * f as f32);
@@ -311,7 +369,8 @@ impl Field {
         };
         let ([i0, j0, i1, j1], _, _) = stencil_of(dom, x, y);
         let (nx, ny, tx) = (dom.nx, dom.ny, dom.tiles_x);
-        let h = b.kernels[b.age - 1].h;
+        // One site further for the deposits' second sites.
+        let h = b.kernels[b.age - 1].h + 1;
         let (ta, tb) = (i0.saturating_sub(h) / TILE, (i1 + h).min(nx - 1) / TILE);
         let (ua, ub) = (j0.saturating_sub(h) / TILE, (j1 + h).min(ny - 1) / TILE);
         let mut bound = 0.0f64;
@@ -319,7 +378,7 @@ impl Field {
         for u in ua..=ub {
             for t in ta..=tb {
                 bound = bound.max(b.tile_max[u * tx + t] as f64);
-                waiting += b.by_tile[u * tx + t].iter().map(|&e| b.pending[e as usize].3 as f64).sum::<f64>();
+                waiting += b.by_tile[u * tx + t].iter().map(|&e| b.pending[e as usize].amount as f64).sum::<f64>();
             }
         }
         // Rounding in the sums stays far inside this margin.
@@ -413,28 +472,21 @@ impl Field {
                 out = window_sums(dom, &self.c, &win, g, gv).map(|v| v as f64);
             }
         }
-        // Waiting deposits in the tiles within reach of the block.
-        let reach = b.kernels[b.age.max(1) - 1].h;
+        // Waiting deposits in the tiles within reach of the block (one site
+        // further for their second sites).
+        let reach = b.kernels[b.age.max(1) - 1].h + 1;
         let (ta, tb) = (i0.saturating_sub(reach) / TILE, (i1 + reach).min(nx - 1) / TILE);
         let (ua, ub) = (j0.saturating_sub(reach) / TILE, (j1 + reach).min(ny - 1) / TILE);
         for u in ua..=ub {
             for t in ta..=tb {
                 for &e in &b.by_tile[u * tx + t] {
-                    let (d, si, sj, amount) = b.pending[e as usize];
-                    let a = b.age - d;
-                    if a == 0 {
-                        for (q, &(i, j)) in corners.iter().enumerate() {
-                            if (i, j) == (si, sj) {
-                                out[q] += amount as f64;
-                            }
-                        }
-                    } else {
-                        let k = &b.kernels[a - 1];
-                        let wx = [mirrored_tap(&k.gx, i0, si, nx), mirrored_tap(&k.gx, i1, si, nx)];
-                        let wy = [mirrored_tap(&k.gy, j0, sj, ny), mirrored_tap(&k.gy, j1, sj, ny)];
-                        for (q, (x, y)) in [(0, 0), (1, 0), (0, 1), (1, 1)].into_iter().enumerate() {
-                            out[q] += (amount * wx[x] * wy[y]) as f64;
-                        }
+                    let d = b.pending[e as usize];
+                    let a = b.age - d.age;
+                    let (gx, gy): (&[f32], &[f32]) = if a == 0 { (&[], &[]) } else { (&b.kernels[a - 1].gx, &b.kernels[a - 1].gy) };
+                    let px = [Deposit::profile(a, gx, i0, d.i, d.wx, nx), Deposit::profile(a, gx, i1, d.i, d.wx, nx)];
+                    let py = [Deposit::profile(a, gy, j0, d.j, d.wy, ny), Deposit::profile(a, gy, j1, d.j, d.wy, ny)];
+                    for (q, (x, y)) in [(0, 0), (1, 0), (0, 1), (1, 1)].into_iter().enumerate() {
+                        out[q] += (d.amount * px[x] * py[y]) as f64;
                     }
                 }
             }
@@ -448,29 +500,49 @@ impl Field {
         let Some(b) = self.batch.as_mut() else { return };
         let (nx, ny, tx) = (dom.nx, dom.ny, dom.tiles_x);
         let every = b.kernels.len();
-        for &(d, si, sj, amount) in &b.pending {
-            let a = every - d - 1;
-            let (k, gx) = (&b.kernels[a], &b.full[a].0);
-            let h = k.h as isize;
-            let inside = si >= k.h && si + k.h < nx;
-            for dy in -h..=h {
-                let j = tick::reflect(sj as isize + dy, ny);
-                let wy = amount * k.gy[dy.unsigned_abs()];
+        let mut px = Vec::new();
+        for d in &b.pending {
+            let a = every - d.age - 1;
+            let k = &b.kernels[a];
+            let h = k.h;
+            // The deposit's column and row profiles over its window
+            // (before mirroring): i[0] - h ..= i[1] + h.
+            let profile = |g: &[f32], s: [usize; 2], w: [f32; 2], out: &mut Vec<f32>| {
+                let span = s[1] - s[0] + 2 * h + 1;
+                out.clear();
+                out.extend((0..span).map(|m| {
+                    let tap = |c: usize| if m >= c && m - c <= 2 * h { g[(m - c).abs_diff(h)] } else { 0.0 };
+                    w[0] * tap(0) + w[1] * tap(s[1] - s[0])
+                }));
+            };
+            profile(&k.gx, d.i, d.wx, &mut px);
+            let mut py = Vec::new();
+            profile(&k.gy, d.j, d.wy, &mut py);
+            let (lo_i, lo_j) = (d.i[0] as isize - h as isize, d.j[0] as isize - h as isize);
+            let inside = lo_i >= 0 && lo_i as usize + px.len() <= nx;
+            for (r, &wy) in py.iter().enumerate() {
+                let j = tick::reflect(lo_j + r as isize, ny);
+                let wy = d.amount * wy;
                 if inside {
-                    let row = &mut self.c[dom.idx(si - k.h, j)..][..gx.len()];
-                    for (c, &g) in row.iter_mut().zip(gx) {
+                    let row = &mut self.c[dom.idx(lo_i as usize, j)..][..px.len()];
+                    for (c, &g) in row.iter_mut().zip(&px) {
                         *c += wy * g;
                     }
                 } else {
-                    for dx in -h..=h {
-                        let i = tick::reflect(si as isize + dx, nx);
-                        self.c[dom.idx(i, j)] += wy * k.gx[dx.unsigned_abs()];
+                    for (m, &g) in px.iter().enumerate() {
+                        let i = tick::reflect(lo_i + m as isize, nx);
+                        self.c[dom.idx(i, j)] += wy * g;
                     }
                 }
             }
-            let (ta, tb) = (si.saturating_sub(k.h) / TILE, (si + k.h).min(nx - 1) / TILE);
-            let (ua, ub) = (sj.saturating_sub(k.h) / TILE, (sj + k.h).min(ny - 1) / TILE);
-            let peak = amount * k.gx[0] * k.gy[0];
+            let (ta, tb) = (d.i[0].saturating_sub(h) / TILE, (d.i[1] + h).min(nx - 1) / TILE);
+            let (ua, ub) = (d.j[0].saturating_sub(h) / TILE, (d.j[1] + h).min(ny - 1) / TILE);
+            // No site receives more than the deposit times the central tap
+            // per axis, twice that where one mirror image folds onto it,
+            // and never more than all the taps (windows wider than the
+            // lattice fold more than once).
+            let fold = |g0: f32, n: usize| if 2 * h + 2 <= n { (2.0 * g0).min(1.0) } else { 1.0 };
+            let peak = d.amount * fold(k.gx[0], nx) * fold(k.gy[0], ny);
             for u in ua..=ub {
                 self.active[u * tx + ta..=u * tx + tb].fill(true);
                 for m in &mut b.tile_max[u * tx + ta..=u * tx + tb] {
