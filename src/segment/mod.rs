@@ -251,6 +251,7 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
             r_small: px(p.soma_radius_small_um, um_per_px),
             small_ring_max: p.soma_small_ring_max,
             noise_window: px(p.soma_noise_window_um, um_per_px),
+            small_extent: matches!(prep.modality, Modality::Phase | Modality::Dhm),
         },
     )?;
     lap("somata", &mut timings);

@@ -6,7 +6,7 @@
 //! whose intensity basin it belongs to (a flank of that object: the mesh
 //! or a neurite leaving a soma) is not a soma. A second, stricter pass
 //! finds isolated small somata below the main pass's floor, which its
-//! opening removes.
+//! opening removes, and splits clusters of touching ones.
 
 use super::cv::{self, cv_err};
 use super::load::Gray;
@@ -51,6 +51,18 @@ pub struct SomaPx {
     /// Side of the blocks in which the local noise threshold is measured
     /// ([`local_threshold`]), pixels.
     pub noise_window: f64,
+    /// Whether the small pass measures its size floor on the extent (as
+    /// the main pass does) rather than on the half-maximum core: for the
+    /// dome-shaped somata of phase and DHM images, whose half-height
+    /// contour lies inside the edge. In fluorescence a soma is a blurred
+    /// flat disc whose half-height contour is its edge, and the extent of
+    /// a particle lying on a neurite would count the neurite's blur.
+    /// Only with it does the small pass split clusters of touching small
+    /// somata: the dense, touching small domes of phase and DHM cultures;
+    /// in fluorescence and brightfield a cluster of that size is more
+    /// often a neurite crossing or a bead of debris than several somata
+    /// (the synthetic sweep lost 0.010 soma F1 on fluorescence with it).
+    pub small_extent: bool,
 }
 
 pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
@@ -206,16 +218,16 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // a quarter of the local maximum, where the profile meets the
     // background, after the same opening as the core: neurites leaving a
     // soma, or crossing at a blob too small to be one, add no extent.
+    let ext_raw: Vec<u8> = s
+        .data
+        .iter()
+        .zip(&local_max.data)
+        .zip(&thr_px)
+        .map(|((&v, &lm), &thr)| u8::from(v > thr && v >= 0.25 * (lm - m) + m))
+        .collect();
     let ext_area = {
-        let ext: Vec<u8> = s
-            .data
-            .iter()
-            .zip(&local_max.data)
-            .zip(&thr_px)
-            .map(|((&v, &lm), &thr)| u8::from(v > thr && v >= 0.25 * (lm - m) + m))
-            .collect();
         let mut opened = Mat::default();
-        opencv::imgproc::morphology_ex_def(&cv::mask_to_mat(&ext, w, h)?, &mut opened, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?)
+        opencv::imgproc::morphology_ex_def(&cv::mask_to_mat(&ext_raw, w, h)?, &mut opened, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?)
             .map_err(cv_err)?;
         let ext = cv::mat_u8(&opened)?;
         let grow = (0.5 * p.r_min).ceil().max(1.0) as u32;
@@ -284,7 +296,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     }
     let mut labels: Vec<u32> = labels.into_iter().map(|l| remap[l as usize]).collect();
     if p.r_small < p.r_min {
-        let small = small_somata(&s, &mm, &labels, SmallPx { r_small: p.r_small, r_max: p.r_min, r_open_main: r_open, m, sd, threshold_z: p.threshold_z, ring_max: p.small_ring_max })?;
+        let small = small_somata(&s, &mm, &ext_raw, &labels, SmallPx { r_small: p.r_small, r_max: p.r_min, r_open_main: r_open, m, sd, threshold_z: p.threshold_z, ring_max: p.small_ring_max, extent: p.small_extent })?;
         for (px, b) in small {
             let label = blobs.len() as u32 + 1;
             for i in px {
@@ -500,6 +512,8 @@ struct SmallPx {
     threshold_z: f64,
     /// Largest fraction of the ring above half the candidate's height.
     ring_max: f64,
+    /// Size floor on the extent ([`SomaPx::small_extent`]).
+    extent: bool,
 }
 
 /// Small somata: regions of the core mask that the main pass's opening
@@ -514,9 +528,16 @@ struct SmallPx {
 /// the neurite or two that leave it; the four arms of a crossing, or a
 /// node of a bright mesh, cover far more); and its peak must rise
 /// `threshold_z` noise sigmas above the ring's median (the noise test
-/// against its own surroundings, not only the global background). Returns
-/// each region's pixels and blob (label left for the caller).
-fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, labels: &[u32], p: SmallPx) -> Result<Vec<(Vec<usize>, Blob)>> {
+/// against its own surroundings, not only the global background). The
+/// size floor applies to the region's extent (`ext_raw`: the main pass's
+/// extent mask, before its opening), as in the main pass: a small dome's
+/// half-maximum core lies inside its edge. A region larger than a small
+/// soma or not compact (up to four small somata's area) is a cluster of
+/// touching small somata, split by the main pass's marker watershed at the
+/// small scale; each piece is then judged as a region of its own, its ring
+/// taken outside the cluster. Returns each region's pixels and blob (label
+/// left for the caller).
+fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, ext_raw: &[u8], labels: &[u32], p: SmallPx) -> Result<Vec<(Vec<usize>, Blob)>> {
     let (w, h) = (s.w, s.h);
     // Rounded to the nearest pixel, not up as in the main pass: this opening
     // only proposes candidates, and rounding up would often make its disc
@@ -559,10 +580,58 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, labels: &[u32], 
     let disc_area = cv::mat_u8(&cv::disc(r_open)?)?.iter().filter(|&&v| v != 0).count();
     let a_min = std::f64::consts::PI * p.r_small * p.r_small;
     let a_max = std::f64::consts::PI * p.r_max * p.r_max;
+    let a_cluster_max = 4.0 * a_max;
     let cand: Vec<usize> = (1..n)
         .filter(|&c| {
             let a = members[c].len();
-            !near_soma[c] && a > disc_area && a as f64 >= a_min && (a as f64) < a_max
+            !near_soma[c] && a > disc_area && (a as f64) < a_cluster_max
+        })
+        .collect();
+    // Extent, as in the main pass: a small dome's half-maximum core lies
+    // inside its edge, so the size floor is applied to the core grown by up
+    // to half the smallest radius through pixels above the noise threshold
+    // and a quarter of the local maximum, after the same opening as the
+    // core (a neurite leaving it adds no extent), and outside every soma.
+    let ext = if !p.extent {
+        Vec::new()
+    } else {
+        let mut opened = Mat::default();
+        opencv::imgproc::morphology_ex_def(&cv::mask_to_mat(ext_raw, w, h)?, &mut opened, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?)
+            .map_err(cv_err)?;
+        cv::mat_u8(&opened)?
+    };
+    let grow = (0.5 * p.r_small).ceil().max(1.0) as u32;
+    let cand: Vec<usize> = cand
+        .into_iter()
+        .filter(|&c| {
+            let px = &members[c];
+            if px.len() as f64 >= a_min {
+                return true;
+            }
+            if !p.extent {
+                return false;
+            }
+            let mut seen: std::collections::HashMap<usize, u32> = px.iter().map(|&i| (i, 0)).collect();
+            let mut q: std::collections::VecDeque<usize> = px.iter().copied().collect();
+            while let Some(i) = q.pop_front() {
+                let d = seen[&i];
+                if d >= grow {
+                    continue;
+                }
+                let (x, y) = (i % w, i / w);
+                for (dx, dy) in [(-1i64, 0i64), (1, 0), (0, -1), (0, 1)] {
+                    let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+                    if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
+                        continue;
+                    }
+                    let j = ny as usize * w + nx as usize;
+                    if ext[j] != 0 && labels[j] == 0 && (cc[j] == 0 || cc[j] as usize == c) && !seen.contains_key(&j) {
+                        seen.insert(j, d + 1);
+                        q.push_back(j);
+                    }
+                }
+            }
+            seen.len() as f64 >= a_min
         })
         .collect();
     if cand.is_empty() {
@@ -589,39 +658,73 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, labels: &[u32], 
         for &i in px {
             local[(i / w - by0) * bw + (i % w - bx0)] = 1;
         }
-        // Inscribed radius as in the main pass: OpenCV's distance transform
-        // of the region alone.
-        let bin: Vec<u8> = local.iter().map(|&l| l as u8).collect();
-        let mut dt = Mat::default();
-        opencv::imgproc::distance_transform(
-            &cv::mask_to_mat(&bin, bw, bh)?,
-            &mut dt,
-            opencv::imgproc::DIST_L2,
-            opencv::imgproc::DIST_MASK_PRECISE,
-            opencv::core::CV_32F,
-        )
-        .map_err(cv_err)?;
-        let inscribed = cv::from_mat(&dt)?.data.iter().fold(0f32, |a, &b| a.max(b)) as f64;
         let a = px.len() as f64;
-        // The main pass's compactness test.
-        if inscribed + 0.5 < 0.75 * (a / std::f64::consts::PI).sqrt() {
+        let whole = local_dt(&local, 1, bw, bh)?;
+        let inscribed = whole.data.iter().fold(0f32, |a, &b| a.max(b)) as f64;
+        let single = a < a_max && inscribed + 0.5 >= 0.75 * (a / std::f64::consts::PI).sqrt();
+        let pieces = if single {
+            1
+        } else if !p.extent {
             continue;
-        }
+        } else {
+            // A cluster: larger than a small soma, or not compact. Split it
+            // as the main pass splits touching somata, at the small scale:
+            // markers on the distance transform weighted by brightness
+            // relative to the cluster's peak, a watershed from them.
+            let peak = px.iter().map(|&i| s.data[i]).fold(f32::MIN, f32::max);
+            let mut surf = whole.clone();
+            for k in 0..bw * bh {
+                let v = s.data[(by0 + k / bw) * w + bx0 + k % bw];
+                surf.data[k] *= ((v - p.m) / (peak - p.m).max(1e-6)).clamp(0.0, 1.0);
+            }
+            let bin: Vec<u8> = local.iter().map(|&l| l as u8).collect();
+            let markers = find_markers(&surf, &bin, p.r_small);
+            if markers.len() < 2 {
+                continue;
+            }
+            local = watershed(&surf, &bin, &markers);
+            markers.len()
+        };
         let ring_lab = super::graph::territory(&local, bw, bh, 2);
-        let ring: Vec<f32> = (0..bw * bh)
-            .filter(|&k| local[k] == 0 && ring_lab[k] != 0)
-            .map(|k| s.data[(by0 + k / bw) * w + bx0 + k % bw])
-            .collect();
-        let peak = px.iter().map(|&i| s.data[i]).fold(f32::MIN, f32::max);
-        let half = p.m + 0.5 * (peak - p.m);
-        let above = ring.iter().filter(|&&v| v > half).count();
-        if ring.is_empty() || above as f64 > p.ring_max * ring.len() as f64 || peak - cv::median(&ring) < p.threshold_z as f32 * p.sd {
-            continue;
+        for k in 1..=pieces as u32 {
+            let piece: Vec<usize> = (0..bw * bh).filter(|&j| local[j] == k).map(|j| (by0 + j / bw) * w + bx0 + j % bw).collect();
+            let a = piece.len() as f64;
+            let inscribed = if single { inscribed } else {
+                if piece.len() <= disc_area || a < a_min || a >= a_max {
+                    continue;
+                }
+                local_dt(&local, k, bw, bh)?.data.iter().fold(0f32, |a, &b| a.max(b)) as f64
+            };
+            // The main pass's compactness test.
+            if inscribed + 0.5 < 0.75 * (a / std::f64::consts::PI).sqrt() {
+                continue;
+            }
+            // The ring: pixels outside the cluster within 2 px of the piece
+            // (a neighbouring piece is a soma of its own, not surroundings).
+            let ring: Vec<f32> = (0..bw * bh)
+                .filter(|&j| local[j] == 0 && ring_lab[j] == k)
+                .map(|j| s.data[(by0 + j / bw) * w + bx0 + j % bw])
+                .collect();
+            let peak = piece.iter().map(|&i| s.data[i]).fold(f32::MIN, f32::max);
+            let half = p.m + 0.5 * (peak - p.m);
+            let above = ring.iter().filter(|&&v| v > half).count();
+            if ring.is_empty() || above as f64 > p.ring_max * ring.len() as f64 || peak - cv::median(&ring) < p.threshold_z as f32 * p.sd {
+                continue;
+            }
+            let (sx, sy) = piece.iter().fold((0f64, 0f64), |(sx, sy), &i| (sx + (i % w) as f64 + 0.5, sy + (i / w) as f64 + 0.5));
+            out.push((piece, Blob { label: 0, x_px: sx / a, y_px: sy / a, area_px: a as usize, inscribed_px: inscribed }));
         }
-        let (sx, sy) = px.iter().fold((0f64, 0f64), |(sx, sy), &i| (sx + (i % w) as f64 + 0.5, sy + (i / w) as f64 + 0.5));
-        out.push((px.clone(), Blob { label: 0, x_px: sx / a, y_px: sy / a, area_px: px.len(), inscribed_px: inscribed }));
     }
     Ok(out)
+}
+
+/// OpenCV's exact distance transform of the pixels of `local` equal to `k`.
+fn local_dt(local: &[u32], k: u32, bw: usize, bh: usize) -> Result<Gray> {
+    let bin: Vec<u8> = local.iter().map(|&l| u8::from(l == k)).collect();
+    let src = cv::mask_to_mat(&bin, bw, bh)?;
+    cv::into_plane(bw, bh, |dst| {
+        opencv::imgproc::distance_transform(&src, dst, opencv::imgproc::DIST_L2, opencv::imgproc::DIST_MASK_PRECISE, opencv::core::CV_32F).map_err(cv_err)
+    })
 }
 
 /// Markers: local maxima of the distance transform, strongest first; a
@@ -776,7 +879,7 @@ mod tests {
     fn touching_discs_are_split_and_debris_dropped() {
         // Two touching discs (centre distance 1.8 r), one lone disc, one speck.
         let g = disc_image(120, 80, &[(30.0, 40.0, 8.0), (44.4, 40.0, 8.0), (90.0, 40.0, 8.0), (60.0, 10.0, 1.5)]);
-        let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 4.0, local_max_factor: 1.0, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0 }).unwrap();
+        let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 4.0, local_max_factor: 1.0, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0, small_extent: true }).unwrap();
         assert_eq!(s.blobs.len(), 3, "{:?}", s.blobs);
         let mut xs: Vec<f64> = s.blobs.iter().map(|b| b.x_px).collect();
         xs.sort_by(f64::total_cmp);
@@ -817,7 +920,7 @@ mod small {
     }
 
     fn found_ring(g: &Gray, r_small: f64, small_ring_max: f64) -> Vec<(f64, f64)> {
-        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small, small_ring_max, noise_window: 100.0 };
+        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small, small_ring_max, noise_window: 100.0, small_extent: true };
         detect(g, p).unwrap().blobs.iter().map(|b| (b.x_px, b.y_px)).collect()
     }
 
@@ -839,6 +942,37 @@ mod small {
         assert!(found(&on_cross, 2.75).is_empty());
         // It is the ring test that tells it from a soma: the four arms.
         assert_eq!(found_ring(&on_cross, 2.75, 1.0).len(), 1);
+    }
+
+    /// Two touching small discs (radius 3.4 px, centres 6.4 px apart) form
+    /// one region too large and too elongated for one small soma: the
+    /// small-scale watershed splits it and both are found. A small blurred
+    /// disc whose core is below the floor but whose extent is not is found;
+    /// a speck of radius 1.5 px still is not.
+    #[test]
+    fn touching_small_discs_are_split_and_extent_counts() {
+        let pair = scene(60, 60, &[(26.8, 30.0, 3.4), (33.2, 30.0, 3.4)], &[]);
+        let f = found(&pair, 2.75);
+        assert_eq!(f.len(), 2, "{f:?}");
+        assert!(f.iter().all(|&(x, y)| (y - 30.0).abs() < 1.0 && ((x - 26.8).abs() < 1.5 || (x - 33.2).abs() < 1.5)), "{f:?}");
+        // Without the extent rule (fluorescence, brightfield) a cluster is
+        // not split, and too large for one small soma it is dropped.
+        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small: 2.75, small_ring_max: 0.15, noise_window: 100.0, small_extent: false };
+        assert!(detect(&pair, p).unwrap().blobs.is_empty());
+        // A blurred disc (half height at 2.3 px, edge 1 px wide): its core
+        // after the small opening is two imprints of its disc (22 px),
+        // below the floor (24 px); its extent is not.
+        let mut soft = scene(60, 60, &[], &[]);
+        for y in 0..60 {
+            for x in 0..60 {
+                let d = ((x as f32 + 0.5 - 30.5).powi(2) + (y as f32 + 0.5 - 30.0).powi(2)).sqrt();
+                soft.data[y * 60 + x] += 30.0 / (1.0 + (d - 2.3).exp());
+            }
+        }
+        let f = found(&soft, 2.75);
+        assert_eq!(f.len(), 1, "{f:?}");
+        assert!((f[0].0 - 30.5).abs() < 1.0 && (f[0].1 - 30.0).abs() < 1.0, "{f:?}");
+        assert!(found(&scene(60, 60, &[(30.0, 30.0, 1.5)], &[]), 2.75).is_empty());
     }
 }
 
@@ -901,7 +1035,7 @@ mod peanut {
                 g.data[y * w + x] = 30.0 * v + (((x * 31 + y * 17) % 13) as f32 - 6.0) / 6.0;
             }
         }
-        let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 3.5, local_max_factor: 1.5, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0 }).unwrap();
+        let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 3.5, local_max_factor: 1.5, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0, small_extent: true }).unwrap();
         assert_eq!(s.blobs.len(), 2, "{:?}", s.blobs);
     }
 }
@@ -933,7 +1067,7 @@ mod flank {
     }
 
     fn found(g: &Gray) -> Vec<(f64, f64)> {
-        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0 };
+        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0, small_extent: true };
         detect(g, p).unwrap().blobs.iter().map(|b| (b.x_px, b.y_px)).collect()
     }
 
