@@ -41,6 +41,11 @@ pub enum Error {
     /// Anything else the user must fix (bad argument combination, unknown name).
     #[error("{0}")]
     Usage(String),
+    /// Not a failure: a sharded sweep (`--shard K/N`) was handed a unit of
+    /// another shard. The sweep runs its own units, then stops with this
+    /// marker instead of aggregating (see `plan::run_parallel`).
+    #[error("a unit of another shard (this sweep runs one shard of its units; gather them with --resume)")]
+    OtherShard,
 }
 
 /// `"path: "`, or nothing for a value that came from the command line.

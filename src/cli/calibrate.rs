@@ -78,7 +78,7 @@ pub fn run(a: Args) -> Result<i32> {
     let n = (obs.len() * spec.lc_grid_um.len() * spec.anisotropy_grid.as_ref().map_or(1, |g| g.len())) as u64 * spec.replicates;
     // The measurement changes what a unit's result means, so it names the journal's kind.
     let kind = if a.through_segmentation { "calibrate-through-segmentation" } else { "calibrate" };
-    let sj = SweepJournal::new(&a.output, a.sweep.resume, kind, a.sweep.seed, a.replicates, &paths)?;
+    let sj = SweepJournal::new(&a.output, a.sweep.resume, a.sweep.shard.shard, kind, a.sweep.seed, a.replicates, &paths)?;
     let pb = super::plan::progress_bar(n, a.sweep.quiet, "calibrate");
     let seed = spec.seed;
     let cal = calibrate::calibrate_with(
@@ -89,7 +89,9 @@ pub fn run(a: Args) -> Result<i32> {
         &|| pb.inc(1),
     );
     pb.finish_and_clear();
-    let cal = super::plan::finish_sweep(&sj, cal, a.sweep.quiet)?;
+    let Some(cal) = super::plan::finish_sweep(&sj, cal, a.sweep.quiet)? else {
+        return Ok(0);
+    };
     let png = match &a.sweep.plot {
         Some(_) => Some(selfwire::report::calibration_png(&cal)?),
         None => None,

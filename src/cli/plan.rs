@@ -1,7 +1,7 @@
 //! `selfwire plan CULTURE --spacings 5,10,20,30,60 [--widths ...] -o plan.json`.
 
 use anyhow::Result;
-use selfwire::plan::journal::SweepJournal;
+use selfwire::plan::journal::{Shard, SweepJournal};
 use selfwire::plan::{self, knobs, Objective, PlanSpec};
 use selfwire::sim::Params;
 use std::io::IsTerminal;
@@ -46,9 +46,30 @@ pub struct SweepArgs {
     /// Continue an interrupted run from its journal `OUTPUT.parts`.
     #[arg(long)]
     pub resume: bool,
+    #[command(flatten)]
+    pub shard: ShardArg,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+}
+
+/// `--shard K/N`, shared by `plan`, `validate` and `calibrate`.
+#[derive(clap::Args)]
+pub struct ShardArg {
+    /// Run only the units i with i % N == K (one Slurm array task:
+    /// $SLURM_ARRAY_TASK_ID/$SLURM_ARRAY_TASK_COUNT), store them in the
+    /// journal `OUTPUT.parts` (joining the other shards') and exit without
+    /// writing OUTPUT; gather with --resume when all shards are done.
+    #[arg(long, value_name = "K/N", value_parser = parse_shard, allow_hyphen_values = true)]
+    pub shard: Option<Shard>,
+}
+
+/// clap names the flag and the value itself; say only what is wrong.
+fn parse_shard(s: &str) -> std::result::Result<Shard, String> {
+    Shard::parse(s).map_err(|e| match e {
+        selfwire::Error::Invalid { msg, .. } => msg,
+        e => e.to_string(),
+    })
 }
 
 /// A progress bar on stderr, hidden with `--quiet` or when stderr is not a terminal.
@@ -65,14 +86,30 @@ pub fn progress_bar(len: u64, quiet: bool, what: &str) -> indicatif::ProgressBar
 }
 
 /// After a sweep: on failure keep the journal only if it holds finished
-/// units; on success say how many units came from it.
-pub fn finish_sweep<T>(sj: &SweepJournal, r: selfwire::Result<T>, quiet: bool) -> Result<T> {
+/// units; on success say how many units came from it. `None`: a shard's
+/// units are stored (said on stderr), and the output is not to be written.
+pub fn finish_sweep<T>(sj: &SweepJournal, r: selfwire::Result<T>, quiet: bool) -> Result<Option<T>> {
+    if let Some(shard) = sj.shard() {
+        return match r {
+            Ok(_) | Err(selfwire::Error::OtherShard) => {
+                if !quiet {
+                    eprintln!(
+                        "shard {shard}: {} units stored in {}; gather with --resume when all shards are done",
+                        sj.stored(),
+                        sj.dir().display()
+                    );
+                }
+                Ok(None)
+            }
+            Err(e) => Err(e.into()),
+        };
+    }
     match r {
         Ok(v) => {
             if sj.resumed() > 0 && !quiet {
                 eprintln!("resumed {} finished units from {}", sj.resumed(), sj.dir().display());
             }
-            Ok(v)
+            Ok(Some(v))
         }
         Err(e) => {
             sj.abandon();
@@ -104,12 +141,14 @@ pub fn run(a: Args) -> Result<i32> {
     }
     let spec = PlanSpec { spacings_um: spacings, widths_um: widths, replicates: a.replicates, seed: a.sweep.seed, objective, params };
     let n = (spec.spacings_um.len() * spec.widths_um.len()) as u64 * spec.replicates;
-    let sj = SweepJournal::new(&a.output, a.sweep.resume, "plan", a.sweep.seed, a.replicates, &[&a.culture])?;
+    let sj = SweepJournal::new(&a.output, a.sweep.resume, a.sweep.shard.shard, "plan", a.sweep.seed, a.replicates, &[&a.culture])?;
     let pb = progress_bar(n, a.sweep.quiet, "plan");
     let seed = spec.seed;
     let p = plan::plan_with(&culture, &a.culture, &spec, |v, u| sj.run_unit(v, u, |v, u| plan::run_unit(v, seed, u)), &|| pb.inc(1));
     pb.finish_and_clear();
-    let p = finish_sweep(&sj, p, a.sweep.quiet)?;
+    let Some(p) = finish_sweep(&sj, p, a.sweep.quiet)? else {
+        return Ok(0);
+    };
     let png = match &a.sweep.plot {
         Some(_) => Some(selfwire::report::plan_png(&p)?),
         None => None,

@@ -18,6 +18,8 @@ pub struct Args {
     /// Continue an interrupted run from its journal `OUTPUT.parts`.
     #[arg(long)]
     pub resume: bool,
+    #[command(flatten)]
+    pub shard: super::plan::ShardArg,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -28,12 +30,14 @@ pub fn run(a: Args) -> Result<i32> {
     let m = Manifest::load(&a.manifest)?;
     let mut inputs: Vec<&std::path::Path> = vec![&a.manifest];
     inputs.extend(m.entries.iter().map(|e| e.0.as_path()));
-    let sj = SweepJournal::new(&a.output, a.resume, "validate", m.seed, m.replicates, &inputs)?;
+    let sj = SweepJournal::new(&a.output, a.resume, a.shard.shard, "validate", m.seed, m.replicates, &inputs)?;
     let pb = super::plan::progress_bar(m.entries.len() as u64 * m.replicates, a.quiet, "validate");
     let seed = m.seed;
     let v = validate::validate_with(&m, &params, |vs, u| sj.run_unit(vs, u, |vs, u| selfwire::plan::run_unit(vs, seed, u)), &|| pb.inc(1));
     pb.finish_and_clear();
-    let v = super::plan::finish_sweep(&sj, v, a.quiet)?;
+    let Some(v) = super::plan::finish_sweep(&sj, v, a.quiet)? else {
+        return Ok(0);
+    };
     selfwire::io::write_json(&a.output, &v)?;
     if let Err(e) = sj.finish() {
         eprintln!("warning: {e}");

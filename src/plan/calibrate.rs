@@ -49,7 +49,6 @@ use crate::network::{Fate, Replicate};
 use crate::sim::Params;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -789,15 +788,11 @@ where
     }
     let r = spec.replicates as usize;
     let jobs: Vec<(usize, u64)> = (0..variants.len()).flat_map(|v| (0..spec.replicates).map(move |k| (v, k))).collect();
-    let fields: Vec<Field> = jobs
-        .par_iter()
-        .enumerate()
-        .map(|(i, &(v, k))| {
-            let out = f(&variants, Job { index: i as u64, variant: v, observation: v / ng, stream: CRN_STREAM_BASE + k });
-            progress();
-            out
-        })
-        .collect::<Result<Vec<Field>>>()?;
+    let fields: Vec<Field> = super::run_parallel(
+        &jobs,
+        |i, &(v, k)| f(&variants, Job { index: i as u64, variant: v, observation: v / ng, stream: CRN_STREAM_BASE + k }),
+        progress,
+    )?;
     let per: Vec<&[Field]> = fields.chunks(r).collect();
     // Normalised design: log L_c and the anisotropy each on [0, 1].
     let (l0, l1) = (lc_grid[0].ln(), lc_grid[nl - 1].ln());

@@ -21,10 +21,22 @@
 //! on: the tool version, the command, the seed, the replicate count, the
 //! content of the input files and every simulated variant (culture and
 //! parameters). A journal, or a single unit file, with another fingerprint
-//! belongs to another job and is refused with an error, never mixed in. The
-//! format is also what a Slurm array task would write: task k computes the
-//! job's fingerprint, runs unit k and stores `unit-k.json`; `--resume` then
-//! only gathers.
+//! belongs to another job and is refused with an error, never mixed in.
+//!
+//! The same format shards a sweep onto a cluster (a Slurm array): `plan`,
+//! `validate` and `calibrate` take `--shard K/N`, with which the command runs
+//! only the units whose index i has i % N == K (round-robin, so every shard
+//! gets a similar mix of variants), stores them in the journal and exits
+//! without writing the output. Shards start concurrently on a shared
+//! filesystem, so a shard joins the journal ([`Mode::Join`]): it creates the
+//! directory if absent, publishes `job.json` atomically if absent (a hard
+//! link of a fully written temporary file, so exactly one shard's copy wins
+//! and no one reads a partial file), and refuses the journal if its
+//! fingerprint is another job's. A shard never removes the journal, nor the
+//! temporary files in it (they may be another shard's unit being written).
+//! When all shards are done, an ordinary `--resume` run gathers the units
+//! (running any still missing) and writes the output, byte-identical to a
+//! single-machine run with the same seed.
 
 use super::{Unit, UnitResult, Variant};
 use crate::error::{Error, Result};
@@ -70,6 +82,54 @@ pub fn check_absent(dir: &Path, resume: bool) -> Result<()> {
     Ok(())
 }
 
+/// One shard of a sweep (`--shard K/N`): the units whose index i has
+/// i % N == K.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    pub k: u64,
+    pub n: u64,
+}
+
+impl Shard {
+    /// Parse `K/N` with N >= 1 and 0 <= K < N.
+    pub fn parse(s: &str) -> Result<Shard> {
+        let bad = |msg: &str| Error::invalid("", "--shard", format!("{s:?}"), msg);
+        let (k, n) = s.split_once('/').ok_or_else(|| bad("expected K/N, e.g. 3/10 ($SLURM_ARRAY_TASK_ID/$SLURM_ARRAY_TASK_COUNT)"))?;
+        let num = |x: &str| x.trim().parse::<u64>().map_err(|_| bad("K and N must be whole numbers >= 0, as in K/N = 3/10"));
+        let (k, n) = (num(k)?, num(n)?);
+        if n == 0 {
+            return Err(bad("N must be >= 1"));
+        }
+        if k >= n {
+            return Err(bad("K must be in 0..N (shards are numbered from 0)"));
+        }
+        Ok(Shard { k, n })
+    }
+
+    /// Whether unit `index` belongs to this shard.
+    pub fn contains(&self, index: u64) -> bool {
+        index % self.n == self.k
+    }
+}
+
+impl std::fmt::Display for Shard {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.k, self.n)
+    }
+}
+
+/// How [`Journal::open_mode`] treats an existing journal.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// A fresh run: an existing journal is an error.
+    Fresh,
+    /// `--resume`: continue an existing journal of this job (or start one).
+    Resume,
+    /// A shard: create the journal or join the one of this job that other
+    /// shards, possibly running at the same moment, created.
+    Join,
+}
+
 #[derive(Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct JobFile {
@@ -104,41 +164,47 @@ impl Journal {
     /// `resume` it must belong to this job. Leftover temporary files of a
     /// killed run (a unit that was being written) are removed.
     pub fn open(dir: &Path, kind: &str, seed: u64, fingerprint: &str, resume: bool) -> Result<Journal> {
-        check_absent(dir, resume)?;
+        Journal::open_mode(dir, kind, seed, fingerprint, if resume { Mode::Resume } else { Mode::Fresh })
+    }
+
+    /// [`Journal::open`] with the treatment of an existing journal spelled
+    /// out; [`Mode::Join`] is race-safe against other shards of the job.
+    pub fn open_mode(dir: &Path, kind: &str, seed: u64, fingerprint: &str, mode: Mode) -> Result<Journal> {
+        if mode != Mode::Join {
+            check_absent(dir, mode == Mode::Resume)?;
+        }
         let job_path = dir.join("job.json");
-        // A run killed between creating the directory and writing job.json
-        // left nothing to resume: start it afresh.
-        let started = dir.exists() && (job_path.exists() || count_units(dir) > 0);
-        if started {
-            let job: JobFile = crate::io::read_json(&job_path)?;
-            if job.schema != JOURNAL_SCHEMA || job.fingerprint != fingerprint {
-                return Err(Error::Usage(format!(
-                    "{}: this journal belongs to a different job ({} {}, seed {}, fingerprint {}; this job is {kind} {}, seed {seed}, fingerprint {}): its inputs, parameters, seed or selfwire version differ; remove it to start afresh",
-                    dir.display(),
-                    job.kind,
-                    job.version,
-                    job.seed,
-                    short(&job.fingerprint),
-                    crate::VERSION,
-                    short(fingerprint),
-                )));
-            }
-            for e in std::fs::read_dir(dir).map_err(|source| Error::Io { path: dir.to_path_buf(), source })?.flatten() {
-                let name = e.file_name().to_string_lossy().to_string();
-                if name.starts_with('.') && name.ends_with(".tmp") {
-                    let _ = std::fs::remove_file(e.path());
-                }
-            }
-        } else {
+        let job = JobFile {
+            schema: JOURNAL_SCHEMA.into(),
+            version: crate::VERSION.into(),
+            kind: kind.into(),
+            seed,
+            fingerprint: fingerprint.into(),
+        };
+        if mode == Mode::Join {
+            // create_dir_all succeeds when another shard created the
+            // directory first, even at the same moment.
             crate::io::create_dir(dir)?;
-            let job = JobFile {
-                schema: JOURNAL_SCHEMA.into(),
-                version: crate::VERSION.into(),
-                kind: kind.into(),
-                seed,
-                fingerprint: fingerprint.into(),
-            };
-            crate::io::write_json(&job_path, &job)?;
+            if !job_path.exists() {
+                publish_if_absent(&job_path, &crate::io::json_bytes(&job_path, &job)?)?;
+            }
+            check_job(dir, &job_path, kind, seed, fingerprint)?;
+        } else {
+            // A run killed between creating the directory and writing job.json
+            // left nothing to resume: start it afresh.
+            let started = dir.exists() && (job_path.exists() || count_units(dir) > 0);
+            if started {
+                check_job(dir, &job_path, kind, seed, fingerprint)?;
+                for e in std::fs::read_dir(dir).map_err(|source| Error::Io { path: dir.to_path_buf(), source })?.flatten() {
+                    let name = e.file_name().to_string_lossy().to_string();
+                    if name.starts_with('.') && name.ends_with(".tmp") {
+                        let _ = std::fs::remove_file(e.path());
+                    }
+                }
+            } else {
+                crate::io::create_dir(dir)?;
+                crate::io::write_json(&job_path, &job)?;
+            }
         }
         let mut j = Journal { dir: dir.to_path_buf(), fingerprint: fingerprint.into(), resumed: 0 };
         j.resumed = j.finished();
@@ -221,6 +287,57 @@ impl Journal {
     }
 }
 
+/// Refuse the journal at `dir` unless its `job.json` is this job's.
+fn check_job(dir: &Path, job_path: &Path, kind: &str, seed: u64, fingerprint: &str) -> Result<()> {
+    let job: JobFile = crate::io::read_json(job_path)?;
+    if job.schema != JOURNAL_SCHEMA || job.fingerprint != fingerprint {
+        return Err(Error::Usage(format!(
+            "{}: this journal belongs to a different job ({} {}, seed {}, fingerprint {}; this job is {kind} {}, seed {seed}, fingerprint {}): its inputs, parameters, seed or selfwire version differ; remove it to start afresh",
+            dir.display(),
+            job.kind,
+            job.version,
+            job.seed,
+            short(&job.fingerprint),
+            crate::VERSION,
+            short(fingerprint),
+        )));
+    }
+    Ok(())
+}
+
+/// Create `path` with `bytes` unless it exists, atomically: the bytes are
+/// written and fsynced to a temporary file of a name no other process (on
+/// this or another host) uses, then hard-linked to `path`, which fails if
+/// another process published it first; either way `path` is then whole.
+/// On a filesystem without hard links it falls back to a rename.
+fn publish_if_absent(path: &Path, bytes: &[u8]) -> Result<()> {
+    use std::io::Write;
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let name = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
+    let tag = fingerprint(&serde_json::json!([host.trim(), std::process::id(), nanos.to_string()]));
+    let tmp = dir.join(format!(".{name}.{}.{}.tmp", std::process::id(), short(&tag)));
+    let io = |source| Error::Io { path: path.to_path_buf(), source };
+    let written = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()
+    })();
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(io(e));
+    }
+    let linked = match std::fs::hard_link(&tmp, path) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Ok(()),
+        Err(_) if path.exists() => Ok(()),
+        Err(_) => std::fs::rename(&tmp, path),
+    };
+    let _ = std::fs::remove_file(&tmp);
+    linked.map_err(io)
+}
+
 fn count_units(dir: &Path) -> usize {
     std::fs::read_dir(dir)
         .map(|d| {
@@ -244,10 +361,18 @@ fn short(f: &str) -> &str {
 /// fingerprint over the variants that unit is given, so it covers exactly
 /// what the units' results depend on. Use [`SweepJournal::run_unit`] as the
 /// sweep's unit runner.
+///
+/// With a [`Shard`] the runner runs (or loads) only the shard's units and
+/// answers every other unit with [`Error::OtherShard`]; the sweep's unit
+/// loop ([`super::run_parallel`]) runs on past those and then ends the sweep
+/// with that marker instead of aggregating.
 #[derive(Debug)]
 pub struct SweepJournal {
     dir: PathBuf,
     resume: bool,
+    shard: Option<Shard>,
+    /// Units of this shard run or loaded.
+    stored: std::sync::atomic::AtomicUsize,
     kind: &'static str,
     seed: u64,
     replicates: u64,
@@ -257,11 +382,50 @@ pub struct SweepJournal {
 
 impl SweepJournal {
     /// A journal beside `output` for a sweep of `kind` over the files
-    /// `inputs`. Fails at once if a journal exists and `resume` is off.
-    pub fn new(output: &Path, resume: bool, kind: &'static str, seed: u64, replicates: u64, inputs: &[&Path]) -> Result<SweepJournal> {
+    /// `inputs`. Fails at once if a journal exists and `resume` is off,
+    /// unless this is a `shard`, which joins an existing journal of its job.
+    pub fn new(
+        output: &Path,
+        resume: bool,
+        shard: Option<Shard>,
+        kind: &'static str,
+        seed: u64,
+        replicates: u64,
+        inputs: &[&Path],
+    ) -> Result<SweepJournal> {
         let dir = dir_for(output);
-        check_absent(&dir, resume)?;
-        Ok(SweepJournal { dir, resume, kind, seed, replicates, inputs: hash_inputs(inputs)?, journal: OnceLock::new() })
+        if shard.is_none() {
+            check_absent(&dir, resume)?;
+        }
+        Ok(SweepJournal {
+            dir,
+            resume,
+            shard,
+            stored: Default::default(),
+            kind,
+            seed,
+            replicates,
+            inputs: hash_inputs(inputs)?,
+            journal: OnceLock::new(),
+        })
+    }
+
+    /// The shard this sweep runs, if any.
+    pub fn shard(&self) -> Option<Shard> {
+        self.shard
+    }
+
+    /// How many units of this shard were run or loaded (all units without a shard).
+    pub fn stored(&self) -> usize {
+        self.stored.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// A unit of another shard is answered with the marker [`Error::OtherShard`].
+    fn check_shard(&self, index: u64) -> Result<()> {
+        match self.shard {
+            Some(s) if !s.contains(index) => Err(Error::OtherShard),
+            _ => Ok(()),
+        }
     }
 
     /// The journal directory.
@@ -288,7 +452,12 @@ impl SweepJournal {
                 "inputs": self.inputs,
                 "variants": vs,
             }));
-            Journal::open(&self.dir, self.kind, self.seed, &fp, self.resume).map_err(|e| e.to_string())
+            let mode = match (self.shard, self.resume) {
+                (Some(_), _) => Mode::Join,
+                (None, true) => Mode::Resume,
+                (None, false) => Mode::Fresh,
+            };
+            Journal::open_mode(&self.dir, self.kind, self.seed, &fp, mode).map_err(|e| e.to_string())
         });
         j.as_ref().map_err(|m| Error::Usage(m.clone()))
     }
@@ -299,7 +468,9 @@ impl SweepJournal {
         F: FnOnce(&[Variant], Unit) -> Result<UnitResult>,
     {
         let j = self.open(variants)?;
+        self.check_shard(unit.index)?;
         let r = j.get_or_run(unit.index, || f(variants, unit))?;
+        self.stored.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         if r.unit != unit {
             return Err(Error::Parse {
                 path: j.unit_path(unit.index),
@@ -316,7 +487,11 @@ impl SweepJournal {
         T: Serialize + DeserializeOwned,
         F: FnOnce() -> Result<T>,
     {
-        self.open(variants)?.get_or_run(index, f)
+        let j = self.open(variants)?;
+        self.check_shard(index)?;
+        let r = j.get_or_run(index, f)?;
+        self.stored.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        Ok(r)
     }
 
     /// How many units were already stored when the journal was opened.
@@ -327,16 +502,24 @@ impl SweepJournal {
         }
     }
 
-    /// The output is written: remove the journal.
+    /// The output is written: remove the journal (never a shard's: the
+    /// journal is shared with the other shards).
     pub fn finish(&self) -> Result<()> {
+        if self.shard.is_some() {
+            return Ok(());
+        }
         match self.journal.get() {
             Some(Ok(j)) => j.remove(),
             _ => Ok(()),
         }
     }
 
-    /// The sweep failed: keep the journal only if it holds finished units.
+    /// The sweep failed: keep the journal only if it holds finished units
+    /// (and always a shard's, which other shards may be filling).
     pub fn abandon(&self) {
+        if self.shard.is_some() {
+            return;
+        }
         if let Some(Ok(j)) = self.journal.get() {
             j.abandon();
         }

@@ -126,14 +126,33 @@ pub fn run_units<F>(units: &[Unit], f: F, progress: &(dyn Fn() + Sync)) -> Resul
 where
     F: Fn(Unit) -> Result<UnitResult> + Sync,
 {
-    units
+    run_parallel(units, |_, &u| f(u), progress)
+}
+
+/// The unit loop of every sweep: run `f(i, item)` for every item in
+/// parallel and return the results in order, calling `progress` after each
+/// unit that ran. The first error stops the sweep, except the marker
+/// [`Error::OtherShard`] of a sharded sweep's runner: the other units still
+/// run (so the shard's own units are all stored), and the sweep then ends
+/// with that marker instead of aggregating an incomplete list.
+pub fn run_parallel<I, T, F>(items: &[I], f: F, progress: &(dyn Fn() + Sync)) -> Result<Vec<T>>
+where
+    I: Sync,
+    T: Send,
+    F: Fn(usize, &I) -> Result<T> + Sync,
+{
+    let out: Vec<Option<T>> = items
         .par_iter()
-        .map(|&u| {
-            let r = f(u);
-            progress();
-            r
+        .enumerate()
+        .map(|(i, item)| match f(i, item) {
+            Err(Error::OtherShard) => Ok(None),
+            r => {
+                progress();
+                r.map(Some)
+            }
         })
-        .collect()
+        .collect::<Result<Vec<Option<T>>>>()?;
+    out.into_iter().map(|r| r.ok_or(Error::OtherShard)).collect()
 }
 
 /// Run `indices` in parallel with `f`, storing each result in `journal` as
