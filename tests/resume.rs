@@ -161,3 +161,108 @@ fn calibrate_resumes_and_refuses_a_journal_of_another_observation() {
     assert_eq!(std::fs::read(p.join("fit.json")).unwrap(), std::fs::read(p.join("ref.json")).unwrap(), "resumed fit differs");
     assert!(!journal.exists());
 }
+
+/// The names of a journal's unit files, sorted.
+fn unit_names(journal: &Path) -> Vec<String> {
+    files(journal).into_keys().filter(|n| n.starts_with("unit-")).collect()
+}
+
+/// A shard's stderr: exit 0 and the one line saying what it stored where.
+fn shard_ok(out: &Output, shard: &str, units: usize, journal: &str) {
+    ok(out);
+    let err = String::from_utf8_lossy(&out.stderr);
+    let want = format!("shard {shard}: {units} units stored in {journal}; gather with --resume when all shards are done");
+    assert_eq!(err.trim_end(), want, "{err}");
+}
+
+/// `plan --shard K/N` as Slurm array tasks: each shard stores its
+/// round-robin share of the units in the shared journal and writes no
+/// output; `--resume` gathers the bytes of a single-machine run. A shard of
+/// another job (another seed) is refused, naming the journal.
+#[test]
+fn plan_shards_gather_to_the_bytes_of_a_single_run() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path();
+    ok(&selfwire(p, &["scenario", "culture", "two-cell", "default", "-o", "c.json"]));
+    let plan = |seed: &'static str, extra: &[&'static str]| -> Vec<&'static str> {
+        let mut a = vec!["plan", "c.json", "--spacings", "5,10", "--replicates", "2", "--seed", seed, "-o", "p.json"];
+        a.extend_from_slice(extra);
+        a
+    };
+    let mut reference = plan("3", &[]);
+    reference[9] = "ref.json";
+    ok(&run_with(p, &reference, "2"));
+
+    let journal = p.join("p.json.parts");
+    // Shard 0 of 2 starts the journal with units 0 and 2 (of 4).
+    shard_ok(&run_with(p, &plan("3", &["--shard", "0/2"]), "2"), "0/2", 2, "p.json.parts");
+    assert!(!p.join("p.json").exists(), "a shard wrote the output");
+    assert_eq!(unit_names(&journal), ["unit-00000000.json", "unit-00000002.json"]);
+    // Shard 1 joins it without --resume.
+    shard_ok(&run_with(p, &plan("3", &["--shard", "1/2"]), "2"), "1/2", 2, "p.json.parts");
+    assert!(!p.join("p.json").exists(), "a shard wrote the output");
+    let all = ["unit-00000000.json", "unit-00000001.json", "unit-00000002.json", "unit-00000003.json"];
+    assert_eq!(unit_names(&journal), all);
+    assert_eq!(files(&journal).len(), 5, "job.json and the units only: {:?}", files(&journal).keys());
+    // --quiet silences the shard's line; a re-run shard loads its units.
+    let out = selfwire(p, &plan("3", &["--shard", "1/2", "--quiet"]));
+    ok(&out);
+    assert!(out.stderr.is_empty(), "{}", String::from_utf8_lossy(&out.stderr));
+
+    // A shard of another job is refused and leaves the journal as it was.
+    let before = files(&journal);
+    let out = selfwire(p, &plan("4", &["--shard", "1/2"]));
+    assert_bad_input(&out, "p.json.parts: this journal belongs to a different job");
+    assert_eq!(files(&journal), before, "a refused shard touched the journal");
+
+    let out = run_with(p, &plan("3", &["--resume"]), "2");
+    ok(&out);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("resumed 4 finished units"));
+    assert_eq!(std::fs::read(p.join("p.json")).unwrap(), std::fs::read(p.join("ref.json")).unwrap(), "gathered plan differs");
+    assert!(!journal.exists(), "the journal is removed after the gather");
+}
+
+/// Bad `--shard` values are one-line usage errors with exit code 2.
+#[test]
+fn bad_shard_values_are_usage_errors() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path();
+    std::fs::write(p.join("c.json"), crate::common::TWO_CELLS).unwrap();
+    for (v, why) in [("3/2", "K must be in 0..N"), ("a/b", "K and N must be whole numbers"), ("0/0", "N must be >= 1"), ("-1/4", "K and N must be whole numbers"), ("3", "expected K/N")] {
+        let out = selfwire(p, &["plan", "c.json", "--spacings", "5", "-o", "p.json", "--shard", v]);
+        assert_bad_input(&out, &format!("invalid value '{v}' for '--shard <K/N>': {why}"));
+        assert!(!p.join("p.json.parts").exists());
+    }
+    for cmd in [&["validate", "m.toml", "-o", "v.json"][..], &["calibrate", "obs.json", "-o", "f.json"][..]] {
+        let mut a = cmd.to_vec();
+        a.extend(["--shard", "2/2"]);
+        assert_bad_input(&selfwire(p, &a), "K must be in 0..N");
+    }
+}
+
+/// `calibrate --shard` through the same runner: two of three shards run,
+/// and the gathering `--resume` runs the missing shard's units itself.
+#[test]
+fn calibrate_shards_gather_and_the_gather_runs_missing_units() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path();
+    ok(&selfwire(p, &["scenario", "culture", "five-cell", "high-feeding", "-o", "c.json"]));
+    ok(&selfwire(p, &["simulate", "--culture", "c.json", "--replicates", "2", "--seed", "5", "-o", "obs.json"]));
+    let cal = |out: &'static str| vec!["calibrate", "obs.json", "--lc-grid", "60:240:3", "--replicates", "2", "--seed", "1", "-o", out];
+    ok(&selfwire(p, &cal("ref.json")));
+    let journal = p.join("fit.json.parts");
+    for shard in ["0/3", "2/3"] {
+        let mut a = cal("fit.json");
+        a.extend(["--shard", shard]);
+        shard_ok(&selfwire(p, &a), shard, 2, "fit.json.parts");
+    }
+    assert!(!p.join("fit.json").exists());
+    assert_eq!(unit_names(&journal), ["unit-00000000.json", "unit-00000002.json", "unit-00000003.json", "unit-00000005.json"]);
+    let mut resume = cal("fit.json");
+    resume.push("--resume");
+    let out = selfwire(p, &resume);
+    ok(&out);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("resumed 4 finished units"));
+    assert_eq!(std::fs::read(p.join("fit.json")).unwrap(), std::fs::read(p.join("ref.json")).unwrap(), "gathered fit differs");
+    assert!(!journal.exists());
+}

@@ -558,6 +558,49 @@ mod tests {
     }
 
     #[test]
+    fn shards_parse_and_split_round_robin() {
+        assert_eq!(Shard::parse("3/10").unwrap(), Shard { k: 3, n: 10 });
+        assert_eq!(Shard::parse("0/1").unwrap().to_string(), "0/1");
+        for bad in ["3/2", "2/2", "a/b", "0/0", "-1/4", "3", "", "1/2/3"] {
+            let e = Shard::parse(bad).unwrap_err().to_string();
+            assert!(e.starts_with("--shard = ") && !e.contains('\n'), "{bad}: {e}");
+        }
+        // Every unit in exactly one shard.
+        let shards: Vec<Shard> = (0..3).map(|k| Shard { k, n: 3 }).collect();
+        for i in 0..10 {
+            assert_eq!(shards.iter().filter(|s| s.contains(i)).count(), 1);
+        }
+        assert!(shards[1].contains(4) && !shards[1].contains(5));
+    }
+
+    #[test]
+    fn shards_join_one_journal_at_the_same_moment() {
+        let d = tempfile::tempdir().unwrap();
+        let dir = d.path().join("nested").join("out.json.parts");
+        std::thread::scope(|s| {
+            for k in 0..8u64 {
+                let dir = &dir;
+                s.spawn(move || {
+                    let j = Journal::open_mode(dir, "plan", 1, "aaaa", Mode::Join).unwrap();
+                    j.store(k, &k).unwrap();
+                });
+            }
+        });
+        assert_eq!(count_units(&dir), 8);
+        let names: Vec<String> = std::fs::read_dir(&dir).unwrap().flatten().map(|e| e.file_name().to_string_lossy().to_string()).collect();
+        assert!(names.iter().all(|n| !n.ends_with(".tmp")), "{names:?}");
+        let job: JobFile = crate::io::read_json(&dir.join("job.json")).unwrap();
+        assert_eq!(job.fingerprint, "aaaa");
+        // Joining needs no --resume, but another job's journal is refused.
+        Journal::open_mode(&dir, "plan", 1, "aaaa", Mode::Join).unwrap();
+        let e = Journal::open_mode(&dir, "plan", 2, "bbbb", Mode::Join).unwrap_err().to_string();
+        assert!(e.contains("different job") && e.contains("out.json.parts"), "{e}");
+        // A fresh run still refuses it; a resume of the same job continues it.
+        assert!(Journal::open_mode(&dir, "plan", 1, "aaaa", Mode::Fresh).is_err());
+        assert_eq!(Journal::open_mode(&dir, "plan", 1, "aaaa", Mode::Resume).unwrap().resumed(), 8);
+    }
+
+    #[test]
     fn abandon_keeps_only_journals_with_finished_units() {
         let d = tempfile::tempdir().unwrap();
         let dir = d.path().join("x.parts");

@@ -7,7 +7,8 @@
 //! RNG stream, which is the unit's index, so `run_unit` is a pure function of
 //! (job, unit). Units run in parallel with rayon and results are kept in unit
 //! order, so the output is byte-identical at any thread count, and a unit list
-//! could be sharded across Slurm array tasks and aggregated afterwards.
+//! can be sharded across Slurm array tasks (`--shard K/N`, see [`journal`])
+//! and gathered afterwards.
 
 pub mod bench;
 pub mod calibrate;
