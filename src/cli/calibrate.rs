@@ -79,7 +79,7 @@ pub fn run(a: Args) -> Result<i32> {
     // The measurement changes what a unit's result means, so it names the journal's kind.
     let kind = if a.through_segmentation { "calibrate-through-segmentation" } else { "calibrate" };
     let sj = SweepJournal::new(&a.output, a.sweep.resume, a.sweep.shard.shard, kind, a.sweep.seed, a.replicates, &paths)?;
-    let pb = super::plan::progress_bar(n, a.sweep.quiet, "calibrate");
+    let pb = super::plan::progress_bar(sj.share(n), a.sweep.quiet, "calibrate");
     let seed = spec.seed;
     let cal = calibrate::calibrate_with(
         &obs,

@@ -142,7 +142,7 @@ pub fn run(a: Args) -> Result<i32> {
     let spec = PlanSpec { spacings_um: spacings, widths_um: widths, replicates: a.replicates, seed: a.sweep.seed, objective, params };
     let n = (spec.spacings_um.len() * spec.widths_um.len()) as u64 * spec.replicates;
     let sj = SweepJournal::new(&a.output, a.sweep.resume, a.sweep.shard.shard, "plan", a.sweep.seed, a.replicates, &[&a.culture])?;
-    let pb = progress_bar(n, a.sweep.quiet, "plan");
+    let pb = progress_bar(sj.share(n), a.sweep.quiet, "plan");
     let seed = spec.seed;
     let p = plan::plan_with(&culture, &a.culture, &spec, |v, u| sj.run_unit(v, u, |v, u| plan::run_unit(v, seed, u)), &|| pb.inc(1));
     pb.finish_and_clear();

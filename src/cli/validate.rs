@@ -31,7 +31,7 @@ pub fn run(a: Args) -> Result<i32> {
     let mut inputs: Vec<&std::path::Path> = vec![&a.manifest];
     inputs.extend(m.entries.iter().map(|e| e.0.as_path()));
     let sj = SweepJournal::new(&a.output, a.resume, a.shard.shard, "validate", m.seed, m.replicates, &inputs)?;
-    let pb = super::plan::progress_bar(m.entries.len() as u64 * m.replicates, a.quiet, "validate");
+    let pb = super::plan::progress_bar(sj.share(m.entries.len() as u64 * m.replicates), a.quiet, "validate");
     let seed = m.seed;
     let v = validate::validate_with(&m, &params, |vs, u| sj.run_unit(vs, u, |vs, u| selfwire::plan::run_unit(vs, seed, u)), &|| pb.inc(1));
     pb.finish_and_clear();

@@ -110,6 +110,15 @@ impl Shard {
     pub fn contains(&self, index: u64) -> bool {
         index % self.n == self.k
     }
+
+    /// How many of the units 0..units belong to this shard.
+    pub fn count(&self, units: u64) -> u64 {
+        if self.k < units {
+            (units - self.k - 1) / self.n + 1
+        } else {
+            0
+        }
+    }
 }
 
 impl std::fmt::Display for Shard {
@@ -415,6 +424,11 @@ impl SweepJournal {
         self.shard
     }
 
+    /// How many of a sweep's `units` this one runs: its shard's, or all.
+    pub fn share(&self, units: u64) -> u64 {
+        self.shard.map_or(units, |s| s.count(units))
+    }
+
     /// How many units of this shard were run or loaded (all units without a shard).
     pub fn stored(&self) -> usize {
         self.stored.load(std::sync::atomic::Ordering::Relaxed)
@@ -571,6 +585,11 @@ mod tests {
             assert_eq!(shards.iter().filter(|s| s.contains(i)).count(), 1);
         }
         assert!(shards[1].contains(4) && !shards[1].contains(5));
+        for n in 0..10 {
+            for s in &shards {
+                assert_eq!(s.count(n), (0..n).filter(|&i| s.contains(i)).count() as u64, "{s} of {n}");
+            }
+        }
     }
 
     #[test]
