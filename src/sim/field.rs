@@ -1723,7 +1723,20 @@ fn window_sums(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> 
             // SAFETY: as above.
             return unsafe { window_sums_gathered_avx512(dom, c, win, g, gv) };
         }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU has AVX2 and FMA, checked just above.
+            return unsafe { window_sums_avx2(dom, c, win, g, gv) };
+        }
     }
+    window_sums_portable(dom, c, win, g, gv)
+}
+
+/// [`window_sums_portable`] compiled for AVX2 and FMA, for x86-64 without
+/// AVX-512: without a hardware FMA each `mul_add` is a call to the
+/// software `fmaf`. The same bytes.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn window_sums_avx2(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> [f32; 4] {
     window_sums_portable(dom, c, win, g, gv)
 }
 
@@ -2149,6 +2162,12 @@ mod tests {
                     let win = Window { lo_i: i0 as isize - k.h as isize, lo_j: j0 as isize - k.h as isize, di: 1, dj: 1, nx, ny };
                     let (fast, slow) = (window_sums(&dom, &c, &win, &g, &gv), window_sums_portable(&dom, &c, &win, &g, &gv));
                     assert_eq!(fast.map(f32::to_bits), slow.map(f32::to_bits), "{nx} x {ny}, {a} ticks, block at ({i0}, {j0})");
+                    #[cfg(target_arch = "x86_64")]
+                    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                        // SAFETY: AVX2 and FMA are present (checked).
+                        let avx2 = unsafe { window_sums_avx2(&dom, &c, &win, &g, &gv) };
+                        assert_eq!(avx2.map(f32::to_bits), slow.map(f32::to_bits), "avx2: {nx} x {ny}, {a} ticks, block at ({i0}, {j0})");
+                    }
                 }
             }
         }

@@ -162,12 +162,27 @@ pub fn hpass(ext: &[f32], out: &mut [f32], g: &[f32]) {
         unsafe { hpass_avx512(ext, out, g) };
         return;
     }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU supports AVX2 and FMA (checked); the body is safe code.
+        unsafe { hpass_avx2(ext, out, g) };
+        return;
+    }
     hpass_body(ext, out, g);
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,fma")]
 unsafe fn hpass_avx512(ext: &[f32], out: &mut [f32], g: &[f32]) {
+    hpass_body(ext, out, g)
+}
+
+/// [`hpass_body`] for x86-64 without AVX-512 (e.g. AMD Zen 1-3): without a
+/// hardware FMA in the instantiation, every `mul_add` would be a call to
+/// the software `fmaf` (measured: a plan took minutes instead of seconds).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn hpass_avx2(ext: &[f32], out: &mut [f32], g: &[f32]) {
     hpass_body(ext, out, g)
 }
 
@@ -248,12 +263,25 @@ pub fn vpass(rows: &[&[f32]], out: &mut [f32], g: &[f32], colmax: Option<&mut [f
         unsafe { vpass_avx512(rows, out, g, colmax) };
         return;
     }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU supports AVX2 and FMA (checked); the body is safe code.
+        unsafe { vpass_avx2(rows, out, g, colmax) };
+        return;
+    }
     vpass_body(rows, out, g, colmax);
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,fma")]
 unsafe fn vpass_avx512(rows: &[&[f32]], out: &mut [f32], g: &[f32], colmax: Option<&mut [f32]>) {
+    vpass_body(rows, out, g, colmax)
+}
+
+/// [`vpass_body`] for x86-64 without AVX-512 (see [`hpass_avx2`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn vpass_avx2(rows: &[&[f32]], out: &mut [f32], g: &[f32], colmax: Option<&mut [f32]>) {
     vpass_body(rows, out, g, colmax)
 }
 
@@ -364,8 +392,8 @@ mod tests {
         assert_eq!(reflect(7, 1), 0);
     }
 
-    /// The AVX-512 instantiation writes the same bytes as the portable body
-    /// at every length (every chunk remainder).
+    /// The AVX-512 and AVX2 instantiations write the same bytes as the
+    /// portable body at every length (every chunk remainder).
     #[test]
     fn vector_paths_agree_bit_for_bit() {
         use rand::{Rng, SeedableRng};
@@ -378,6 +406,13 @@ mod tests {
             hpass(&ext, &mut a, &k.gx);
             hpass_body(&ext, &mut b, &k.gx);
             assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "hpass n={n}");
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                let mut c = vec![0.0f32; n];
+                // SAFETY: AVX2 and FMA are present (checked).
+                unsafe { hpass_avx2(&ext, &mut c, &k.gx) };
+                assert!(c.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "hpass avx2 n={n}");
+            }
             let rows: Vec<Vec<f32>> = (0..2 * h + 1).map(|_| (0..n).map(|_| rng.random::<f32>()).collect()).collect();
             let refs: Vec<&[f32]> = rows.iter().map(|r| r.as_slice()).collect();
             let start: Vec<f32> = (0..n).map(|_| rng.random::<f32>() * 0.1).collect();
@@ -387,6 +422,14 @@ mod tests {
             vpass_body(&refs, &mut b, &k.gy, Some(&mut mb));
             assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "vpass n={n}");
             assert_eq!(ma, mb, "column maxima n={n}");
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                let (mut c, mut mc) = (vec![0.0f32; n], start.clone());
+                // SAFETY: AVX2 and FMA are present (checked).
+                unsafe { vpass_avx2(&refs, &mut c, &k.gy, Some(&mut mc)) };
+                assert!(c.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "vpass avx2 n={n}");
+                assert_eq!(mc, mb, "column maxima avx2 n={n}");
+            }
             let want: Vec<f32> = start.iter().zip(&b).map(|(&m, &v)| m.max(v)).collect();
             assert_eq!(mb, want, "column maxima n={n}");
             let mut c = vec![0.0f32; n];
