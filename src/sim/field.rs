@@ -1724,8 +1724,16 @@ fn window_sums(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> 
             return unsafe { window_sums_gathered_avx512(dom, c, win, g, gv) };
         }
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-            // SAFETY: the CPU has AVX2 and FMA, checked just above.
-            return unsafe { window_sums_avx2(dom, c, win, g, gv) };
+            // SAFETY: the CPU has AVX2 and FMA, checked just above; for the
+            // in-place path every row's span lies inside `c` (as above).
+            return unsafe {
+                match chunks {
+                    1 if in_place => window_sums_avx2_in_place::<1>(dom, c, win, g, gv),
+                    2 if in_place => window_sums_avx2_in_place::<2>(dom, c, win, g, gv),
+                    3 if in_place => window_sums_avx2_in_place::<3>(dom, c, win, g, gv),
+                    _ => window_sums_avx2(dom, c, win, g, gv),
+                }
+            };
         }
     }
     window_sums_portable(dom, c, win, g, gv)
@@ -1935,6 +1943,61 @@ unsafe fn window_sums_avx512<const C: usize>(dom: &Domain, c: &[f32], win: &Wind
         unsafe {
             _mm512_storeu_ps(s0[q].as_mut_ptr(), va);
             _mm512_storeu_ps(s1[q].as_mut_ptr(), vb);
+        }
+    }
+    window_dots(g, win, &s0, &s1)
+}
+
+/// [`window_sums_body`] read in place with the column sums in AVX2
+/// registers: two 8-lane halves per chunk, up to three chunks (12
+/// accumulators of the 16 registers; four chunks would spill). Each lane
+/// gets the same fused multiply-adds in the same order, so the same bytes.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn window_sums_avx2_in_place<const C: usize>(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> [f32; 4] {
+    use std::arch::x86_64::*;
+    const H: usize = RL / 2;
+    let w = g.len();
+    let z = _mm256_setzero_ps();
+    let (mut a0, mut a1, mut a2, mut a3, mut a4, mut a5) = (z, z, z, z, z, z);
+    let (mut b0, mut b1, mut b2, mut b3, mut b4, mut b5) = (z, z, z, z, z, z);
+    let base = c.as_ptr().wrapping_add(win.lo_i as usize);
+    for r in 0..w + win.dj {
+        let y = tick::reflect(win.lo_j + r as isize, win.ny);
+        // SAFETY: the caller checked that C * RL lanes from column lo_i of
+        // any row lie inside `c`; half q is read only when q < 2 C.
+        let p = unsafe { base.add(dom.idx(0, y)) };
+        let (ta, tb) = (r < w, r >= win.dj && win.dj > 0);
+        let ga = _mm256_set1_ps(if ta { gv[r] } else { 0.0 });
+        let gb = _mm256_set1_ps(if tb { gv[r - win.dj] } else { 0.0 });
+        // One half of the row into its two accumulators (a macro, so they
+        // stay named registers); each half is loaded once, used at once.
+        macro_rules! half {
+            ($q:expr, $va:ident, $vb:ident) => {{
+                if $q < 2 * C {
+                    let x = unsafe { _mm256_loadu_ps(p.add($q * H)) };
+                    if ta {
+                        $va = _mm256_fmadd_ps(ga, x, $va);
+                    }
+                    if tb {
+                        $vb = _mm256_fmadd_ps(gb, x, $vb);
+                    }
+                }
+            }};
+        }
+        half!(0, a0, b0);
+        half!(1, a1, b1);
+        half!(2, a2, b2);
+        half!(3, a3, b3);
+        half!(4, a4, b4);
+        half!(5, a5, b5);
+    }
+    let (mut s0, mut s1) = ([[0.0f32; RL]; C], [[0.0f32; RL]; C]);
+    for (q, (va, vb)) in [(a0, b0), (a1, b1), (a2, b2), (a3, b3), (a4, b4), (a5, b5)].into_iter().take(2 * C).enumerate() {
+        // SAFETY: each destination is H = 8 floats inside an RL-lane chunk.
+        unsafe {
+            _mm256_storeu_ps(s0[q / 2].as_mut_ptr().add((q % 2) * H), va);
+            _mm256_storeu_ps(s1[q / 2].as_mut_ptr().add((q % 2) * H), vb);
         }
     }
     window_dots(g, win, &s0, &s1)
