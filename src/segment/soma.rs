@@ -233,27 +233,15 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         let grow = (0.5 * p.r_min).ceil().max(1.0) as u32;
         let mut area_ext = area.clone();
         let mut lab = labels.clone();
-        let mut dist = vec![0u32; w * h];
-        let mut q: std::collections::VecDeque<usize> = (0..w * h).filter(|&i| labels[i] != 0).collect();
-        while let Some(i) = q.pop_front() {
-            if dist[i] >= grow {
-                continue;
+        grow4(w, h, (0..w * h).filter(|&i| labels[i] != 0), grow, |i, j| {
+            if lab[j] == 0 && ext[j] != 0 {
+                lab[j] = lab[i];
+                area_ext[lab[i] as usize] += 1;
+                true
+            } else {
+                false
             }
-            let (x, y) = (i % w, i / w);
-            for (dx, dy) in [(-1i64, 0i64), (1, 0), (0, -1), (0, 1)] {
-                let (nx, ny) = (x as i64 + dx, y as i64 + dy);
-                if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
-                    continue;
-                }
-                let j = ny as usize * w + nx as usize;
-                if lab[j] == 0 && ext[j] != 0 {
-                    lab[j] = lab[i];
-                    dist[j] = dist[i] + 1;
-                    area_ext[lab[i] as usize] += 1;
-                    q.push_back(j);
-                }
-            }
-        }
+        });
         area_ext
     };
     let mut touches = vec![false; n + 1];
@@ -611,26 +599,8 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, ext_raw: &[u8], 
             if !p.extent {
                 return false;
             }
-            let mut seen: std::collections::HashMap<usize, u32> = px.iter().map(|&i| (i, 0)).collect();
-            let mut q: std::collections::VecDeque<usize> = px.iter().copied().collect();
-            while let Some(i) = q.pop_front() {
-                let d = seen[&i];
-                if d >= grow {
-                    continue;
-                }
-                let (x, y) = (i % w, i / w);
-                for (dx, dy) in [(-1i64, 0i64), (1, 0), (0, -1), (0, 1)] {
-                    let (nx, ny) = (x as i64 + dx, y as i64 + dy);
-                    if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
-                        continue;
-                    }
-                    let j = ny as usize * w + nx as usize;
-                    if ext[j] != 0 && labels[j] == 0 && (cc[j] == 0 || cc[j] as usize == c) && !seen.contains_key(&j) {
-                        seen.insert(j, d + 1);
-                        q.push_back(j);
-                    }
-                }
-            }
+            let mut seen: std::collections::HashSet<usize> = px.iter().copied().collect();
+            grow4(w, h, px.iter().copied(), grow, |_, j| ext[j] != 0 && labels[j] == 0 && (cc[j] == 0 || cc[j] as usize == c) && seen.insert(j));
             seen.len() as f64 >= a_min
         })
         .collect();
@@ -716,6 +686,25 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, ext_raw: &[u8], 
         }
     }
     Ok(out)
+}
+
+/// Breadth-first growth from `seeds` over 4-neighbours, at most `steps`
+/// pixels deep: `admit(from, to)` decides whether `to` joins (and does the
+/// caller's bookkeeping); only admitted pixels grow further.
+fn grow4(w: usize, h: usize, seeds: impl IntoIterator<Item = usize>, steps: u32, mut admit: impl FnMut(usize, usize) -> bool) {
+    let mut q: std::collections::VecDeque<(usize, u32)> = seeds.into_iter().map(|i| (i, 0)).collect();
+    while let Some((i, d)) = q.pop_front() {
+        if d >= steps {
+            continue;
+        }
+        let (x, y) = (i % w, i / w);
+        let near = [(x > 0).then(|| i - 1), (x + 1 < w).then(|| i + 1), (y > 0).then(|| i - w), (y + 1 < h).then(|| i + w)];
+        for j in near.into_iter().flatten() {
+            if admit(i, j) {
+                q.push_back((j, d + 1));
+            }
+        }
+    }
 }
 
 /// OpenCV's exact distance transform of the pixels of `local` equal to `k`.
