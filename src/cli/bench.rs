@@ -81,11 +81,14 @@ fn sim_bench(large: bool, peer: Option<std::path::PathBuf>) -> anyhow::Result<i3
     println!("  ratio: {:.2} (median of per-round ratios; goal >= 0.50)", race.ratio);
     // Runs take nine steps a tick; D dt / a0^2 = 0.25 is the py-pde problem
     // below (the runs' 0.29 gives the same number of taps).
-    let tr = bench::tick_race(n, steps / 9, 9, 0.25, 7);
+    let every = Params::default().propagate_every as usize;
+    let tr = bench::tick_race(n, steps / 9, 9, 0.25, every, 7);
     println!("the same field over the same horizon ({} ticks of 9 steps, D dt/a0^2 = 0.25), every tile active, 7 alternating rounds:", steps / 9);
     println!("  explicit nine-point steps:        {:>8.1} M site-updates/s (best round)", tr.stencil / 1e6);
-    println!("  exact per-tick propagator (runs): {:>8.1} M site-updates/s equivalent: sites x steps covered / s (best round)", tr.propagator / 1e6);
+    println!("  exact per-tick propagator:        {:>8.1} M site-updates/s equivalent: sites x steps covered / s (best round)", tr.propagator / 1e6);
     println!("  ratio: {:.2} (median of per-round ratios)", tr.ratio);
+    println!("  batched, {every} ticks a pass (runs): {:>8.1} M site-updates/s equivalent (best round)", tr.batched / 1e6);
+    println!("  ratio: {:.2} (median of per-round ratios; lattice.propagate_every = {every})", tr.batched_ratio);
     if let Some(py) = peer {
         // Same grid, D = 1 a0^2/s, dt = 0.25 s, lambda = 0.002/s, same horizon.
         let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers/pypde_field.py");
@@ -98,11 +101,12 @@ fn sim_bench(large: bool, peer: Option<std::path::PathBuf>) -> anyhow::Result<i3
                 let v: serde_json::Value = serde_json::from_slice(&o.stdout)?;
                 let theirs = v["site_updates_per_s"].as_f64().unwrap_or(f64::NAN);
                 println!(
-                    "  py-pde {} explicit Euler ({}, {}): {:>8.1} M site-updates/s; over the same horizon selfwire is {:.1}x faster (goal >= 10x; explicit steps alone {:.1}x)",
+                    "  py-pde {} explicit Euler ({}, {}): {:>8.1} M site-updates/s; over the same horizon selfwire as the runs use it ({every} ticks a pass) is {:.1}x faster (goal >= 10x; per-tick propagator {:.1}x; explicit steps alone {:.1}x)",
                     v["version"].as_str().unwrap_or("?"),
                     v["backend"].as_str().unwrap_or("?"),
                     v["dtype"].as_str().unwrap_or("?"),
                     theirs / 1e6,
+                    tr.batched / theirs,
                     tr.propagator / theirs,
                     ours / theirs
                 );

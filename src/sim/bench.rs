@@ -91,21 +91,36 @@ pub struct TickRace {
     pub propagator: f64,
     /// Median over rounds of the per-round ratio propagator / stencil.
     pub ratio: f64,
+    /// The same for the batched propagator (one pass of the exact kernel of
+    /// `every` ticks every `every` ticks, as the runs do by default with
+    /// `lattice.propagate_every`), over the whole batches of the horizon.
+    pub batched: f64,
+    /// Median over rounds of the per-round ratio batched / stencil.
+    pub batched_ratio: f64,
 }
 
-pub fn tick_race(n: usize, ticks: usize, steps_per_tick: usize, r: f64, rounds: usize) -> TickRace {
-    let run = |prop: bool| {
+pub fn tick_race(n: usize, ticks: usize, steps_per_tick: usize, r: f64, every: usize, rounds: usize) -> TickRace {
+    // mode 0: explicit steps; 1: the per-tick propagator; 2: batched.
+    let run = |mode: u8| {
         let dom = Domain::new(n, n, |_, _| false);
         let decay = 0.0005;
         let mut f = Field::new(&dom, r as f32, decay as f32, 0.0);
-        if prop {
-            let tau = steps_per_tick as f64;
+        let tau = steps_per_tick as f64;
+        let mut ticks = ticks;
+        if mode > 0 {
             f.use_tick_kernel(&dom, TickKernel::new(2.0 * r * tau, (-decay * tau).exp()));
         }
+        // The initial state goes straight into the plane (with batching
+        // each deposit would wait and be stamped with its own kernel).
         for j in 0..n {
             for i in 0..n {
                 f.add(&dom, i, j, 1.0);
             }
+        }
+        if mode == 2 {
+            let every = every.max(1);
+            f.batch_ticks(&dom, (1..=every).map(|a| TickKernel::new(2.0 * r * tau * a as f64, (-decay * tau * a as f64).exp())).collect());
+            ticks = ticks / every * every;
         }
         let t0 = Instant::now();
         for _ in 0..ticks {
@@ -114,15 +129,19 @@ pub fn tick_race(n: usize, ticks: usize, steps_per_tick: usize, r: f64, rounds: 
         std::hint::black_box(&f.c);
         (n * n * ticks * steps_per_tick) as f64 / t0.elapsed().as_secs_f64()
     };
-    let (mut stencil, mut propagator) = (0.0f64, 0.0f64);
-    let mut ratios = Vec::with_capacity(rounds);
+    let (mut stencil, mut propagator, mut batched) = (0.0f64, 0.0f64, 0.0f64);
+    let (mut ratios, mut batched_ratios) = (Vec::with_capacity(rounds), Vec::with_capacity(rounds));
     for _ in 0..rounds.max(1) {
-        let a = run(false);
-        let b = run(true);
+        let a = run(0);
+        let b = run(1);
+        let c = run(2);
         stencil = stencil.max(a);
         propagator = propagator.max(b);
+        batched = batched.max(c);
         ratios.push(b / a);
+        batched_ratios.push(c / a);
     }
     ratios.sort_by(f64::total_cmp);
-    TickRace { stencil, propagator, ratio: ratios[ratios.len() / 2] }
+    batched_ratios.sort_by(f64::total_cmp);
+    TickRace { stencil, propagator, ratio: ratios[ratios.len() / 2], batched, batched_ratio: batched_ratios[batched_ratios.len() / 2] }
 }
