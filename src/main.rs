@@ -12,6 +12,21 @@ fn main() {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
+    // glibc serves blocks above its mmap threshold (128 KiB at first,
+    // adapting upwards) with fresh mappings and returns freed heap tops to
+    // the kernel: every image-sized plane of a segmentation (16 MB at 2048 x
+    // 2048) was then a new mapping whose pages faulted and were zeroed on
+    // first touch, several times per image. Keeping planes up to 32 MiB
+    // (glibc's ceiling for this setting) on the heap and not trimming it
+    // reuses their pages; peak memory is unchanged, memory freed late in a
+    // run is returned at exit.
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets allocator parameters; called before any
+    // thread exists.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+    }
     let code = match cli::run() {
         Ok(code) => code,
         Err(e) => {
