@@ -197,6 +197,16 @@ fn validate_reports_per_spacing_rows_and_the_trend() {
     assert!(v["rows"][0]["ks_p_value"].is_number());
     assert!(v["trend"]["spearman_rho"].is_number(), "{}", v["trend"]);
     assert!(!d.path().join("v.json.parts").exists(), "the journal is removed after success");
+    // Sharded (`--shard K/N`, a Slurm array) and gathered with --resume: the
+    // same bytes; a shard writes no output.
+    for k in ["0/2", "1/2"] {
+        let out = selfwire(d.path(), &["validate", "m.toml", "-o", "vs.json", "--quiet", "--shard", k]);
+        assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(!d.path().join("vs.json").exists(), "shard {k} wrote the output");
+    }
+    let out = selfwire(d.path(), &["validate", "m.toml", "-o", "vs.json", "--quiet", "--resume"]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(std::fs::read(d.path().join("vs.json")).unwrap(), std::fs::read(d.path().join("v.json")).unwrap(), "gathered validation differs");
 }
 
 /// `run --culture`: a whole DIR, or none at all.
