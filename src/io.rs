@@ -126,12 +126,7 @@ pub fn write_files(files: &[(&Path, &[u8])]) -> Result<()> {
                 return Err(e);
             }
         };
-        let result = (|| {
-            let mut f = std::fs::File::create(&tmp)?;
-            f.write_all(bytes)?;
-            f.sync_all()
-        })();
-        if let Err(source) = result {
+        if let Err(source) = stage(&tmp, bytes) {
             let _ = std::fs::remove_file(&tmp);
             cleanup(&staged);
             return Err(Error::Io { path: path.to_path_buf(), source });
@@ -148,6 +143,39 @@ pub fn write_files(files: &[(&Path, &[u8])]) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// Create, write and fsync the staging file `tmp`.
+fn stage(tmp: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let mut f = std::fs::File::create(tmp)?;
+    f.write_all(bytes)?;
+    f.sync_all()
+}
+
+/// Create `path` with `bytes` unless it exists, atomically, when several
+/// processes (on this or other hosts sharing the filesystem) may do so at
+/// the same moment: the bytes are staged in a temporary file whose name no
+/// other process uses (host, process id, time), then hard-linked to `path`,
+/// which fails if another process published it first; either way `path` is
+/// then whole. On a filesystem without hard links it falls back to a rename.
+pub fn write_new(path: &Path, bytes: &[u8]) -> Result<()> {
+    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
+    let host: String = host.trim().chars().filter(|c| c.is_ascii_alphanumeric() || *c == '-').collect();
+    let tmp = staging_path(path)?.with_extension(format!("{host}.{nanos}.tmp"));
+    let io = |source| Error::Io { path: path.to_path_buf(), source };
+    if let Err(e) = stage(&tmp, bytes) {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(io(e));
+    }
+    let linked = match std::fs::hard_link(&tmp, path) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Ok(()),
+        Err(_) if path.exists() => Ok(()),
+        Err(_) => std::fs::rename(&tmp, path),
+    };
+    let _ = std::fs::remove_file(&tmp);
+    linked.map_err(io)
 }
 
 /// Default memory limit of one command, bytes: 8 GB, or three quarters of

@@ -195,7 +195,7 @@ impl Journal {
             // directory first, even at the same moment.
             crate::io::create_dir(dir)?;
             if !job_path.exists() {
-                publish_if_absent(&job_path, &crate::io::json_bytes(&job_path, &job)?)?;
+                crate::io::write_new(&job_path, &crate::io::json_bytes(&job_path, &job)?)?;
             }
             check_job(dir, &job_path, kind, seed, fingerprint)?;
         } else {
@@ -312,39 +312,6 @@ fn check_job(dir: &Path, job_path: &Path, kind: &str, seed: u64, fingerprint: &s
         )));
     }
     Ok(())
-}
-
-/// Create `path` with `bytes` unless it exists, atomically: the bytes are
-/// written and fsynced to a temporary file of a name no other process (on
-/// this or another host) uses, then hard-linked to `path`, which fails if
-/// another process published it first; either way `path` is then whole.
-/// On a filesystem without hard links it falls back to a rename.
-fn publish_if_absent(path: &Path, bytes: &[u8]) -> Result<()> {
-    use std::io::Write;
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let name = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
-    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
-    let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
-    let tag = fingerprint(&serde_json::json!([host.trim(), std::process::id(), nanos.to_string()]));
-    let tmp = dir.join(format!(".{name}.{}.{}.tmp", std::process::id(), short(&tag)));
-    let io = |source| Error::Io { path: path.to_path_buf(), source };
-    let written = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()
-    })();
-    if let Err(e) = written {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(io(e));
-    }
-    let linked = match std::fs::hard_link(&tmp, path) {
-        Ok(()) => Ok(()),
-        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Ok(()),
-        Err(_) if path.exists() => Ok(()),
-        Err(_) => std::fs::rename(&tmp, path),
-    };
-    let _ = std::fs::remove_file(&tmp);
-    linked.map_err(io)
 }
 
 fn count_units(dir: &Path) -> usize {
