@@ -96,13 +96,17 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // raised, to the level measured in blocks of the image.
     let thr_px = local_threshold(&s, p.noise_window.round().max(8.0) as usize, p.threshold_z as f32, 0.25 * sd, thr);
     let thr_min = thr_px.iter().fold(thr, |a, &b| a.min(b));
-    let mask: Vec<u8> = s
-        .data
-        .iter()
-        .zip(&local_max.data)
-        .zip(&thr_px)
-        .map(|((&v, &lm), &thr)| u8::from(v > thr && v >= 0.5 * (lm - m) + m))
-        .collect();
+    // Pixels above the noise threshold and `frac` of the way from the
+    // background to their local maximum.
+    let above = |frac: f32| -> Vec<u8> {
+        s.data
+            .iter()
+            .zip(&local_max.data)
+            .zip(&thr_px)
+            .map(|((&v, &lm), &thr)| u8::from(v > thr && v >= frac * (lm - m) + m))
+            .collect()
+    };
+    let mask = above(0.5);
     // A region far larger than any soma is bright substrate (a stripe, a
     // glial carpet) that the background window could not follow, perhaps
     // with somata on it: its median becomes the local background and the
@@ -218,13 +222,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // a quarter of the local maximum, where the profile meets the
     // background, after the same opening as the core: neurites leaving a
     // soma, or crossing at a blob too small to be one, add no extent.
-    let ext_raw: Vec<u8> = s
-        .data
-        .iter()
-        .zip(&local_max.data)
-        .zip(&thr_px)
-        .map(|((&v, &lm), &thr)| u8::from(v > thr && v >= 0.25 * (lm - m) + m))
-        .collect();
+    let ext_raw = above(0.25);
     let ext_area = {
         let mut opened = Mat::default();
         opencv::imgproc::morphology_ex_def(&cv::mask_to_mat(&ext_raw, w, h)?, &mut opened, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?)

@@ -119,7 +119,7 @@ pub fn tick_race(n: usize, ticks: usize, steps_per_tick: usize, r: f64, every: u
         }
         if mode == 2 {
             let every = every.max(1);
-            f.batch_ticks(&dom, (1..=every).map(|a| TickKernel::new(2.0 * r * tau * a as f64, (-decay * tau * a as f64).exp())).collect());
+            f.batch_ticks(&dom, TickKernel::batch(2.0 * r * tau, decay, tau, every));
             ticks = ticks / every * every;
         }
         let t0 = Instant::now();

@@ -327,7 +327,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             if sigma2 >= tick::MIN_SIGMA2 && f.use_tick_kernel(dom, TickKernel::new(sigma2, (-lambda * tick).exp())) {
                 let every = p.propagate_every as usize;
                 if every > 1 {
-                    f.batch_ticks(dom, (1..=every).map(|a| TickKernel::new(a as f64 * sigma2, (-lambda * a as f64 * tick).exp())).collect());
+                    f.batch_ticks(dom, TickKernel::batch(sigma2, lambda, tick, every));
                 }
             }
         }

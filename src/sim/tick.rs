@@ -85,6 +85,14 @@ pub struct TickKernel {
 }
 
 impl TickKernel {
+    /// The kernels of 1 ..= `every` ticks for a batch (`Field::batch_ticks`)
+    /// of a field whose tick has per-axis variance `sigma2` (sites^2) and
+    /// which decays at rate `lambda` over ticks of `tick` (same time unit):
+    /// variances add, decays multiply.
+    pub fn batch(sigma2: f64, lambda: f64, tick: f64, every: usize) -> Vec<Self> {
+        (1..=every).map(|a| TickKernel::new(a as f64 * sigma2, (-lambda * a as f64 * tick).exp())).collect()
+    }
+
     /// The kernel of a tick with per-axis variance `sigma2` (sites^2) and
     /// decay factor `decay` over the tick.
     pub fn new(sigma2: f64, decay: f64) -> Self {
