@@ -772,11 +772,31 @@ impl Field {
                 let (mut n, mut flags, mut maxima) = (0u64, Vec::new(), Vec::new());
                 let (j0, j1) = (t * TILE, ((t + 1) * TILE).min(ny));
                 let mut rows: Vec<&[f32]> = Vec::with_capacity(2 * h + 1);
+                let mut offs: Vec<usize> = Vec::with_capacity(2 * h + 4);
                 for (s0, s1) in runs(&todo[t * tx..(t + 1) * tx]) {
                     let (i0, i1) = (s0 * TILE, (s1 * TILE).min(nx));
                     // Running maxima per column of the run, over the band's rows.
                     let mut colmax = vec![f32::NEG_INFINITY; i1 - i0];
-                    for j in j0..j1 {
+                    // Four rows at a time (they share their loads), then the rest.
+                    let mut j = j0;
+                    while j + 4 <= j1 {
+                        let rows_at = if j >= h && j + 3 + h < ny {
+                            tick::Rows::Affine { first: (j - h) * ts + i0, stride: ts }
+                        } else {
+                            offs.clear();
+                            offs.extend(mirror[j..j + 2 * h + 4].iter().map(|&r| r * ts + i0));
+                            tick::Rows::Table(&offs)
+                        };
+                        let o = (j - j0) * stride + 1;
+                        let (r0, rest) = band[o + i0..].split_at_mut(stride);
+                        let (r1, rest) = rest.split_at_mut(stride);
+                        let (r2, r3) = rest.split_at_mut(stride);
+                        let n = i1 - i0;
+                        let outs = [&mut r0[..n], &mut r1[..n], &mut r2[..n], &mut r3[..n]];
+                        tick::vpass4(tmp, rows_at, n, outs, gy, Some(&mut colmax));
+                        j += 4;
+                    }
+                    for j in j..j1 {
                         rows.clear();
                         rows.extend(mirror[j..=j + 2 * h].iter().map(|&r| &tmp[r * ts + i0..r * ts + i1]));
                         let o = (j - j0) * stride + 1;

@@ -373,6 +373,198 @@ fn vblock_tail(rows: &[&[f32]], out: &mut [f32], g: &[f32], q0: usize) {
     }
 }
 
+/// Where the input rows of [`vpass4`] start in its source plane: row `d`
+/// (0 ..= 2h + 3) at `first + d * stride` (a band away from the edges) or
+/// at `table[d]` (mirror images).
+#[derive(Debug, Clone, Copy)]
+pub enum Rows<'a> {
+    Affine { first: usize, stride: usize },
+    Table(&'a [usize]),
+}
+
+impl Rows<'_> {
+    #[inline(always)]
+    fn at(&self, d: usize) -> usize {
+        match *self {
+            Rows::Affine { first, stride } => first + d * stride,
+            Rows::Table(t) => t[d],
+        }
+    }
+}
+
+/// [`vpass`] for four consecutive output rows at once: `outs[r]` gets the
+/// pass centred on input row `h + r` of `rows` (`2h + 4` rows of `n` sites
+/// in `src`). Each output's operations are those of [`vpass`], in the same
+/// order, so the bits are the same; but the four share their loads: going
+/// out one tap, each output's upper row is the one its upper neighbour
+/// used a tap earlier, and its lower row its lower neighbour's, so a tap
+/// loads two rows for four outputs instead of two for one. (A single-row
+/// pass is bound by its two loads a tap; measured with `selfwire bench sim`.)
+pub fn vpass4(src: &[f32], rows: Rows, n: usize, outs: [&mut [f32]; 4], g: &[f32], colmax: Option<&mut [f32]>) {
+    let h = g.len() - 1;
+    assert!((0..2 * h + 4).all(|d| rows.at(d) + n <= src.len()));
+    assert!(outs.iter().all(|o| o.len() == n) && colmax.as_ref().is_none_or(|m| m.len() == n));
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU supports AVX-512F and FMA (checked); the body is
+        // safe code.
+        unsafe { vpass4_avx512(src, rows, n, outs, g, colmax) };
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU supports AVX2 and FMA (checked); the body is safe code.
+        unsafe { vpass4_avx2(src, rows, n, outs, g, colmax) };
+        return;
+    }
+    vpass4_body::<8>(src, rows, n, outs, g, colmax);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+unsafe fn vpass4_avx512(src: &[f32], rows: Rows, n: usize, outs: [&mut [f32]; 4], g: &[f32], colmax: Option<&mut [f32]>) {
+    vpass4_body::<16>(src, rows, n, outs, g, colmax)
+}
+
+/// [`vpass4_body`] in AVX2 registers, written out: one register a row and
+/// output, so the twelve live rows and four accumulators fit the sixteen
+/// registers (the compiler spilled the portable body's rotating arrays).
+/// The operations per output are the portable body's, so are the bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn vpass4_avx2(src: &[f32], rows: Rows, n: usize, outs: [&mut [f32]; 4], g: &[f32], colmax: Option<&mut [f32]>) {
+    if n < 8 {
+        return vpass4_body::<8>(src, rows, n, outs, g, colmax);
+    }
+    // SAFETY (both): vpass4 checked that every input row holds n sites.
+    match rows {
+        Rows::Affine { first, stride } => unsafe { vpass4_avx2_at(src, |d| first + d * stride, n, outs, g, colmax) },
+        Rows::Table(t) => unsafe { vpass4_avx2_at(src, |d| t[d], n, outs, g, colmax) },
+    }
+}
+
+/// The loop of [`vpass4_avx2`] with the row starts `at(d)`.
+///
+/// # Safety
+/// AVX2 and FMA must be present; `at(d) + n <= src.len()` for every
+/// d in 0 ..= 2h + 3, `n >= 8`, and each output and `colmax` hold n sites.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn vpass4_avx2_at(src: &[f32], at: impl Fn(usize) -> usize, n: usize, mut outs: [&mut [f32]; 4], g: &[f32], mut colmax: Option<&mut [f32]>) {
+    use std::arch::x86_64::*;
+    let h = g.len() - 1;
+    let p = src.as_ptr();
+    let mut q0 = 0;
+    loop {
+        // The last block ends at the row's end (see vpass_body).
+        let q = q0.min(n - 8);
+        macro_rules! ld {
+            ($d:expr) => {
+                // SAFETY: row $d holds n sites from at($d), and q + 8 <= n.
+                unsafe { _mm256_loadu_ps(p.add(at($d) + q)) }
+            };
+        }
+        let g0 = _mm256_set1_ps(g[0]);
+        let (c0, c1, c2, c3) = (ld!(h), ld!(h + 1), ld!(h + 2), ld!(h + 3));
+        let (mut a0, mut a1, mut a2, mut a3) = (_mm256_mul_ps(g0, c0), _mm256_mul_ps(g0, c1), _mm256_mul_ps(g0, c2), _mm256_mul_ps(g0, c3));
+        // u_r is input row h + r - k and d_r row h + r + k at tap k (the
+        // initial u3 and d0 are rotated out unread).
+        #[allow(unused_assignments)]
+        let (mut u0, mut u1, mut u2, mut u3) = (c0, c1, c2, c3);
+        #[allow(unused_assignments)]
+        let (mut d0, mut d1, mut d2, mut d3) = (c0, c1, c2, c3);
+        for (k, &gk) in g.iter().enumerate().skip(1) {
+            let gk = _mm256_set1_ps(gk);
+            (u3, u2, u1, u0) = (u2, u1, u0, ld!(h - k));
+            (d0, d1, d2, d3) = (d1, d2, d3, ld!(h + 3 + k));
+            a0 = _mm256_fmadd_ps(gk, _mm256_add_ps(u0, d0), a0);
+            a1 = _mm256_fmadd_ps(gk, _mm256_add_ps(u1, d1), a1);
+            a2 = _mm256_fmadd_ps(gk, _mm256_add_ps(u2, d2), a2);
+            a3 = _mm256_fmadd_ps(gk, _mm256_add_ps(u3, d3), a3);
+        }
+        for (out, a) in outs.iter_mut().zip([a0, a1, a2, a3]) {
+            // SAFETY: q + 8 <= n = out.len().
+            unsafe { _mm256_storeu_ps(out.as_mut_ptr().add(q), a) };
+        }
+        if let Some(m) = colmax.as_deref_mut() {
+            // SAFETY: q + 8 <= n = m.len(). `max(v, m)` is `v > m ? v : m`,
+            // raise()'s rule, applied row after row as vpass does.
+            unsafe {
+                let mp = m.as_mut_ptr().add(q);
+                let mut v = _mm256_loadu_ps(mp);
+                for a in [a0, a1, a2, a3] {
+                    v = _mm256_max_ps(a, v);
+                }
+                _mm256_storeu_ps(mp, v);
+            }
+        }
+        if q + 8 >= n {
+            return;
+        }
+        q0 += 8;
+    }
+}
+
+/// The portable body of [`vpass4`], `W` lanes a block.
+#[inline(always)]
+pub fn vpass4_body<const W: usize>(src: &[f32], rows: Rows, n: usize, mut outs: [&mut [f32]; 4], g: &[f32], colmax: Option<&mut [f32]>) {
+    let mut none = [0.0f32; 0];
+    let (track, colmax) = match colmax {
+        Some(m) => (true, m),
+        None => (false, &mut none[..]),
+    };
+    if n < W {
+        // Too short for one block: row by row, as vpass does it.
+        let h = g.len() - 1;
+        for (r, out) in outs.iter_mut().enumerate() {
+            let inputs: Vec<&[f32]> = (r..r + 2 * h + 1).map(|d| &src[rows.at(d)..rows.at(d) + n]).collect();
+            vblock_tail(&inputs, out, g, 0);
+            if track {
+                raise(colmax, out);
+            }
+        }
+        return;
+    }
+    let mut q0 = 0;
+    while q0 + W <= n {
+        vblock4::<W>(src, rows, &mut outs, g, q0, track, colmax);
+        q0 += W;
+    }
+    if q0 < n {
+        // One more block ending at the row's end (see vpass_body).
+        vblock4::<W>(src, rows, &mut outs, g, n - W, track, colmax);
+    }
+}
+
+/// `W` outputs from `q0` of each of [`vpass4`]'s four rows.
+#[inline(always)]
+fn vblock4<const W: usize>(src: &[f32], rows: Rows, outs: &mut [&mut [f32]; 4], g: &[f32], q0: usize, track: bool, colmax: &mut [f32]) {
+    let h = g.len() - 1;
+    let ld = |d: usize| -> [f32; W] {
+        let o = rows.at(d) + q0;
+        src[o..o + W].try_into().expect("W lanes")
+    };
+    let centre = [ld(h), ld(h + 1), ld(h + 2), ld(h + 3)];
+    let mut acc: [[f32; W]; 4] = std::array::from_fn(|r| std::array::from_fn(|l| g[0] * centre[r][l]));
+    // up[r] is input row h + r - k and down[r] row h + r + k at tap k.
+    let (mut up, mut down) = (centre, centre);
+    for (k, &gk) in g.iter().enumerate().skip(1) {
+        up = [ld(h - k), up[0], up[1], up[2]];
+        down = [down[1], down[2], down[3], ld(h + 3 + k)];
+        for r in 0..4 {
+            for l in 0..W {
+                acc[r][l] = gk.mul_add(up[r][l] + down[r][l], acc[r][l]);
+            }
+        }
+    }
+    for (out, a) in outs.iter_mut().zip(&acc) {
+        out[q0..q0 + W].copy_from_slice(a);
+        if track {
+            raise(&mut colmax[q0..q0 + W], a);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -398,6 +590,54 @@ mod tests {
         assert_eq!(got, [3, 4, 4, 3, 2, 1, 0, 0, 1, 2, 3, 4, 4, 3, 2, 1, 0, 0, 1]);
         assert_eq!(reflect(-1, 1), 0);
         assert_eq!(reflect(7, 1), 0);
+    }
+
+    /// Four rows at once give the bytes of four single-row passes, and the
+    /// same column maxima, at every length, for both row layouts and in
+    /// every instantiation.
+    #[test]
+    fn four_row_pass_matches_single_rows() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12);
+        let k = TickKernel::new(20.9, 0.95);
+        let h = k.h;
+        for n in (1..=70usize).chain([129, 200]) {
+            let stride = n + 3;
+            let nrows = 2 * h + 9;
+            let src: Vec<f32> = (0..nrows * stride).map(|_| rng.random::<f32>()).collect();
+            let start: Vec<f32> = (0..n).map(|_| rng.random::<f32>() * 0.1).collect();
+            // Input row d at row 2 + d of src (affine), or at rows picked
+            // at random (a table, like mirror images).
+            let table: Vec<usize> = (0..2 * h + 4).map(|_| rng.random_range(0..nrows) * stride + 1).collect();
+            for rows in [Rows::Affine { first: 2 * stride + 1, stride }, Rows::Table(&table)] {
+                let mut want = vec![vec![0.0f32; n]; 4];
+                let mut want_max = start.clone();
+                for (r, out) in want.iter_mut().enumerate() {
+                    let inputs: Vec<&[f32]> = (r..r + 2 * h + 1).map(|d| &src[rows.at(d)..rows.at(d) + n]).collect();
+                    vpass_body(&inputs, out, &k.gy, Some(&mut want_max));
+                }
+                let mut paths: Vec<(&str, Box<dyn Fn([&mut [f32]; 4], Option<&mut [f32]>)>)> = vec![
+                    ("dispatch", Box::new(|o, m| vpass4(&src, rows, n, o, &k.gy, m))),
+                    ("portable", Box::new(|o, m| vpass4_body::<8>(&src, rows, n, o, &k.gy, m))),
+                    ("portable-16", Box::new(|o, m| vpass4_body::<16>(&src, rows, n, o, &k.gy, m))),
+                ];
+                #[cfg(target_arch = "x86_64")]
+                if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                    // SAFETY: AVX2 and FMA are present (checked).
+                    paths.push(("avx2", Box::new(|o, m| unsafe { vpass4_avx2(&src, rows, n, o, &k.gy, m) })));
+                }
+                for (name, f) in &paths {
+                    let mut got = vec![vec![0.0f32; n]; 4];
+                    let mut got_max = start.clone();
+                    let [a, b, c, d] = &mut got[..] else { unreachable!() };
+                    f([a, b, c, d], Some(&mut got_max));
+                    for r in 0..4 {
+                        assert!(got[r].iter().zip(&want[r]).all(|(x, y)| x.to_bits() == y.to_bits()), "{name} {rows:?} n={n} row {r}");
+                    }
+                    assert_eq!(got_max, want_max, "{name} column maxima n={n}");
+                }
+            }
+        }
     }
 
     /// The AVX-512 and AVX2 instantiations write the same bytes as the
