@@ -406,9 +406,14 @@ pub fn vpass4(src: &[f32], rows: Rows, n: usize, outs: [&mut [f32]; 4], g: &[f32
     assert!(outs.iter().all(|o| o.len() == n) && colmax.as_ref().is_none_or(|m| m.len() == n));
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
-        // SAFETY: the CPU supports AVX-512F and FMA (checked); the body is
-        // safe code.
-        unsafe { vpass4_avx512(src, rows, n, outs, g, colmax) };
+        // With 64-lane chunks in AVX-512 registers the single-row pass is
+        // not load-bound the way AVX2's is; no machine of ours has AVX-512
+        // now to measure a four-row version on, so it keeps the known one.
+        let mut colmax = colmax;
+        for (r, out) in outs.into_iter().enumerate() {
+            let inputs: Vec<&[f32]> = (r..r + 2 * h + 1).map(|d| &src[rows.at(d)..rows.at(d) + n]).collect();
+            vpass(&inputs, out, g, colmax.as_deref_mut());
+        }
         return;
     }
     #[cfg(target_arch = "x86_64")]
@@ -418,12 +423,6 @@ pub fn vpass4(src: &[f32], rows: Rows, n: usize, outs: [&mut [f32]; 4], g: &[f32
         return;
     }
     vpass4_body::<8>(src, rows, n, outs, g, colmax);
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,fma")]
-unsafe fn vpass4_avx512(src: &[f32], rows: Rows, n: usize, outs: [&mut [f32]; 4], g: &[f32], colmax: Option<&mut [f32]>) {
-    vpass4_body::<16>(src, rows, n, outs, g, colmax)
 }
 
 /// [`vpass4_body`] in AVX2 registers, written out: one register a row and
