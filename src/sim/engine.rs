@@ -388,16 +388,24 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
         // is read before any of them acts (only walkers deposit T), in
         // parallel on large cultures.
         // Only whether it exceeds the threshold matters, which spares most
-        // reads under batched propagation (see `Field::value_if_above`).
+        // reads under batched propagation (see `Field::value_if_above`),
+        // and only for a soma out of its refractory time: in dense cultures
+        // T stays above the threshold at most somata, and most of those
+        // have just answered (the read is skipped, the decision is the same).
         let t_at = |site: &SomaSite| t_field.value_if_above(dom, site.pos[0] / a0, site.pos[1] / a0, p.t_threshold);
         let t_seen: Vec<f64> = if chemo && prep.somata.len() >= PARALLEL_SENSING {
+            let somata = &somata;
             prep.somata
                 .par_chunks(PREFETCH_BATCH)
-                .flat_map_iter(|batch| {
-                    for site in batch {
-                        t_field.prefetch_value(dom, site.pos[0] / a0, site.pos[1] / a0);
+                .enumerate()
+                .flat_map_iter(|(c, batch)| {
+                    let ready = move |o: usize| t >= somata[c * PREFETCH_BATCH + o].refractory_until;
+                    for (o, site) in batch.iter().enumerate() {
+                        if ready(o) {
+                            t_field.prefetch_value(dom, site.pos[0] / a0, site.pos[1] / a0);
+                        }
                     }
-                    batch.iter().map(t_at)
+                    batch.iter().enumerate().map(move |(o, site)| if ready(o) { t_at(site) } else { 0.0 })
                 })
                 .collect()
         } else {
@@ -405,9 +413,9 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
         };
         for (k, site) in prep.somata.iter().enumerate() {
             let st = &mut somata[k];
-            if chemo {
+            if chemo && t >= st.refractory_until {
                 let sensed = if t_seen.is_empty() { t_at(site) } else { t_seen[k] };
-                if sensed > p.t_threshold && t >= st.refractory_until {
+                if sensed > p.t_threshold {
                     // A soma is blind to its own growth cones' trigger (self-
                     // avoidance). Their share is estimated with the free-space
                     // Green's function. Where it is small it is subtracted;
