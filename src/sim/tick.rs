@@ -564,6 +564,182 @@ fn vblock4<const W: usize>(src: &[f32], rows: Rows, outs: &mut [&mut [f32]; 4], 
     }
 }
 
+/// [`hpass`] for eight rows at once, on CPUs where that is faster (AVX2
+/// without AVX-512; `false` elsewhere, and nothing is written):
+/// `outs[r][q]` gets the pass of `rows[r]` at column `p + q`, the row
+/// extended past its ends `0` and `nx = rows[r].len()` by mirror images
+/// (as [`reflect`]). The eight rows are transposed in 8 x 8 blocks into
+/// `scratch`, so each column of eight is one register; the columns are
+/// filtered four at a time as [`vpass4`] filters rows, two loads a tap for
+/// four outputs instead of two for one; and the outputs are transposed
+/// back. Each output's operations are [`hpass`]'s, in its order, so the
+/// bits are the same.
+pub fn hpass8(rows: [&[f32]; 8], p: usize, outs: [&mut [f32]; 8], g: &[f32], scratch: &mut Vec<f32>) -> bool {
+    let (nx, n, h) = (rows[0].len(), outs[0].len(), g.len() - 1);
+    assert!(rows.iter().all(|r| r.len() == nx) && outs.iter().all(|o| o.len() == n) && p + n <= nx);
+    #[cfg(target_arch = "x86_64")]
+    if n >= 8
+        && !std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx2")
+        && std::arch::is_x86_feature_detected!("fma")
+    {
+        let m = n + 2 * h;
+        scratch.clear();
+        scratch.resize(8 * (m + n), 0.0);
+        // SAFETY: the CPU supports AVX2 and FMA (checked); the lengths were
+        // checked above and the scratch holds m + n columns of eight.
+        unsafe { hpass8_avx2(rows, p, nx, h, outs, g, scratch) };
+        return true;
+    }
+    let _ = (rows, p, outs, g, scratch, h);
+    false
+}
+
+/// The body of [`hpass8`].
+///
+/// # Safety
+/// AVX2 and FMA must be present; every row holds `nx` sites, every output
+/// `n >= 8` with `p + n <= nx`, and `scratch` `8 (n + 2h + n)` floats.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn hpass8_avx2(rows: [&[f32]; 8], p: usize, nx: usize, h: usize, mut outs: [&mut [f32]; 8], g: &[f32], scratch: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let n = outs[0].len();
+    let m = n + 2 * h;
+    let (ext, res) = scratch.split_at_mut(8 * m);
+    // Extended column e is source column reflect(p + e - h).
+    let first_inside = h.saturating_sub(p);
+    let end_inside = (nx + h - p).min(m);
+    let mut e = 0;
+    while e < m {
+        if e >= first_inside && e + 8 <= end_inside {
+            let s = p + e - h;
+            // SAFETY: columns s .. s + 8 lie inside every row; the eight
+            // destination columns inside ext.
+            unsafe {
+                let v = rows.map(|r| _mm256_loadu_ps(r.as_ptr().add(s)));
+                let t = transpose8(v);
+                for (k, c) in t.into_iter().enumerate() {
+                    _mm256_storeu_ps(ext.as_mut_ptr().add(8 * (e + k)), c);
+                }
+            }
+            e += 8;
+        } else {
+            let s = reflect(p as isize + e as isize - h as isize, nx);
+            for (r, row) in rows.iter().enumerate() {
+                ext[8 * e + r] = row[s];
+            }
+            e += 1;
+        }
+    }
+    // Four output columns at a time (the last four end at the row's end).
+    let mut q0 = 0;
+    loop {
+        let q = q0.min(n - 4);
+        let [a0, a1, a2, a3] = unsafe { four_columns(ext, q, g) };
+        // SAFETY: columns q .. q + 4 < n of res.
+        unsafe {
+            for (k, a) in [a0, a1, a2, a3].into_iter().enumerate() {
+                _mm256_storeu_ps(res.as_mut_ptr().add(8 * (q + k)), a);
+            }
+        }
+        if q + 4 >= n {
+            break;
+        }
+        q0 += 4;
+    }
+    // Back to rows, eight columns a block (the last block ends at the end).
+    let mut c0 = 0;
+    loop {
+        let c = c0.min(n - 8);
+        // SAFETY: columns c .. c + 8 <= n of res and of every output.
+        unsafe {
+            let v: [__m256; 8] = std::array::from_fn(|k| _mm256_loadu_ps(res.as_ptr().add(8 * (c + k))));
+            let t = transpose8(v);
+            for (out, row) in outs.iter_mut().zip(t) {
+                _mm256_storeu_ps(out.as_mut_ptr().add(c), row);
+            }
+        }
+        if c + 8 >= n {
+            break;
+        }
+        c0 += 8;
+    }
+}
+
+/// Columns `q .. q + 4` of the pass over the transposed rows `ext` (column
+/// `e` in `ext[8 e .. 8 e + 8]`, `q + 3 + 2h` the last one read): the
+/// rotation of [`vpass4_avx2_at`], along the columns.
+///
+/// # Safety
+/// AVX2 and FMA must be present and `ext` must hold `q + 2h + 4` columns.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn four_columns(ext: &[f32], q: usize, g: &[f32]) -> [std::arch::x86_64::__m256; 4] {
+    use std::arch::x86_64::*;
+    let h = g.len() - 1;
+    assert!(ext.len() >= 8 * (q + 2 * h + 4));
+    let base = ext.as_ptr().wrapping_add(8 * q);
+    macro_rules! ld {
+        ($d:expr) => {
+            // SAFETY: column q + $d <= q + 2h + 3 is inside ext (asserted).
+            unsafe { _mm256_loadu_ps(base.add(8 * ($d))) }
+        };
+    }
+    let g0 = _mm256_set1_ps(g[0]);
+    let (c0, c1, c2, c3) = (ld!(h), ld!(h + 1), ld!(h + 2), ld!(h + 3));
+    let (mut a0, mut a1, mut a2, mut a3) = (_mm256_mul_ps(g0, c0), _mm256_mul_ps(g0, c1), _mm256_mul_ps(g0, c2), _mm256_mul_ps(g0, c3));
+    // As in vpass4_avx2_at: u_r is column h + r - k, d_r column h + r + k.
+    #[allow(unused_assignments)]
+    let (mut u0, mut u1, mut u2, mut u3) = (c0, c1, c2, c3);
+    #[allow(unused_assignments)]
+    let (mut d0, mut d1, mut d2, mut d3) = (c0, c1, c2, c3);
+    for (k, &gk) in g.iter().enumerate().skip(1) {
+        let gk = _mm256_set1_ps(gk);
+        (u3, u2, u1, u0) = (u2, u1, u0, ld!(h - k));
+        (d0, d1, d2, d3) = (d1, d2, d3, ld!(h + 3 + k));
+        a0 = _mm256_fmadd_ps(gk, _mm256_add_ps(u0, d0), a0);
+        a1 = _mm256_fmadd_ps(gk, _mm256_add_ps(u1, d1), a1);
+        a2 = _mm256_fmadd_ps(gk, _mm256_add_ps(u2, d2), a2);
+        a3 = _mm256_fmadd_ps(gk, _mm256_add_ps(u3, d3), a3);
+    }
+    [a0, a1, a2, a3]
+}
+
+/// The 8 x 8 transpose of eight AVX2 registers (row r, lane c -> row c,
+/// lane r); moves only, no arithmetic.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn transpose8(v: [std::arch::x86_64::__m256; 8]) -> [std::arch::x86_64::__m256; 8] {
+    use std::arch::x86_64::*;
+    let t0 = _mm256_unpacklo_ps(v[0], v[1]);
+    let t1 = _mm256_unpackhi_ps(v[0], v[1]);
+    let t2 = _mm256_unpacklo_ps(v[2], v[3]);
+    let t3 = _mm256_unpackhi_ps(v[2], v[3]);
+    let t4 = _mm256_unpacklo_ps(v[4], v[5]);
+    let t5 = _mm256_unpackhi_ps(v[4], v[5]);
+    let t6 = _mm256_unpacklo_ps(v[6], v[7]);
+    let t7 = _mm256_unpackhi_ps(v[6], v[7]);
+    let s0 = _mm256_shuffle_ps::<0x44>(t0, t2);
+    let s1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+    let s2 = _mm256_shuffle_ps::<0x44>(t1, t3);
+    let s3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
+    let s4 = _mm256_shuffle_ps::<0x44>(t4, t6);
+    let s5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
+    let s6 = _mm256_shuffle_ps::<0x44>(t5, t7);
+    let s7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
+    [
+        _mm256_permute2f128_ps::<0x20>(s0, s4),
+        _mm256_permute2f128_ps::<0x20>(s1, s5),
+        _mm256_permute2f128_ps::<0x20>(s2, s6),
+        _mm256_permute2f128_ps::<0x20>(s3, s7),
+        _mm256_permute2f128_ps::<0x31>(s0, s4),
+        _mm256_permute2f128_ps::<0x31>(s1, s5),
+        _mm256_permute2f128_ps::<0x31>(s2, s6),
+        _mm256_permute2f128_ps::<0x31>(s3, s7),
+    ]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -589,6 +765,49 @@ mod tests {
         assert_eq!(got, [3, 4, 4, 3, 2, 1, 0, 0, 1, 2, 3, 4, 4, 3, 2, 1, 0, 0, 1]);
         assert_eq!(reflect(-1, 1), 0);
         assert_eq!(reflect(7, 1), 0);
+    }
+
+    /// Eight rows at once give the bytes of eight single-row passes over
+    /// rows extended by their mirror images, for output ranges touching
+    /// either edge, both or neither.
+    #[test]
+    fn eight_row_pass_matches_single_rows() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(13);
+        let mut scratch = Vec::new();
+        for sigma2 in [5.22, 20.9] {
+            let k = TickKernel::new(sigma2, 1.0);
+            let h = k.h as isize;
+            for nx in [8usize, 9, 13, 31, 64, 100, 203] {
+                let src: Vec<Vec<f32>> = (0..8).map(|_| (0..nx).map(|_| rng.random::<f32>()).collect()).collect();
+                for (p, n) in [(0, nx), (0, 8.min(nx)), (nx - 8, 8), (nx / 3, nx - nx / 3), (nx / 4, (nx / 2).max(8).min(nx - nx / 4))] {
+                    if n < 8 || p + n > nx {
+                        continue;
+                    }
+                    let want: Vec<Vec<f32>> = src
+                        .iter()
+                        .map(|row| {
+                            let ext: Vec<f32> = (p as isize - h..(p + n) as isize + h).map(|i| row[reflect(i, nx)]).collect();
+                            let mut out = vec![0.0f32; n];
+                            hpass_body(&ext, &mut out, &k.gx);
+                            out
+                        })
+                        .collect();
+                    let mut got = vec![vec![0.0f32; n]; 8];
+                    let rows: [&[f32]; 8] = std::array::from_fn(|r| src[r].as_slice());
+                    let outs: [&mut [f32]; 8] = {
+                        let mut it = got.iter_mut();
+                        std::array::from_fn(|_| it.next().unwrap().as_mut_slice())
+                    };
+                    if !hpass8(rows, p, outs, &k.gx, &mut scratch) {
+                        return; // not this CPU's path
+                    }
+                    for r in 0..8 {
+                        assert!(got[r].iter().zip(&want[r]).all(|(x, y)| x.to_bits() == y.to_bits()), "sigma2 {sigma2} nx {nx} p {p} n {n} row {r}");
+                    }
+                }
+            }
+        }
     }
 
     /// Four rows at once give the bytes of four single-row passes, and the
