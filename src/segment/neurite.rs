@@ -46,9 +46,8 @@ pub fn ridge(z: &Gray, scales_px: &[f64]) -> Result<Gray> {
             let l1 = mean + rad;
             let l2 = mean - rad;
             let r = s2 * (-l2 - l1.abs()).max(0.0);
-            if r > *o {
-                *o = r;
-            }
+            // A select rather than a conditional store, so the loop vectorises.
+            *o = if r > *o { r } else { *o };
         }
     }
     Ok(best)
@@ -174,12 +173,17 @@ pub const OFFS: [(i64, i64); 8] = [(0, -1), (1, -1), (1, 0), (1, 1), (0, 1), (-1
 /// the length filter, so pruning never deletes a whole neurite.
 pub fn prune(sk: &mut [u8], w: usize, h: usize, spur_px: usize) {
     for _ in 0..2 {
-        let ends: Vec<usize> = (0..w * h)
-            .filter(|&i| {
-                let (x, y) = (i % w, i / w);
-                sk[i] != 0 && x > 0 && y > 0 && x + 1 < w && y + 1 < h && crossing(sk, w, x, y) == 1
-            })
-            .collect();
+        // Interior pixels row by row, the skeleton tested first: most
+        // pixels are background, and deriving each one's coordinates from
+        // its index (two divisions) cost more than the test itself.
+        let mut ends = Vec::new();
+        for y in 1..h.saturating_sub(1) {
+            for x in 1..w.saturating_sub(1) {
+                if sk[y * w + x] != 0 && crossing(sk, w, x, y) == 1 {
+                    ends.push(y * w + x);
+                }
+            }
+        }
         for e in ends {
             if sk[e] == 0 {
                 continue;
