@@ -36,33 +36,61 @@ pub fn territory(labels: &[u32], w: usize, h: usize, r: usize) -> Vec<u32> {
 
 /// Grow soma labels outwards by up to `r` pixels, with the number of
 /// 8-neighbour steps from the soma (0 inside it).
+///
+/// Breadth-first, one level at a time: the pixels of each level are
+/// expanded in the order they were reached (the seeds in index order), each
+/// trying its neighbours in `OFFS` order, so a pixel within reach of two
+/// somata takes the label a first-in first-out queue would give it. The
+/// levels carry coordinates, which spares the divisions of recovering them
+/// from an index, and pixels off the image border are expanded through
+/// fixed index offsets without bounds tests.
 pub fn territory_dist(labels: &[u32], w: usize, h: usize, r: usize) -> (Vec<u32>, Vec<u32>) {
     let mut t = labels.to_vec();
     let mut dist = vec![u32::MAX; w * h];
-    let mut q = VecDeque::new();
-    for i in 0..w * h {
-        if t[i] != 0 {
-            dist[i] = 0;
-            q.push_back(i);
+    let mut level: Vec<(usize, usize)> = Vec::new();
+    for y in 0..h {
+        for x in 0..w {
+            if t[y * w + x] != 0 {
+                dist[y * w + x] = 0;
+                level.push((x, y));
+            }
         }
     }
-    while let Some(i) = q.pop_front() {
-        if dist[i] as usize >= r {
-            continue;
+    let step = OFFS.map(|(dx, dy)| dy as isize * w as isize + dx as isize);
+    let mut next = Vec::new();
+    for d in 1..=r.min(u32::MAX as usize - 1) as u32 {
+        if level.is_empty() {
+            break;
         }
-        let (x, y) = (i % w, i / w);
-        for (dx, dy) in OFFS {
-            let (nx, ny) = (x as i64 + dx, y as i64 + dy);
-            if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
-                continue;
-            }
-            let j = ny as usize * w + nx as usize;
-            if dist[j] == u32::MAX {
-                dist[j] = dist[i] + 1;
-                t[j] = t[i];
-                q.push_back(j);
+        next.clear();
+        for &(x, y) in &level {
+            let i = y * w + x;
+            let l = t[i];
+            if x > 0 && y > 0 && x + 1 < w && y + 1 < h {
+                for (k, &s) in step.iter().enumerate() {
+                    let j = i.wrapping_add_signed(s);
+                    if dist[j] == u32::MAX {
+                        dist[j] = d;
+                        t[j] = l;
+                        next.push(((x as i64 + OFFS[k].0) as usize, (y as i64 + OFFS[k].1) as usize));
+                    }
+                }
+            } else {
+                for (dx, dy) in OFFS {
+                    let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+                    if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
+                        continue;
+                    }
+                    let j = ny as usize * w + nx as usize;
+                    if dist[j] == u32::MAX {
+                        dist[j] = d;
+                        t[j] = l;
+                        next.push((nx as usize, ny as usize));
+                    }
+                }
             }
         }
+        std::mem::swap(&mut level, &mut next);
     }
     (t, dist)
 }
@@ -77,8 +105,7 @@ pub fn territory_dist(labels: &[u32], w: usize, h: usize, r: usize) -> (Vec<u32>
 /// by goes straight on and is left alone. A junction node within `near`
 /// through which no two segments continue each other within `straight_deg`
 /// (the fork's apex, when thinning left one) joins the soma the same way.
-pub fn split_hairpins(g: &mut Graph, near: &(Vec<u32>, Vec<u32>), w: usize, k: usize, straight_deg: f64) {
-    let (lab, dist) = near;
+pub fn split_hairpins(g: &mut Graph, lab: &[u32], dist: &[u32], w: usize, k: usize, straight_deg: f64) {
     let k = k.max(2);
     let mut out = Vec::with_capacity(g.edges.len());
     for e in std::mem::take(&mut g.edges) {
@@ -809,7 +836,8 @@ mod tests {
         let t = territory(lab, w, h, 2);
         let mut g = build(sk, w, h, &t, 6.0, 45.0, 6);
         merge_forks(&mut g, 30.0, 6);
-        split_hairpins(&mut g, &territory_dist(lab, w, h, 8), w, 6, 45.0);
+        let (near, dist) = territory_dist(lab, w, h, 8);
+        split_hairpins(&mut g, &near, &dist, w, 6, 45.0);
         bridge_ends(&mut g, &t, w, h, 8.0, 15.0, 6);
         connections(&g, 45.0, 6, false)
     }

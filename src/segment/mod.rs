@@ -262,7 +262,8 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
     // neighbourhood of the somata: each takes the pixels within its own reach.
     let attach = px(p.attach_um, um_per_px).ceil().max(1.0) as usize;
     let near_px = px(p.bridge_um, um_per_px).ceil() as usize;
-    let near = graph::territory_dist(&som.labels, w, h, near_px.max(attach * 2).max(3));
+    let reach = near_px.max(attach * 2).max(3);
+    let near = graph::territory_dist(&som.labels, w, h, reach);
     let within = |r: usize| -> Vec<u32> { near.0.iter().zip(&near.1).map(|(&l, &d)| if d as usize <= r { l } else { 0 }).collect() };
     for ((v, &l), &d) in r.data.iter_mut().zip(&near.0).zip(&near.1) {
         if l != 0 && d <= 1 {
@@ -286,8 +287,10 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
     let chord = px(p.chord_um, um_per_px).round().max(3.0) as usize;
     let mut g = graph::build(&sk, w, h, &terr, px(p.junction_merge_um, um_per_px) as f32, p.straight_deg, chord.min(8));
     graph::merge_forks(&mut g, 3.0 * px(p.junction_merge_um, um_per_px) as f32, chord.min(8));
-    let hair = (within(near_px), near.1.clone());
-    graph::split_hairpins(&mut g, &hair, w, chord.min(8), p.straight_deg);
+    // Every grown pixel lies within `reach`, so at that radius the growth
+    // itself is the neighbourhood, without a copy.
+    let hair = if near_px >= reach { std::borrow::Cow::Borrowed(&near.0[..]) } else { std::borrow::Cow::Owned(within(near_px)) };
+    graph::split_hairpins(&mut g, &hair, &near.1, w, chord.min(8), p.straight_deg);
     // Blobs found only by their extent, or too narrow to hold a disc of the
     // smallest radius, that neurites run straight through are crossings.
     let r_min = px(p.soma_radius_min_um, um_per_px);
