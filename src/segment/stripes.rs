@@ -47,15 +47,32 @@ pub fn detect(flat: &Gray, exclude: Option<&[u8]>, um_per_px: f64, p: StripePx) 
     // Block average over unmasked pixels.
     let mut sum = vec![0f64; sw * sh];
     let mut cnt = vec![0u32; sw * sh];
+    // Row by row, a block's `f` pixels at a time: each block still adds its
+    // pixels in the same order, without a division per pixel.
     for y in 0..sh * f {
-        for x in 0..sw * f {
-            let i = y * w + x;
-            if exclude.is_some_and(|m| m[i] != 0) {
-                continue;
+        let row = &flat.data[y * w..y * w + sw * f];
+        let bs = &mut sum[(y / f) * sw..(y / f + 1) * sw];
+        let bc = &mut cnt[(y / f) * sw..(y / f + 1) * sw];
+        match exclude {
+            Some(m) => {
+                let mrow = &m[y * w..y * w + sw * f];
+                for (((s, c), px), mx) in bs.iter_mut().zip(bc.iter_mut()).zip(row.chunks_exact(f)).zip(mrow.chunks_exact(f)) {
+                    for (&v, &e) in px.iter().zip(mx) {
+                        if e == 0 {
+                            *s += v as f64;
+                            *c += 1;
+                        }
+                    }
+                }
             }
-            let j = (y / f) * sw + x / f;
-            sum[j] += flat.data[i] as f64;
-            cnt[j] += 1;
+            None => {
+                for ((s, c), px) in bs.iter_mut().zip(bc.iter_mut()).zip(row.chunks_exact(f)) {
+                    for &v in px {
+                        *s += v as f64;
+                    }
+                    *c += f as u32;
+                }
+            }
         }
     }
     let total: u64 = cnt.iter().map(|&c| c as u64).sum();
@@ -179,44 +196,34 @@ pub fn detect(flat: &Gray, exclude: Option<&[u8]>, um_per_px: f64, p: StripePx) 
 /// The (fx, fy) of largest |sum g(x,y) exp(-2 pi i (fx x + fy y))| on a grid,
 /// computed separably (row sums per fx, then column sums per fy).
 fn dtft_argmax(g: &[f32], w: usize, h: usize, fxs: &[f64], fys: &[f64]) -> (f64, f64) {
+    // Eight frequencies per pass over a row, their cosines and sines
+    // interleaved per x in one table: each sum still adds its terms in x
+    // order (the same result), but the sixteen chains of additions run side
+    // by side in vector lanes. A last, partial group is padded with zero
+    // terms whose sums are not read.
+    const K: usize = 8;
+    let groups = fxs.len().div_ceil(K);
+    let mut tables = vec![0f64; groups * w * 2 * K];
+    for (j, &fx) in fxs.iter().enumerate() {
+        let tab = &mut tables[(j / K) * w * 2 * K..];
+        for x in 0..w {
+            let a = -2.0 * PI * fx * x as f64;
+            tab[x * 2 * K + j % K] = a.cos();
+            tab[x * 2 * K + K + j % K] = a.sin();
+        }
+    }
     let mut rows = vec![(0f64, 0f64); fxs.len() * h];
-    let tables: Vec<(Vec<f64>, Vec<f64>)> = fxs
-        .iter()
-        .map(|&fx| {
-            (0..w)
-                .map(|x| {
-                    let a = -2.0 * PI * fx * x as f64;
-                    (a.cos(), a.sin())
-                })
-                .unzip()
-        })
-        .collect();
-    // Four frequencies per pass over a row: each sum still adds its terms
-    // in x order (the same result), but the four chains of additions
-    // overlap instead of each waiting on its own latency.
-    const K: usize = 4;
-    for (c, chunk) in tables.chunks(K).enumerate() {
+    for (c, tab) in tables.chunks_exact(w * 2 * K).enumerate() {
         for y in 0..h {
-            let r = &g[y * w..(y + 1) * w];
-            let mut acc = [(0f64, 0f64); K];
-            if chunk.len() == K {
-                for x in 0..w {
-                    let v = r[x] as f64;
-                    for t in 0..K {
-                        acc[t].0 += v * chunk[t].0[x];
-                        acc[t].1 += v * chunk[t].1[x];
-                    }
-                }
-            } else {
-                for (t, (cs, sn)) in chunk.iter().enumerate() {
-                    for x in 0..w {
-                        acc[t].0 += r[x] as f64 * cs[x];
-                        acc[t].1 += r[x] as f64 * sn[x];
-                    }
+            let mut acc = [0f64; 2 * K];
+            for (&v, t) in g[y * w..(y + 1) * w].iter().zip(tab.chunks_exact(2 * K)) {
+                let v = v as f64;
+                for (a, &t) in acc.iter_mut().zip(t) {
+                    *a += v * t;
                 }
             }
-            for t in 0..chunk.len() {
-                rows[(c * K + t) * h + y] = acc[t];
+            for t in 0..K.min(fxs.len() - c * K) {
+                rows[(c * K + t) * h + y] = (acc[t], acc[K + t]);
             }
         }
     }
