@@ -81,22 +81,91 @@ pub fn disc(r: i32) -> Result<Mat> {
     .map_err(cv_err)
 }
 
-/// Median of a sample (sorts a copy); 0 for an empty sample.
+/// Ask for the cache line holding `v` ahead of its use. Loops that visit
+/// pixels in an order known beforehand but scattered over a plane (by
+/// value, along a flood front) would otherwise wait on each miss in turn.
+#[inline(always)]
+pub fn prefetch<T>(v: &T) {
+    // SAFETY: SSE is part of every x86-64 target, and a prefetch only
+    // hints: it reads nothing the program sees and cannot fault.
+    #[cfg(target_arch = "x86_64")]
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>((v as *const T).cast())
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = v;
+}
+
+/// The bits of `v` as an unsigned integer ordered as `f32::total_cmp` orders
+/// the values: sorting and selecting on these compares plain integers.
+#[inline]
+pub fn total_order_bits(v: f32) -> u32 {
+    let b = v.to_bits();
+    if b >> 31 == 1 {
+        !b
+    } else {
+        b | 0x8000_0000
+    }
+}
+
+/// The value whose [`total_order_bits`] are `o`.
+#[inline]
+pub fn from_total_order_bits(o: u32) -> f32 {
+    f32::from_bits(if o >> 31 == 1 { o & 0x7FFF_FFFF } else { !o })
+}
+
+/// Median of a sample (the element at the middle of its `total_cmp` order;
+/// selects in a copy); 0 for an empty sample.
 pub fn median(v: &[f32]) -> f32 {
-    if v.is_empty() {
+    median_of(v.iter().copied())
+}
+
+/// [`median`] of the values `it` yields. The selection runs on their
+/// [`total_order_bits`], which pick the same element faster than
+/// comparing the floats, and a sample made on the fly is not copied again.
+fn median_of(it: impl Iterator<Item = f32>) -> f32 {
+    let mut keys: Vec<u32> = it.map(total_order_bits).collect();
+    if keys.is_empty() {
         return 0.0;
     }
-    let mut s = v.to_vec();
-    let mid = s.len() / 2;
-    let (_, m, _) = s.select_nth_unstable_by(mid, |a, b| a.total_cmp(b));
-    *m
+    let mid = keys.len() / 2;
+    from_total_order_bits(*keys.select_nth_unstable(mid).1)
 }
 
 /// Robust location and scale (median, 1.4826 x MAD) from a strided subsample.
 pub fn robust_stats(v: &[f32]) -> (f32, f32) {
     let stride = (v.len() / 400_000).max(1);
-    let sample: Vec<f32> = v.iter().step_by(stride).copied().collect();
-    let m = median(&sample);
-    let dev: Vec<f32> = sample.iter().map(|x| (x - m).abs()).collect();
-    (m, 1.4826 * median(&dev))
+    let m = median_of(v.iter().step_by(stride).copied());
+    (m, 1.4826 * median_of(v.iter().step_by(stride).map(|x| (x - m).abs())))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The integer order of the bits is `total_cmp`'s, and the value comes back.
+    #[test]
+    fn bits_order_as_total_cmp_and_round_trip() {
+        let v = [f32::NEG_INFINITY, -3.5, -1e-30, -0.0, 0.0, 1e-30, 2.0, 7.25, f32::INFINITY, f32::NAN, -f32::NAN];
+        for &a in &v {
+            assert_eq!(from_total_order_bits(total_order_bits(a)).to_bits(), a.to_bits());
+            for &b in &v {
+                assert_eq!(total_order_bits(a).cmp(&total_order_bits(b)), a.total_cmp(&b), "{a} {b}");
+            }
+        }
+    }
+
+    /// The median is the middle element of a full sort, ties and signed zeros included.
+    #[test]
+    fn median_is_the_middle_of_the_sorted_sample() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for n in [1usize, 2, 3, 10, 999, 1000] {
+            let v: Vec<f32> = (0..n).map(|_| [-0.0, 0.0, 1.5][rng.random_range(0..3)] + rng.random_range(-2..3) as f32).collect();
+            let mut s = v.clone();
+            s.sort_by(f32::total_cmp);
+            assert_eq!(median(&v).to_bits(), s[n / 2].to_bits(), "n {n}");
+        }
+        assert_eq!(median(&[]), 0.0);
+    }
 }

@@ -63,7 +63,20 @@ pub fn territory_dist(labels: &[u32], w: usize, h: usize, r: usize) -> (Vec<u32>
             break;
         }
         next.clear();
-        for &(x, y) in &level {
+        for (n, &(x, y)) in level.iter().enumerate() {
+            // The pixels of a level lie scattered over the plane; those
+            // `AHEAD` further on have their neighbourhood fetched.
+            const AHEAD: usize = 16;
+            if let Some(&(ax, ay)) = level.get(n + AHEAD) {
+                let j = ay * w + ax;
+                super::cv::prefetch(&dist[j]);
+                if ay > 0 {
+                    super::cv::prefetch(&dist[j - w]);
+                }
+                if ay + 1 < h {
+                    super::cv::prefetch(&dist[j + w]);
+                }
+            }
             let i = y * w + x;
             let l = t[i];
             if x > 0 && y > 0 && x + 1 < w && y + 1 < h {

@@ -14,7 +14,6 @@ use crate::error::Result;
 use opencv::core::Mat;
 use opencv::prelude::*;
 
-use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
 /// A detected soma, in pixel units (centre at pixel-centre coordinates + 0.5).
@@ -114,18 +113,24 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     let mut mask = mask;
     {
         let mm = cv::mask_to_mat(&mask, w, h)?;
-        let mut lab = Mat::default();
-        let n = opencv::imgproc::connected_components(&mm, &mut lab, 8, opencv::core::CV_32S).map_err(cv_err)? as usize;
+        let (mut lab, mut stats, mut centroids) = (Mat::default(), Mat::default(), Mat::default());
+        let n = opencv::imgproc::connected_components_with_stats(&mm, &mut lab, &mut stats, &mut centroids, 8, opencv::core::CV_32S)
+            .map_err(cv_err)? as usize;
         let lab = lab.data_typed::<i32>().map_err(cv_err)?;
-        let mut members: Vec<Vec<usize>> = vec![Vec::new(); n];
-        for i in 0..w * h {
-            let l = lab[i] as usize;
-            if l > 0 {
-                members[l].push(i);
+        let stats = stats.data_typed::<i32>().map_err(cv_err)?;
+        // Only the regions found too large by their area (the last column
+        // of a statistics row) have their pixels gathered; most images have
+        // none, and then the label plane is not read.
+        let big = std::f64::consts::PI * p.r_max * p.r_max;
+        let mut members: Vec<Option<Vec<usize>>> = (0..n).map(|l| (l > 0 && stats[l * 5 + 4] as f64 > big).then(Vec::new)).collect();
+        if members.iter().any(Option::is_some) {
+            for i in 0..w * h {
+                if let Some(px) = &mut members[lab[i] as usize] {
+                    px.push(i);
+                }
             }
         }
-        let big = std::f64::consts::PI * p.r_max * p.r_max;
-        for px in members.iter().filter(|v| v.len() as f64 > big) {
+        for px in members.iter().flatten() {
             let vals: Vec<f32> = px.iter().map(|&i| s.data[i]).collect();
             let base = cv::median(&vals);
             for &i in px {
@@ -149,11 +154,11 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // to the local maximum. Blur and the half-maximum cut fill the neck
     // between touching somata in the mask, but their brightness still dips
     // there; a soma's own centre is its brightest part.
-    let mut surf = dt.clone();
-    for i in 0..w * h {
-        let rel = ((s.data[i] - m) / (local_max.data[i] - m).max(1e-6)).clamp(0.0, 1.0);
-        surf.data[i] *= rel;
-    }
+    let surf = Gray {
+        w,
+        h,
+        data: dt.data.iter().zip(&s.data).zip(&local_max.data).map(|((&d, &v), &lm)| d * ((v - m) / (lm - m).max(1e-6)).clamp(0.0, 1.0)).collect(),
+    };
     let markers = find_markers(&surf, &mask, p.r_min);
     let labels = watershed(&surf, &mask, &markers);
     // Region statistics.
@@ -330,12 +335,18 @@ pub fn local_threshold(s: &Gray, win: usize, z: f32, sd_floor: f32, thr_max: f32
         (i0, i1, (t - i0 as f32).clamp(0.0, 1.0))
     };
     let xs: Vec<(usize, usize, f32)> = (0..w).map(|x| coord(x, bw)).collect();
+    // The interpolation along x depends only on the pair of block rows, which
+    // changes once per block: it is made once per pair, and each pixel row
+    // only blends the two.
+    let along_x = |by: usize| -> Vec<f32> { xs.iter().map(|&(x0, x1, fx)| bt[by * bw + x0] * (1.0 - fx) + bt[by * bw + x1] * fx).collect() };
     let mut out = vec![0f32; w * h];
+    let (mut pair, mut a, mut b) = ((usize::MAX, usize::MAX), Vec::new(), Vec::new());
     for y in 0..h {
         let (y0, y1, fy) = coord(y, bh);
-        for (o, &(x0, x1, fx)) in out[y * w..(y + 1) * w].iter_mut().zip(&xs) {
-            let a = bt[y0 * bw + x0] * (1.0 - fx) + bt[y0 * bw + x1] * fx;
-            let b = bt[y1 * bw + x0] * (1.0 - fx) + bt[y1 * bw + x1] * fx;
+        if (y0, y1) != pair {
+            (pair, a, b) = ((y0, y1), along_x(y0), along_x(y1));
+        }
+        for ((o, &a), &b) in out[y * w..(y + 1) * w].iter_mut().zip(&a).zip(&b) {
             *o = (a * (1.0 - fy) + b * fy).min(thr_max);
         }
     }
@@ -359,16 +370,14 @@ pub fn basin_peaks(s: &Gray, thr: f32, dynamic: f32, at: &[usize]) -> Vec<f32> {
     }
     // Sort keys: the value's bits mapped to an unsigned order (flipped, so
     // brightest first) above the pixel index; sorting plain integers is
-    // several times faster than comparing through the image.
+    // several times faster than comparing through the image. The keys are
+    // made in index order, so a stable sort by the value alone orders them
+    // as a sort of the whole key would.
     let mut order: Vec<u64> = (0..w * h)
         .filter(|&i| s.data[i] > thr)
-        .map(|i| {
-            let b = s.data[i].to_bits();
-            let ord = if b >> 31 == 1 { !b } else { b | 0x8000_0000 };
-            (u64::from(!ord) << 32) | i as u64
-        })
+        .map(|i| (u64::from(!cv::total_order_bits(s.data[i])) << 32) | i as u64)
         .collect();
-    order.sort_unstable();
+    radix_sort_high(&mut order);
     const NONE: u32 = u32::MAX;
     // Basin of each flooded pixel (as first joined), parent links between
     // basins and each basin's peak.
@@ -384,9 +393,23 @@ pub fn basin_peaks(s: &Gray, thr: f32, dynamic: f32, at: &[usize]) -> Vec<f32> {
         x
     }
     let mut roots: Vec<u32> = Vec::with_capacity(4);
-    for &k in &order {
+    // Pixels this far ahead in the order have their neighbourhood fetched.
+    const AHEAD: usize = 16;
+    for (n, &k) in order.iter().enumerate() {
+        if let Some(&ahead) = order.get(n + AHEAD) {
+            let j = (ahead & 0xFFFF_FFFF) as usize;
+            cv::prefetch(&basin[j]);
+            if j >= w {
+                cv::prefetch(&basin[j - w]);
+            }
+            if j + w < basin.len() {
+                cv::prefetch(&basin[j + w]);
+            }
+        }
         let i = (k & 0xFFFF_FFFF) as usize;
-        let v = s.data[i];
+        // The value from its key, not from the image: read in this order,
+        // the image is a cache miss a pixel.
+        let v = cv::from_total_order_bits(!((k >> 32) as u32));
         let (x, y) = (i % w, i / w);
         let nb = [
             if x > 0 { basin[i - 1] } else { NONE },
@@ -419,6 +442,41 @@ pub fn basin_peaks(s: &Gray, thr: f32, dynamic: f32, at: &[usize]) -> Vec<f32> {
         }
     }
     at.iter().map(|&i| if basin[i] == NONE { s.data[i] } else { peak[root(&mut parent, basin[i]) as usize] }).collect()
+}
+
+/// Stable sort of `keys` by their upper 32 bits: a least-significant-digit
+/// radix sort in three passes of 11 bits, each a counting scatter, in place
+/// of the comparison sort's log2(n) passes over the keys. A pass whose
+/// digit is the same in every key would leave the order as it is and is
+/// skipped (the values of one image share their exponent bits).
+fn radix_sort_high(keys: &mut Vec<u64>) {
+    const BITS: u32 = 11;
+    const BUCKETS: usize = 1 << BITS;
+    let digit = |k: u64, pass: u32| ((k >> (32 + BITS * pass)) as usize) & (BUCKETS - 1);
+    let mut hist = vec![[0usize; BUCKETS]; 3];
+    for &k in keys.iter() {
+        for (pass, hp) in hist.iter_mut().enumerate() {
+            hp[digit(k, pass as u32)] += 1;
+        }
+    }
+    let mut buf = vec![0u64; keys.len()];
+    for (pass, hp) in hist.iter().enumerate() {
+        if hp.iter().any(|&c| c == keys.len()) {
+            continue;
+        }
+        let mut pos = [0usize; BUCKETS];
+        let mut at = 0;
+        for (p, &c) in pos.iter_mut().zip(hp) {
+            *p = at;
+            at += c;
+        }
+        for &k in keys.iter() {
+            let d = digit(k, pass as u32);
+            buf[pos[d]] = k;
+            pos[d] += 1;
+        }
+        std::mem::swap(keys, &mut buf);
+    }
 }
 
 /// OpenCV's exact Euclidean distance transform (`DIST_L2`, precise) of a
@@ -794,24 +852,24 @@ fn line_min(dt: &Gray, a: (usize, usize), b: (usize, usize)) -> f32 {
     m
 }
 
-#[derive(PartialEq)]
-struct Item(f32, u64, usize);
-impl Eq for Item {}
-impl PartialOrd for Item {
-    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
-        Some(self.cmp(o))
-    }
-}
-impl Ord for Item {
-    // Highest distance first; ties go to the earliest queued (deterministic).
-    fn cmp(&self, o: &Self) -> Ordering {
-        self.0.total_cmp(&o.0).then(o.1.cmp(&self.1))
-    }
-}
-
 /// Priority flooding from the markers over the mask, highest distance first:
 /// the watershed of the negated distance transform.
 pub fn watershed(dt: &Gray, mask: &[u8], markers: &[(usize, usize)]) -> Vec<u32> {
+    // Ties go to the earliest queued, so the order of the queue is total and
+    // any priority queue floods alike. Each pixel is queued at most once
+    // (and each marker), so on any image the loader accepts the sequence
+    // number fits in 32 bits beside the distance's: one integer compares
+    // faster than a float and a sequence number.
+    if dt.data.len() + markers.len() < u32::MAX as usize {
+        flood(dt, mask, markers, |v, seq| (u64::from(cv::total_order_bits(v)) << 32) | u64::from(!(seq as u32)))
+    } else {
+        flood(dt, mask, markers, |v, seq| (cv::total_order_bits(v), std::cmp::Reverse(seq)))
+    }
+}
+
+/// [`watershed`] with the queue ordered by `key(distance, sequence number)`
+/// (largest first).
+fn flood<K: Ord>(dt: &Gray, mask: &[u8], markers: &[(usize, usize)], key: impl Fn(f32, u64) -> K) -> Vec<u32> {
     let (w, h) = (dt.w, dt.h);
     let mut lab = vec![0u32; w * h];
     let mut heap = BinaryHeap::new();
@@ -819,10 +877,10 @@ pub fn watershed(dt: &Gray, mask: &[u8], markers: &[(usize, usize)]) -> Vec<u32>
     for (k, &(x, y)) in markers.iter().enumerate() {
         let i = y * w + x;
         lab[i] = k as u32 + 1;
-        heap.push(Item(dt.data[i], seq, i));
+        heap.push((key(dt.data[i], seq), i));
         seq += 1;
     }
-    while let Some(Item(_, _, i)) = heap.pop() {
+    while let Some((_, i)) = heap.pop() {
         let (x, y) = (i % w, i / w);
         let l = lab[i];
         for (dx, dy) in [(-1i64, 0i64), (1, 0), (0, -1), (0, 1)] {
@@ -833,7 +891,7 @@ pub fn watershed(dt: &Gray, mask: &[u8], markers: &[(usize, usize)]) -> Vec<u32>
             let j = ny as usize * w + nx as usize;
             if mask[j] != 0 && lab[j] == 0 {
                 lab[j] = l;
-                heap.push(Item(dt.data[j], seq, j));
+                heap.push((key(dt.data[j], seq), j));
                 seq += 1;
             }
         }
@@ -1093,6 +1151,26 @@ mod flank {
         assert_eq!(basin_peaks(&g, 0.5, 1.0, &at), vec![10.0, 20.0, 20.0]);
         // A dynamic above the smaller peak's height joins it to the larger.
         assert_eq!(basin_peaks(&g, -1.0, 50.0, &at), vec![20.0, 20.0, 20.0]);
+    }
+}
+
+#[cfg(test)]
+mod radix {
+    use super::*;
+
+    /// The radix sort of keys made in index order equals a full sort, on
+    /// values spread over every digit and on values sharing their upper ones.
+    #[test]
+    fn radix_sort_equals_a_full_sort() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for spread in [u32::MAX, 0x3FF, 7] {
+            let mut keys: Vec<u64> = (0..5000u64).map(|i| (u64::from(rng.random::<u32>() & spread) << 32) | i).collect();
+            let mut want = keys.clone();
+            want.sort_unstable();
+            radix_sort_high(&mut keys);
+            assert_eq!(keys, want, "spread {spread:#x}");
+        }
     }
 }
 
