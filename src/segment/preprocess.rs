@@ -26,12 +26,16 @@ pub struct Prepared {
 /// objects are the tail on one side of it.
 pub fn detect_modality(g: &Gray) -> Modality {
     let stride = (g.data.len() / 200_000).max(1);
-    let mut s: Vec<f32> = g.data.iter().step_by(stride).copied().collect();
+    let mut s: Vec<u32> = g.data.iter().step_by(stride).map(|&v| cv::total_order_bits(v)).collect();
     if s.is_empty() {
         return Modality::Phase;
     }
-    s.sort_by(|a, b| a.total_cmp(b));
-    let q = |p: f64| s[((s.len() - 1) as f64 * p) as usize];
+    // Three order statistics of the sample, each selected (on integer
+    // keys in the floats' `total_cmp` order) rather than sorting it all.
+    let mut q = |p: f64| {
+        let k = ((s.len() - 1) as f64 * p) as usize;
+        cv::from_total_order_bits(*s.select_nth_unstable(k).1)
+    };
     let (lo, med, hi) = (q(0.01), q(0.5), q(0.99));
     if hi - lo < 1e-6 {
         return Modality::Phase;
@@ -108,12 +112,6 @@ pub fn fit_quadratic(g: &Gray) -> Vec<f64> {
     solve(&keep).unwrap_or(c1).to_vec()
 }
 
-/// The fitted illumination at (u, v), both in [-0.5, 0.5).
-#[inline]
-fn quadratic_at(c: &[f64], u: f64, v: f64) -> f32 {
-    (c[0] + c[1] * u + c[2] * v + c[3] * u * u + c[4] * u * v + c[5] * v * v) as f32
-}
-
 /// Background at the scale of `radius_px`: grey opening (objects narrower than
 /// the disc vanish) on a block-averaged copy, smoothed and scaled back up.
 /// Working on the reduced copy keeps this cheap on large images.
@@ -170,8 +168,13 @@ pub fn prepare(img: &Gray, modality: Modality, bg_radius_px: f64) -> Result<Prep
         (m, m)
     };
     let floor = (bg_level.abs() * 0.05).max(1e-4);
-    for i in 0..corr.data.len() {
-        corr.data[i] = if divide { den.data[i] / bg.data[i].max(floor) - 1.0 } else { den.data[i] - bg.data[i] };
+    // The branch on the modality is taken once, outside the loops, so each
+    // loop vectorises.
+    let pixels = corr.data.iter_mut().zip(&den.data).zip(&bg.data);
+    if divide {
+        pixels.for_each(|((c, &d), &b)| *c = d / b.max(floor) - 1.0);
+    } else {
+        pixels.for_each(|((c, &d), &b)| *c = d - b);
     }
     let (m, s) = cv::robust_stats(&corr.data);
     let s = s.max(1e-6);
@@ -179,13 +182,20 @@ pub fn prepare(img: &Gray, modality: Modality, bg_radius_px: f64) -> Result<Prep
 
     let c = fit_quadratic(&den);
     // The illumination fit is evaluated row by row as it is used, not
-    // stored as a plane of its own.
+    // stored as a plane of its own, at (u, v) in [-0.5, 0.5) as fitted. Its
+    // terms in u alone are the same in every row and are made once; each
+    // pixel adds the terms in the order a + bu + cv + du^2 + euv + fv^2, in
+    // which the fit is written, so the value is the same as from one
+    // expression per pixel.
+    let us: Vec<f64> = (0..img.w).map(|x| x as f64 / img.w as f64 - 0.5).collect();
+    let terms_x: Vec<[f64; 3]> = us.iter().map(|&u| [c[1] * u, c[3] * u * u, c[4] * u]).collect();
     let mut flat = Gray::new(img.w, img.h);
     for y in 0..img.h {
         let v = y as f64 / img.h as f64 - 0.5;
+        let (cv, cvv) = (c[2] * v, c[5] * v * v);
         let row = y * img.w..(y + 1) * img.w;
-        for (x, (o, &d)) in flat.data[row.clone()].iter_mut().zip(&den.data[row]).enumerate() {
-            let q = quadratic_at(&c, x as f64 / img.w as f64 - 0.5, v);
+        for ((o, &d), t) in flat.data[row.clone()].iter_mut().zip(&den.data[row]).zip(&terms_x) {
+            let q = (c[0] + t[0] + cv + t[1] + t[2] * v + cvv) as f32;
             *o = if divide { d / q.max(floor) - 1.0 } else { d - q };
         }
     }
