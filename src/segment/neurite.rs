@@ -82,15 +82,65 @@ pub fn hysteresis(r: &Gray, low: f32, high: f32, min_px: usize) -> Result<Vec<u8
         .collect())
 }
 
-/// Neighbours of p in the order P2..P9 (N, NE, E, SE, S, SW, W, NW).
+/// The 8-neighbourhood of the pixel at index `i` (not on the image border)
+/// of a 0/1 mask as a byte: bit k is neighbour P(k+2) of Zhang and Suen,
+/// in the order N, NE, E, SE, S, SW, W, NW.
 #[inline]
-fn nbrs(m: &[u8], w: usize, x: usize, y: usize) -> [u8; 8] {
-    let g = |dx: i64, dy: i64| m[((y as i64 + dy) as usize) * w + (x as i64 + dx) as usize];
-    [g(0, -1), g(1, -1), g(1, 0), g(1, 1), g(0, 1), g(-1, 1), g(-1, 0), g(-1, -1)]
+fn code_at(m: &[u8], w: usize, i: usize) -> usize {
+    let p = [m[i - w], m[i - w + 1], m[i + 1], m[i + w + 1], m[i + w], m[i + w - 1], m[i - 1], m[i - w - 1]];
+    p.iter().enumerate().fold(0, |c, (k, &v)| c | (v as usize) << k)
 }
 
-/// Zhang-Suen thinning (1984). The one-pixel border is cleared first so the
-/// neighbourhood reads never leave the image.
+/// Bit k of a neighbourhood code, as 0 or 1.
+const fn bit(c: usize, k: usize) -> u8 {
+    ((c >> (k % 8)) & 1) as u8
+}
+
+/// 0->1 transitions around the neighbourhood `c`, in order.
+const fn transitions(c: usize) -> u8 {
+    let mut a = 0;
+    let mut k = 0;
+    while k < 8 {
+        if bit(c, k) == 0 && bit(c, k + 1) == 1 {
+            a += 1;
+        }
+        k += 1;
+    }
+    a
+}
+
+/// Zhang and Suen's deletion test, for each sub-iteration and each
+/// neighbourhood code: 2 to 6 set neighbours, one 0->1 transition, and the
+/// sub-iteration's two products of P2, P4, P6, P8 zero. A table look-up per
+/// pixel in place of the test.
+const DELETABLE: [[bool; 256]; 2] = {
+    let mut t = [[false; 256]; 2];
+    let mut c = 0;
+    while c < 256 {
+        let (p2, p4, p6, p8) = (bit(c, 0), bit(c, 2), bit(c, 4), bit(c, 6));
+        let b = c.count_ones();
+        if b >= 2 && b <= 6 && transitions(c) == 1 {
+            t[0][c] = p2 * p4 * p6 == 0 && p4 * p6 * p8 == 0;
+            t[1][c] = p2 * p4 * p8 == 0 && p2 * p6 * p8 == 0;
+        }
+        c += 1;
+    }
+    t
+};
+
+/// [`crossing`] of each neighbourhood code.
+const CROSSING: [u8; 256] = {
+    let mut t = [0; 256];
+    let mut c = 0;
+    while c < 256 {
+        t[c] = transitions(c);
+        c += 1;
+    }
+    t
+};
+
+/// Zhang-Suen thinning (1984) of a 0/1 mask. The one-pixel border is
+/// cleared first so the neighbourhood reads never leave the image.
 pub fn thin(mask: &[u8], w: usize, h: usize) -> Vec<u8> {
     let mut m = mask.to_vec();
     if w < 3 || h < 3 {
@@ -108,30 +158,12 @@ pub fn thin(mask: &[u8], w: usize, h: usize) -> Vec<u8> {
     let mut del = Vec::new();
     loop {
         let mut changed = false;
-        for step in 0..2 {
+        for deletable in &DELETABLE {
             del.clear();
             for &i in &active {
-                if m[i] == 0 {
-                    continue;
-                }
-                let (x, y) = (i % w, i / w);
-                let p = nbrs(&m, w, x, y);
-                let b: u8 = p.iter().sum();
-                if !(2..=6).contains(&b) {
-                    continue;
-                }
-                let mut a = 0;
-                for k in 0..8 {
-                    if p[k] == 0 && p[(k + 1) % 8] == 1 {
-                        a += 1;
-                    }
-                }
-                if a != 1 {
-                    continue;
-                }
-                let (p2, p4, p6, p8) = (p[0], p[2], p[4], p[6]);
-                let ok = if step == 0 { p2 * p4 * p6 == 0 && p4 * p6 * p8 == 0 } else { p2 * p4 * p8 == 0 && p2 * p6 * p8 == 0 };
-                if ok {
+                // Set pixels are off the cleared border: the neighbours
+                // are read by index, without the coordinates' divisions.
+                if m[i] != 0 && deletable[code_at(&m, w, i)] {
                     del.push(i);
                 }
             }
@@ -148,22 +180,14 @@ pub fn thin(mask: &[u8], w: usize, h: usize) -> Vec<u8> {
     m
 }
 
-/// Crossing number: 0->1 transitions around the 8-neighbourhood. 1 is an
-/// end, 2 a line pixel, 3 or more a junction; robust to staircase corners
-/// that a plain neighbour count would call junctions.
+/// Crossing number of the pixel at (x, y), not on the border, of a 0/1
+/// mask: 0->1 transitions around the 8-neighbourhood. 1 is an end, 2 a
+/// line pixel, 3 or more a junction (0 an isolated pixel or one with all
+/// neighbours set); robust to staircase corners that a plain neighbour
+/// count would call junctions.
 #[inline]
 pub fn crossing(m: &[u8], w: usize, x: usize, y: usize) -> u8 {
-    let p = nbrs(m, w, x, y);
-    let mut a = 0;
-    for k in 0..8 {
-        if p[k] == 0 && p[(k + 1) % 8] == 1 {
-            a += 1;
-        }
-    }
-    if a == 0 && p.iter().all(|&v| v == 1) {
-        return 0;
-    }
-    a
+    CROSSING[code_at(m, w, y * w + x)]
 }
 
 pub const OFFS: [(i64, i64); 8] = [(0, -1), (1, -1), (1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1)];
