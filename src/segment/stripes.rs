@@ -193,40 +193,29 @@ pub fn detect(flat: &Gray, exclude: Option<&[u8]>, um_per_px: f64, p: StripePx) 
     Ok(Some(Detection { stripes: Stripes { angle_deg: angle, period_um, width_um, phase_um }, snr }))
 }
 
+/// Frequencies per pass over a row in [`dtft_argmax`], their cosines and
+/// sines interleaved per x in one table: each sum still adds its terms in
+/// x order (the same result), but the sixteen chains of additions run side
+/// by side in vector lanes.
+const GROUP: usize = 8;
+
 /// The (fx, fy) of largest |sum g(x,y) exp(-2 pi i (fx x + fy y))| on a grid,
 /// computed separably (row sums per fx, then column sums per fy).
 fn dtft_argmax(g: &[f32], w: usize, h: usize, fxs: &[f64], fys: &[f64]) -> (f64, f64) {
-    // Eight frequencies per pass over a row, their cosines and sines
-    // interleaved per x in one table: each sum still adds its terms in x
-    // order (the same result), but the sixteen chains of additions run side
-    // by side in vector lanes. A last, partial group is padded with zero
-    // terms whose sums are not read.
-    const K: usize = 8;
-    let groups = fxs.len().div_ceil(K);
-    let mut tables = vec![0f64; groups * w * 2 * K];
+    // A last, partial group of `GROUP` frequencies is padded with zero terms
+    // whose sums are not read.
+    let groups = fxs.len().div_ceil(GROUP);
+    let mut tables = vec![0f64; groups * w * 2 * GROUP];
     for (j, &fx) in fxs.iter().enumerate() {
-        let tab = &mut tables[(j / K) * w * 2 * K..];
+        let tab = &mut tables[(j / GROUP) * w * 2 * GROUP..];
         for x in 0..w {
             let a = -2.0 * PI * fx * x as f64;
-            tab[x * 2 * K + j % K] = a.cos();
-            tab[x * 2 * K + K + j % K] = a.sin();
+            tab[x * 2 * GROUP + j % GROUP] = a.cos();
+            tab[x * 2 * GROUP + GROUP + j % GROUP] = a.sin();
         }
     }
     let mut rows = vec![(0f64, 0f64); fxs.len() * h];
-    for (c, tab) in tables.chunks_exact(w * 2 * K).enumerate() {
-        for y in 0..h {
-            let mut acc = [0f64; 2 * K];
-            for (&v, t) in g[y * w..(y + 1) * w].iter().zip(tab.chunks_exact(2 * K)) {
-                let v = v as f64;
-                for (a, &t) in acc.iter_mut().zip(t) {
-                    *a += v * t;
-                }
-            }
-            for t in 0..K.min(fxs.len() - c * K) {
-                rows[(c * K + t) * h + y] = (acc[t], acc[K + t]);
-            }
-        }
-    }
+    row_sums(g, w, h, &tables, fxs.len(), &mut rows);
     let mut best = (f64::MIN, fxs[0], fys[0]);
     for &fy in fys {
         let (cs, sn): (Vec<f64>, Vec<f64>) = (0..h).map(|y| {
@@ -247,6 +236,46 @@ fn dtft_argmax(g: &[f32], w: usize, h: usize, fxs: &[f64], fys: &[f64]) -> (f64,
         }
     }
     (best.1, best.2)
+}
+
+/// The row sums of [`dtft_argmax`]: row `y` of `g` against each group of
+/// [`GROUP`] frequencies' interleaved cosines and sines (`nf` in all), into
+/// `rows[f * h + y]`.
+fn row_sums(g: &[f32], w: usize, h: usize, tables: &[f64], nf: usize, rows: &mut [(f64, f64)]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2 (checked); the body is safe code.
+        unsafe { row_sums_avx2(g, w, h, tables, nf, rows) };
+        return;
+    }
+    row_sums_body(g, w, h, tables, nf, rows);
+}
+
+/// [`row_sums_body`] in 4-lane vectors. Without FMA enabled each term is
+/// still a rounded product added to its own sum, as in any other lane width.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn row_sums_avx2(g: &[f32], w: usize, h: usize, tables: &[f64], nf: usize, rows: &mut [(f64, f64)]) {
+    row_sums_body(g, w, h, tables, nf, rows)
+}
+
+/// The portable body, instantiated per target feature.
+#[inline(always)]
+fn row_sums_body(g: &[f32], w: usize, h: usize, tables: &[f64], nf: usize, rows: &mut [(f64, f64)]) {
+    for (c, tab) in tables.chunks_exact(w * 2 * GROUP).enumerate() {
+        for y in 0..h {
+            let mut acc = [0f64; 2 * GROUP];
+            for (&v, t) in g[y * w..(y + 1) * w].iter().zip(tab.chunks_exact(2 * GROUP)) {
+                let v = v as f64;
+                for (a, &t) in acc.iter_mut().zip(t) {
+                    *a += v * t;
+                }
+            }
+            for t in 0..GROUP.min(nf - c * GROUP) {
+                rows[(c * GROUP + t) * h + y] = (acc[t], acc[GROUP + t]);
+            }
+        }
+    }
 }
 
 /// Width and phase from the image folded modulo the period along the
