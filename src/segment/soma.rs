@@ -161,20 +161,38 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     };
     let markers = find_markers(&surf, &mask, p.r_min);
     let labels = watershed(&surf, &mask, &markers);
-    // Region statistics.
+    // Region statistics in one pass over the labels: centroid sums, area,
+    // inscribed radius, the brightest pixel (the first in raster order
+    // among equals) and whether a region touches another (4-adjacent).
     let n = markers.len();
     let mut sx = vec![0f64; n + 1];
     let mut sy = vec![0f64; n + 1];
     let mut area = vec![0usize; n + 1];
     let mut inscribed = vec![0f32; n + 1];
+    let mut peak = vec![f32::MIN; n + 1];
+    let mut peak_at = vec![0usize; n + 1];
+    let mut touches = vec![false; n + 1];
     for y in 0..h {
         for x in 0..w {
-            let l = labels[y * w + x] as usize;
-            if l > 0 {
-                inscribed[l] = inscribed[l].max(dt.data[y * w + x]);
-                sx[l] += x as f64 + 0.5;
-                sy[l] += y as f64 + 0.5;
-                area[l] += 1;
+            let i = y * w + x;
+            let l = labels[i] as usize;
+            if l == 0 {
+                continue;
+            }
+            inscribed[l] = inscribed[l].max(dt.data[i]);
+            sx[l] += x as f64 + 0.5;
+            sy[l] += y as f64 + 0.5;
+            area[l] += 1;
+            if s.data[i] > peak[l] {
+                peak[l] = s.data[i];
+                peak_at[l] = i;
+            }
+            for j in [(x + 1 < w).then(|| i + 1), (y + 1 < h).then(|| i + w)].into_iter().flatten() {
+                let k = labels[j] as usize;
+                if k != 0 && k != l {
+                    touches[l] = true;
+                    touches[k] = true;
+                }
             }
         }
     }
@@ -183,15 +201,6 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // soma stands out from what surrounds it by at least 30% of its height
     // above the background; a flat patch of bright substrate that passed
     // the cuts does not.
-    let mut peak = vec![f32::MIN; n + 1];
-    let mut peak_at = vec![0usize; n + 1];
-    for i in 0..w * h {
-        let l = labels[i] as usize;
-        if l > 0 && s.data[i] > peak[l] {
-            peak[l] = s.data[i];
-            peak_at[l] = i;
-        }
-    }
     // Flanks: the half-maximum cut above measures each pixel against the
     // brightest pixel within 1.5 r_min, so a region beyond that reach keeps
     // pixels that lie on the flank of a brighter object: a patch of dense
@@ -247,25 +256,6 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         });
         area_ext
     };
-    let mut touches = vec![false; n + 1];
-    for y in 0..h {
-        for x in 0..w {
-            let l = labels[y * w + x];
-            if l == 0 {
-                continue;
-            }
-            let right = x + 1 < w && labels[y * w + x + 1] != 0 && labels[y * w + x + 1] != l;
-            let down = y + 1 < h && labels[(y + 1) * w + x] != 0 && labels[(y + 1) * w + x] != l;
-            if right {
-                touches[l as usize] = true;
-                touches[labels[y * w + x + 1] as usize] = true;
-            }
-            if down {
-                touches[l as usize] = true;
-                touches[labels[(y + 1) * w + x] as usize] = true;
-            }
-        }
-    }
     let a_min = std::f64::consts::PI * p.r_min * p.r_min;
     let a_max = std::f64::consts::PI * p.r_max * p.r_max;
     let mut remap = vec![0u32; n + 1];
@@ -855,28 +845,71 @@ fn line_min(dt: &Gray, a: (usize, usize), b: (usize, usize)) -> f32 {
 /// Priority flooding from the markers over the mask, highest distance first:
 /// the watershed of the negated distance transform.
 pub fn watershed(dt: &Gray, mask: &[u8], markers: &[(usize, usize)]) -> Vec<u32> {
+    let (w, h) = (dt.w, dt.h);
+    let mut lab = vec![0u32; w * h];
+    for (k, &(x, y)) in markers.iter().enumerate() {
+        lab[y * w + x] = k as u32 + 1;
+    }
+    // Floods meet only within a region of the mask (4-connected, as they
+    // move; a marker counts as part of it), and the order of the queue
+    // within a region does not depend on the others. A region holding one
+    // marker is that marker's whole, found by a plain breadth-first search;
+    // only regions holding several are flooded through the queue (most
+    // somata stand alone).
+    let mut region = vec![0u32; w * h];
+    let mut shared: Vec<bool> = Vec::new();
+    let mut px: Vec<usize> = Vec::new();
+    for &(x, y) in markers {
+        let i = y * w + x;
+        if region[i] != 0 {
+            continue;
+        }
+        let id = shared.len() as u32 + 1;
+        region[i] = id;
+        px.clear();
+        px.push(i);
+        let mut seeds = 0;
+        let mut k = 0;
+        while let Some(&p) = px.get(k) {
+            k += 1;
+            seeds += usize::from(lab[p] != 0);
+            let (x, y) = (p % w, p / w);
+            for j in [(x > 0).then(|| p - 1), (x + 1 < w).then(|| p + 1), (y > 0).then(|| p - w), (y + 1 < h).then(|| p + w)].into_iter().flatten() {
+                if (mask[j] != 0 || lab[j] != 0) && region[j] == 0 {
+                    region[j] = id;
+                    px.push(j);
+                }
+            }
+        }
+        shared.push(seeds > 1);
+        if seeds == 1 {
+            let l = lab[i];
+            for &p in &px {
+                lab[p] = l;
+            }
+        }
+    }
+    let seeds: Vec<usize> = markers.iter().map(|&(x, y)| y * w + x).filter(|&i| shared[region[i] as usize - 1]).collect();
     // Ties go to the earliest queued, so the order of the queue is total and
     // any priority queue floods alike. Each pixel is queued at most once
     // (and each marker), so on any image the loader accepts the sequence
     // number fits in 32 bits beside the distance's: one integer compares
     // faster than a float and a sequence number.
     if dt.data.len() + markers.len() < u32::MAX as usize {
-        flood(dt, mask, markers, |v, seq| (u64::from(cv::total_order_bits(v)) << 32) | u64::from(!(seq as u32)))
+        flood(dt, mask, &mut lab, &seeds, |v, seq| (u64::from(cv::total_order_bits(v)) << 32) | u64::from(!(seq as u32)));
     } else {
-        flood(dt, mask, markers, |v, seq| (cv::total_order_bits(v), std::cmp::Reverse(seq)))
+        flood(dt, mask, &mut lab, &seeds, |v, seq| (cv::total_order_bits(v), std::cmp::Reverse(seq)));
     }
+    lab
 }
 
-/// [`watershed`] with the queue ordered by `key(distance, sequence number)`
-/// (largest first).
-fn flood<K: Ord>(dt: &Gray, mask: &[u8], markers: &[(usize, usize)], key: impl Fn(f32, u64) -> K) -> Vec<u32> {
+/// The queue of [`watershed`] from the labelled pixels `seeds`, ordered by
+/// `key(distance, sequence number)` (largest first).
+fn flood<K: Ord>(dt: &Gray, mask: &[u8], lab: &mut [u32], seeds: &[usize], key: impl Fn(f32, u64) -> K) {
     let (w, h) = (dt.w, dt.h);
-    let mut lab = vec![0u32; w * h];
     let mut heap = BinaryHeap::new();
     let mut seq = 0u64;
-    for (k, &(x, y)) in markers.iter().enumerate() {
-        let i = y * w + x;
-        lab[i] = k as u32 + 1;
+    for &i in seeds {
         heap.push((key(dt.data[i], seq), i));
         seq += 1;
     }
@@ -896,7 +929,6 @@ fn flood<K: Ord>(dt: &Gray, mask: &[u8], markers: &[(usize, usize)], key: impl F
             }
         }
     }
-    lab
 }
 
 #[cfg(test)]
@@ -1151,6 +1183,43 @@ mod flank {
         assert_eq!(basin_peaks(&g, 0.5, 1.0, &at), vec![10.0, 20.0, 20.0]);
         // A dynamic above the smaller peak's height joins it to the larger.
         assert_eq!(basin_peaks(&g, -1.0, 50.0, &at), vec![20.0, 20.0, 20.0]);
+    }
+}
+
+#[cfg(test)]
+mod watershed_regions {
+    use super::*;
+
+    /// Flooding through the queue only the regions shared by several
+    /// markers gives the labels of one flood from all markers (with the
+    /// wide key), on seeded random masks whose distances tie often.
+    #[test]
+    fn flooding_shared_regions_only_equals_one_flood() {
+        use rand::{Rng, SeedableRng};
+        for seed in 0..8u64 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let (w, h) = (rng.random_range(20..120), rng.random_range(20..120));
+            let mut mask = vec![0u8; w * h];
+            for _ in 0..rng.random_range(1..30) {
+                let (cx, cy, r) = (rng.random_range(0.0..w as f64), rng.random_range(0.0..h as f64), rng.random_range(1.0..15.0));
+                for y in 0..h {
+                    for x in 0..w {
+                        if (x as f64 - cx).powi(2) + (y as f64 - cy).powi(2) <= r * r {
+                            mask[y * w + x] = 1;
+                        }
+                    }
+                }
+            }
+            let dt = Gray { w, h, data: (0..w * h).map(|_| rng.random_range(0..6) as f32 * 0.5).collect() };
+            let markers: Vec<(usize, usize)> = (0..w * h).filter(|&i| mask[i] != 0 && rng.random_bool(0.01)).map(|i| (i % w, i / w)).collect();
+            let mut want = vec![0u32; w * h];
+            for (k, &(x, y)) in markers.iter().enumerate() {
+                want[y * w + x] = k as u32 + 1;
+            }
+            let all: Vec<usize> = markers.iter().map(|&(x, y)| y * w + x).collect();
+            flood(&dt, &mask, &mut want, &all, |v, seq| (cv::total_order_bits(v), std::cmp::Reverse(seq)));
+            assert_eq!(watershed(&dt, &mask, &markers), want, "seed {seed}");
+        }
     }
 }
 
