@@ -47,15 +47,32 @@ pub fn detect(flat: &Gray, exclude: Option<&[u8]>, um_per_px: f64, p: StripePx) 
     // Block average over unmasked pixels.
     let mut sum = vec![0f64; sw * sh];
     let mut cnt = vec![0u32; sw * sh];
+    // Row by row, a block's `f` pixels at a time: each block still adds its
+    // pixels in the same order, without a division per pixel.
     for y in 0..sh * f {
-        for x in 0..sw * f {
-            let i = y * w + x;
-            if exclude.is_some_and(|m| m[i] != 0) {
-                continue;
+        let row = &flat.data[y * w..y * w + sw * f];
+        let bs = &mut sum[(y / f) * sw..(y / f + 1) * sw];
+        let bc = &mut cnt[(y / f) * sw..(y / f + 1) * sw];
+        match exclude {
+            Some(m) => {
+                let mrow = &m[y * w..y * w + sw * f];
+                for (((s, c), px), mx) in bs.iter_mut().zip(bc.iter_mut()).zip(row.chunks_exact(f)).zip(mrow.chunks_exact(f)) {
+                    for (&v, &e) in px.iter().zip(mx) {
+                        if e == 0 {
+                            *s += v as f64;
+                            *c += 1;
+                        }
+                    }
+                }
             }
-            let j = (y / f) * sw + x / f;
-            sum[j] += flat.data[i] as f64;
-            cnt[j] += 1;
+            None => {
+                for ((s, c), px) in bs.iter_mut().zip(bc.iter_mut()).zip(row.chunks_exact(f)) {
+                    for &v in px {
+                        *s += v as f64;
+                    }
+                    *c += f as u32;
+                }
+            }
         }
     }
     let total: u64 = cnt.iter().map(|&c| c as u64).sum();
@@ -176,50 +193,29 @@ pub fn detect(flat: &Gray, exclude: Option<&[u8]>, um_per_px: f64, p: StripePx) 
     Ok(Some(Detection { stripes: Stripes { angle_deg: angle, period_um, width_um, phase_um }, snr }))
 }
 
+/// Frequencies per pass over a row in [`dtft_argmax`], their cosines and
+/// sines interleaved per x in one table: each sum still adds its terms in
+/// x order (the same result), but the sixteen chains of additions run side
+/// by side in vector lanes.
+const GROUP: usize = 8;
+
 /// The (fx, fy) of largest |sum g(x,y) exp(-2 pi i (fx x + fy y))| on a grid,
 /// computed separably (row sums per fx, then column sums per fy).
 fn dtft_argmax(g: &[f32], w: usize, h: usize, fxs: &[f64], fys: &[f64]) -> (f64, f64) {
-    let mut rows = vec![(0f64, 0f64); fxs.len() * h];
-    let tables: Vec<(Vec<f64>, Vec<f64>)> = fxs
-        .iter()
-        .map(|&fx| {
-            (0..w)
-                .map(|x| {
-                    let a = -2.0 * PI * fx * x as f64;
-                    (a.cos(), a.sin())
-                })
-                .unzip()
-        })
-        .collect();
-    // Four frequencies per pass over a row: each sum still adds its terms
-    // in x order (the same result), but the four chains of additions
-    // overlap instead of each waiting on its own latency.
-    const K: usize = 4;
-    for (c, chunk) in tables.chunks(K).enumerate() {
-        for y in 0..h {
-            let r = &g[y * w..(y + 1) * w];
-            let mut acc = [(0f64, 0f64); K];
-            if chunk.len() == K {
-                for x in 0..w {
-                    let v = r[x] as f64;
-                    for t in 0..K {
-                        acc[t].0 += v * chunk[t].0[x];
-                        acc[t].1 += v * chunk[t].1[x];
-                    }
-                }
-            } else {
-                for (t, (cs, sn)) in chunk.iter().enumerate() {
-                    for x in 0..w {
-                        acc[t].0 += r[x] as f64 * cs[x];
-                        acc[t].1 += r[x] as f64 * sn[x];
-                    }
-                }
-            }
-            for t in 0..chunk.len() {
-                rows[(c * K + t) * h + y] = acc[t];
-            }
+    // A last, partial group of `GROUP` frequencies is padded with zero terms
+    // whose sums are not read.
+    let groups = fxs.len().div_ceil(GROUP);
+    let mut tables = vec![0f64; groups * w * 2 * GROUP];
+    for (j, &fx) in fxs.iter().enumerate() {
+        let tab = &mut tables[(j / GROUP) * w * 2 * GROUP..];
+        for x in 0..w {
+            let a = -2.0 * PI * fx * x as f64;
+            tab[x * 2 * GROUP + j % GROUP] = a.cos();
+            tab[x * 2 * GROUP + GROUP + j % GROUP] = a.sin();
         }
     }
+    let mut rows = vec![(0f64, 0f64); fxs.len() * h];
+    row_sums(g, w, h, &tables, fxs.len(), &mut rows);
     let mut best = (f64::MIN, fxs[0], fys[0]);
     for &fy in fys {
         let (cs, sn): (Vec<f64>, Vec<f64>) = (0..h).map(|y| {
@@ -240,6 +236,46 @@ fn dtft_argmax(g: &[f32], w: usize, h: usize, fxs: &[f64], fys: &[f64]) -> (f64,
         }
     }
     (best.1, best.2)
+}
+
+/// The row sums of [`dtft_argmax`]: row `y` of `g` against each group of
+/// [`GROUP`] frequencies' interleaved cosines and sines (`nf` in all), into
+/// `rows[f * h + y]`.
+fn row_sums(g: &[f32], w: usize, h: usize, tables: &[f64], nf: usize, rows: &mut [(f64, f64)]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2 (checked); the body is safe code.
+        unsafe { row_sums_avx2(g, w, h, tables, nf, rows) };
+        return;
+    }
+    row_sums_body(g, w, h, tables, nf, rows);
+}
+
+/// [`row_sums_body`] in 4-lane vectors. Without FMA enabled each term is
+/// still a rounded product added to its own sum, as in any other lane width.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn row_sums_avx2(g: &[f32], w: usize, h: usize, tables: &[f64], nf: usize, rows: &mut [(f64, f64)]) {
+    row_sums_body(g, w, h, tables, nf, rows)
+}
+
+/// The portable body, instantiated per target feature.
+#[inline(always)]
+fn row_sums_body(g: &[f32], w: usize, h: usize, tables: &[f64], nf: usize, rows: &mut [(f64, f64)]) {
+    for (c, tab) in tables.chunks_exact(w * 2 * GROUP).enumerate() {
+        for y in 0..h {
+            let mut acc = [0f64; 2 * GROUP];
+            for (&v, t) in g[y * w..(y + 1) * w].iter().zip(tab.chunks_exact(2 * GROUP)) {
+                let v = v as f64;
+                for (a, &t) in acc.iter_mut().zip(t) {
+                    *a += v * t;
+                }
+            }
+            for t in 0..GROUP.min(nf - c * GROUP) {
+                rows[(c * GROUP + t) * h + y] = (acc[t], acc[GROUP + t]);
+            }
+        }
+    }
 }
 
 /// Width and phase from the image folded modulo the period along the
