@@ -451,36 +451,13 @@ unsafe fn vpass4_avx2(src: &[f32], rows: Rows, n: usize, outs: [&mut [f32]; 4], 
 #[inline(always)]
 unsafe fn vpass4_avx2_at(src: &[f32], at: impl Fn(usize) -> usize, n: usize, mut outs: [&mut [f32]; 4], g: &[f32], mut colmax: Option<&mut [f32]>) {
     use std::arch::x86_64::*;
-    let h = g.len() - 1;
     let p = src.as_ptr();
     let mut q0 = 0;
     loop {
         // The last block ends at the row's end (see vpass_body).
         let q = q0.min(n - 8);
-        macro_rules! ld {
-            ($d:expr) => {
-                // SAFETY: row $d holds n sites from at($d), and q + 8 <= n.
-                unsafe { _mm256_loadu_ps(p.add(at($d) + q)) }
-            };
-        }
-        let g0 = _mm256_set1_ps(g[0]);
-        let (c0, c1, c2, c3) = (ld!(h), ld!(h + 1), ld!(h + 2), ld!(h + 3));
-        let (mut a0, mut a1, mut a2, mut a3) = (_mm256_mul_ps(g0, c0), _mm256_mul_ps(g0, c1), _mm256_mul_ps(g0, c2), _mm256_mul_ps(g0, c3));
-        // u_r is input row h + r - k and d_r row h + r + k at tap k (the
-        // initial u3 and d0 are rotated out unread).
-        #[allow(unused_assignments)]
-        let (mut u0, mut u1, mut u2, mut u3) = (c0, c1, c2, c3);
-        #[allow(unused_assignments)]
-        let (mut d0, mut d1, mut d2, mut d3) = (c0, c1, c2, c3);
-        for (k, &gk) in g.iter().enumerate().skip(1) {
-            let gk = _mm256_set1_ps(gk);
-            (u3, u2, u1, u0) = (u2, u1, u0, ld!(h - k));
-            (d0, d1, d2, d3) = (d1, d2, d3, ld!(h + 3 + k));
-            a0 = _mm256_fmadd_ps(gk, _mm256_add_ps(u0, d0), a0);
-            a1 = _mm256_fmadd_ps(gk, _mm256_add_ps(u1, d1), a1);
-            a2 = _mm256_fmadd_ps(gk, _mm256_add_ps(u2, d2), a2);
-            a3 = _mm256_fmadd_ps(gk, _mm256_add_ps(u3, d3), a3);
-        }
+        // SAFETY: row d holds n sites from at(d), and q + 8 <= n.
+        let [a0, a1, a2, a3] = unsafe { four_outputs(p.wrapping_add(q), &at, g) };
         for (out, a) in outs.iter_mut().zip([a0, a1, a2, a3]) {
             // SAFETY: q + 8 <= n = out.len().
             unsafe { _mm256_storeu_ps(out.as_mut_ptr().add(q), a) };
@@ -636,7 +613,9 @@ unsafe fn hpass8_avx2(rows: [&[f32]; 8], p: usize, nx: usize, h: usize, mut outs
     let mut q0 = 0;
     loop {
         let q = q0.min(n - 4);
-        let [a0, a1, a2, a3] = unsafe { four_columns(ext, q, g) };
+        assert!(ext.len() >= 8 * (q + 2 * h + 4));
+        // SAFETY: columns q ..= q + 2h + 3 of eight floats lie in ext (asserted).
+        let [a0, a1, a2, a3] = unsafe { four_outputs(ext.as_ptr().add(8 * q), &|d| 8 * d, g) };
         // SAFETY: columns q .. q + 4 < n of res.
         unsafe {
             for (k, a) in [a0, a1, a2, a3].into_iter().enumerate() {
@@ -667,29 +646,31 @@ unsafe fn hpass8_avx2(rows: [&[f32]; 8], p: usize, nx: usize, h: usize, mut outs
     }
 }
 
-/// Columns `q .. q + 4` of the pass over the transposed rows `ext` (column
-/// `e` in `ext[8 e .. 8 e + 8]`, `q + 3 + 2h` the last one read): the
-/// rotation of [`vpass4_avx2_at`], along the columns.
+/// Four outputs of a pass whose input `d` (0 ..= 2h + 3) is the register
+/// at `base + at(d)`, output `r` centred on input `h + r`: each tap loads
+/// two inputs for the four, the others rotate through registers (output
+/// `r`'s upper input at tap k is output `r - 1`'s at tap k - 1, its lower
+/// one output `r + 1`'s). The rows of [`vpass4`], the columns of [`hpass8`].
 ///
 /// # Safety
-/// AVX2 and FMA must be present and `ext` must hold `q + 2h + 4` columns.
+/// AVX2 and FMA must be present, and eight floats readable at
+/// `base + at(d)` for every d in 0 ..= 2h + 3.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-unsafe fn four_columns(ext: &[f32], q: usize, g: &[f32]) -> [std::arch::x86_64::__m256; 4] {
+unsafe fn four_outputs(base: *const f32, at: &impl Fn(usize) -> usize, g: &[f32]) -> [std::arch::x86_64::__m256; 4] {
     use std::arch::x86_64::*;
     let h = g.len() - 1;
-    assert!(ext.len() >= 8 * (q + 2 * h + 4));
-    let base = ext.as_ptr().wrapping_add(8 * q);
     macro_rules! ld {
         ($d:expr) => {
-            // SAFETY: column q + $d <= q + 2h + 3 is inside ext (asserted).
-            unsafe { _mm256_loadu_ps(base.add(8 * ($d))) }
+            // SAFETY: readable by the caller's contract.
+            unsafe { _mm256_loadu_ps(base.add(at($d))) }
         };
     }
     let g0 = _mm256_set1_ps(g[0]);
     let (c0, c1, c2, c3) = (ld!(h), ld!(h + 1), ld!(h + 2), ld!(h + 3));
     let (mut a0, mut a1, mut a2, mut a3) = (_mm256_mul_ps(g0, c0), _mm256_mul_ps(g0, c1), _mm256_mul_ps(g0, c2), _mm256_mul_ps(g0, c3));
-    // As in vpass4_avx2_at: u_r is column h + r - k, d_r column h + r + k.
+    // u_r is input h + r - k and d_r input h + r + k at tap k (the initial
+    // u3 and d0 are rotated out unread).
     #[allow(unused_assignments)]
     let (mut u0, mut u1, mut u2, mut u3) = (c0, c1, c2, c3);
     #[allow(unused_assignments)]
