@@ -159,7 +159,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         h,
         data: dt.data.iter().zip(&s.data).zip(&local_max.data).map(|((&d, &v), &lm)| d * ((v - m) / (lm - m).max(1e-6)).clamp(0.0, 1.0)).collect(),
     };
-    let markers = find_markers(&surf, &mask, p.r_min);
+    let markers = find_markers(&surf, &dt, &mask, p.r_min);
     let labels = watershed(&surf, &mask, &markers);
     // Region statistics in one pass over the labels: centroid sums, area,
     // inscribed radius, the brightest pixel (the first in raster order
@@ -694,7 +694,7 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, ext_raw: &[u8], 
                 surf.data[k] *= ((v - p.m) / (peak - p.m).max(1e-6)).clamp(0.0, 1.0);
             }
             let bin: Vec<u8> = local.iter().map(|&l| l as u8).collect();
-            let markers = find_markers(&surf, &bin, p.r_small);
+            let markers = find_markers(&surf, &whole, &bin, p.r_small);
             if markers.len() < 2 {
                 continue;
             }
@@ -762,10 +762,22 @@ fn local_dt(local: &[u32], k: u32, bw: usize, bh: usize) -> Result<Gray> {
     })
 }
 
-/// Markers: local maxima of the distance transform, strongest first; a
+/// Markers: local maxima of the marker surface `dt`, strongest first; a
 /// candidate joins an accepted marker when the straight line between them
-/// never dips more than `h` below the candidate (no neck between them).
-pub fn find_markers(dt: &Gray, mask: &[u8], r_min: f64) -> Vec<(usize, usize)> {
+/// never dips more than `h` below the candidate on `dt`, and the shape
+/// (`geo`, the plain distance transform of the mask) has no neck between
+/// them. The distance transform of a convex region is concave, so along a
+/// segment it never falls below the chord between its end values; two
+/// touching or overlapping somata whose neck blur and the half-maximum cut
+/// have filled in (the dip below the lower centre is then a fraction of a
+/// pixel) still fall well below it. It is a neck when the transform falls
+/// more than 1/sqrt(2) px below the chord (a sample rounded to the nearest
+/// pixel lies up to that far off the segment, and the transform changes by
+/// at most the distance moved), each centre lies outside the other's inscribed disc (true of
+/// two discs overlapping by less than the smaller radius; a saddle between
+/// two centres lies inside both), and both inscribed discs are at least
+/// `r_min` (a knob on a soma's edge where a neurite leaves is narrower).
+pub fn find_markers(dt: &Gray, geo: &Gray, mask: &[u8], r_min: f64) -> Vec<(usize, usize)> {
     let (w, h) = (dt.w, dt.h);
     let floor = (0.5 * r_min) as f32;
     let mut cand = Vec::new();
@@ -812,7 +824,10 @@ pub fn find_markers(dt: &Gray, mask: &[u8], r_min: f64) -> Vec<(usize, usize)> {
                     if d > (av + v) as f64 + 1.0 {
                         continue;
                     }
-                    if line_min(dt, (ax, ay), (x, y)) >= v - hdrop {
+                    // A neck in the shape: see the function's doc.
+                    let (g, ga) = (geo.at(x, y), geo.at(ax, ay));
+                    let neck = d > g.max(ga) as f64 && g.min(ga) as f64 >= r_min && chord_deficit(geo, (ax, ay), (x, y)) > std::f32::consts::FRAC_1_SQRT_2;
+                    if line_min(dt, (ax, ay), (x, y)) >= v - hdrop && !neck {
                         merged = true;
                         break 'outer;
                     }
@@ -826,6 +841,23 @@ pub fn find_markers(dt: &Gray, mask: &[u8], r_min: f64) -> Vec<(usize, usize)> {
         }
     }
     acc.into_iter().map(|(_, x, y)| (x, y)).collect()
+}
+
+/// Largest fall of the distance transform below the straight line joining
+/// its values at `a` and `b`, sampled along the segment between them.
+fn chord_deficit(dt: &Gray, a: (usize, usize), b: (usize, usize)) -> f32 {
+    let (dx, dy) = (b.0 as f64 - a.0 as f64, b.1 as f64 - a.1 as f64);
+    let n = dx.abs().max(dy.abs()).ceil().max(1.0) as usize;
+    let (va, vb) = (dt.at(a.0, a.1), dt.at(b.0, b.1));
+    let mut m = 0f32;
+    for k in 0..=n {
+        let t = k as f64 / n as f64;
+        let x = (a.0 as f64 + t * dx).round() as usize;
+        let y = (a.1 as f64 + t * dy).round() as usize;
+        let chord = va + (vb - va) * t as f32;
+        m = m.max(chord - dt.at(x.min(dt.w - 1), y.min(dt.h - 1)));
+    }
+    m
 }
 
 /// Smallest distance-transform value sampled along a straight line.
@@ -1268,5 +1300,46 @@ mod local_threshold_tests {
         let (left, right) = (t[50 * w + 10], t[50 * w + 190]);
         assert!(left < 0.75 * thr && left < right, "{left} {right} vs {thr}");
         assert!(local_threshold(&Gray::new(0, 0), 50, 2.5, 0.0, 1.0).is_empty());
+    }
+}
+
+#[cfg(test)]
+mod neck {
+    use super::*;
+
+    /// The mask of discs (cx, cy, r) and ellipses (cx, cy, a, b) on a w x h
+    /// grid, its distance transform, and the markers found on it.
+    fn markers(w: usize, h: usize, discs: &[(f64, f64, f64)], ellipses: &[(f64, f64, f64, f64)], r_min: f64) -> Vec<(usize, usize)> {
+        let mut m = vec![0u8; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let (px, py) = (x as f64 + 0.5, y as f64 + 0.5);
+                let inside = discs.iter().any(|&(cx, cy, r)| (px - cx).powi(2) + (py - cy).powi(2) <= r * r)
+                    || ellipses.iter().any(|&(cx, cy, a, b)| ((px - cx) / a).powi(2) + ((py - cy) / b).powi(2) <= 1.0);
+                m[y * w + x] = u8::from(inside);
+            }
+        }
+        let dt = distance(&m, w, h).unwrap();
+        find_markers(&dt, &dt, &m, r_min)
+    }
+
+    /// Two overlapping somata (radii 7 and 5.5 px, overlap 1.5 px) whose
+    /// neck is filled in (as blur and the half-maximum cut fill it: a disc
+    /// of radius 5 px at the neck), so the transform dips less than the
+    /// old tolerance below the smaller centre: the chord test splits them.
+    /// A single elongated soma (semi-axes 10 and 6.5 px) and a soma with a
+    /// knob narrower than r_min on its edge stay one.
+    #[test]
+    fn filled_neck_is_split_ellipse_and_knob_are_not() {
+        let pair = markers(60, 40, &[(20.0, 20.0, 7.0), (31.0, 20.0, 5.5), (26.0, 20.0, 5.0)], &[], 4.0);
+        assert_eq!(pair.len(), 2, "{pair:?}");
+        assert!(pair.iter().any(|&(x, _)| (x as f64 + 0.5 - 20.0).abs() < 2.0) && pair.iter().any(|&(x, _)| (x as f64 + 0.5 - 31.0).abs() < 2.0), "{pair:?}");
+        for rot in [false, true] {
+            let (a, b) = if rot { (6.5, 10.0) } else { (10.0, 6.5) };
+            let one = markers(60, 60, &[], &[(30.0, 30.0, a, b)], 4.0);
+            assert_eq!(one.len(), 1, "{one:?}");
+        }
+        let knob = markers(60, 40, &[(20.0, 20.0, 7.0), (27.5, 20.0, 3.0)], &[], 4.0);
+        assert_eq!(knob.len(), 1, "{knob:?}");
     }
 }
