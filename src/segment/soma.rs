@@ -824,10 +824,13 @@ pub fn find_markers(dt: &Gray, geo: &Gray, mask: &[u8], r_min: f64) -> Vec<(usiz
                     if d > (av + v) as f64 + 1.0 {
                         continue;
                     }
-                    // A neck in the shape: see the function's doc.
-                    let (g, ga) = (geo.at(x, y), geo.at(ax, ay));
-                    let neck = d > g.max(ga) as f64 && g.min(ga) as f64 >= r_min && chord_deficit(geo, (ax, ay), (x, y)) > std::f32::consts::FRAC_1_SQRT_2;
-                    if line_min(dt, (ax, ay), (x, y)) >= v - hdrop && !neck {
+                    // A neck in the shape (see the function's doc), tested
+                    // only where the surface itself does not separate them.
+                    let neck = || {
+                        let (g, ga) = (geo.at(x, y), geo.at(ax, ay));
+                        d > g.max(ga) as f64 && g.min(ga) as f64 >= r_min && chord_deficit(geo, (ax, ay), (x, y)) > std::f32::consts::FRAC_1_SQRT_2
+                    };
+                    if line_min(dt, (ax, ay), (x, y)) >= v - hdrop && !neck() {
                         merged = true;
                         break 'outer;
                     }
@@ -846,32 +849,26 @@ pub fn find_markers(dt: &Gray, geo: &Gray, mask: &[u8], r_min: f64) -> Vec<(usiz
 /// Largest fall of the distance transform below the straight line joining
 /// its values at `a` and `b`, sampled along the segment between them.
 fn chord_deficit(dt: &Gray, a: (usize, usize), b: (usize, usize)) -> f32 {
-    let (dx, dy) = (b.0 as f64 - a.0 as f64, b.1 as f64 - a.1 as f64);
-    let n = dx.abs().max(dy.abs()).ceil().max(1.0) as usize;
     let (va, vb) = (dt.at(a.0, a.1), dt.at(b.0, b.1));
-    let mut m = 0f32;
-    for k in 0..=n {
-        let t = k as f64 / n as f64;
-        let x = (a.0 as f64 + t * dx).round() as usize;
-        let y = (a.1 as f64 + t * dy).round() as usize;
-        let chord = va + (vb - va) * t as f32;
-        m = m.max(chord - dt.at(x.min(dt.w - 1), y.min(dt.h - 1)));
-    }
-    m
+    along(dt, a, b).fold(0f32, |m, (t, v)| m.max(va + (vb - va) * t as f32 - v))
 }
 
 /// Smallest distance-transform value sampled along a straight line.
 fn line_min(dt: &Gray, a: (usize, usize), b: (usize, usize)) -> f32 {
+    along(dt, a, b).fold(f32::INFINITY, |m, (_, v)| m.min(v))
+}
+
+/// `(t, value)` at the pixels nearest to `a + t (b - a)` for t in n + 1
+/// even steps from 0 to 1, n the segment's longer extent in pixels.
+fn along(dt: &Gray, a: (usize, usize), b: (usize, usize)) -> impl Iterator<Item = (f64, f32)> + '_ {
     let (dx, dy) = (b.0 as f64 - a.0 as f64, b.1 as f64 - a.1 as f64);
     let n = dx.abs().max(dy.abs()).ceil().max(1.0) as usize;
-    let mut m = f32::INFINITY;
-    for k in 0..=n {
+    (0..=n).map(move |k| {
         let t = k as f64 / n as f64;
         let x = (a.0 as f64 + t * dx).round() as usize;
         let y = (a.1 as f64 + t * dy).round() as usize;
-        m = m.min(dt.at(x.min(dt.w - 1), y.min(dt.h - 1)));
-    }
-    m
+        (t, dt.at(x.min(dt.w - 1), y.min(dt.h - 1)))
+    })
 }
 
 /// Priority flooding from the markers over the mask, highest distance first:
