@@ -405,36 +405,39 @@ pub fn vpass4(src: &[f32], rows: Rows, n: usize, outs: [&mut [f32]; 4], g: &[f32
     assert!((0..2 * h + 4).all(|d| rows.at(d) + n <= src.len()));
     assert!(outs.iter().all(|o| o.len() == n) && colmax.as_ref().is_none_or(|m| m.len() == n));
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
-        // With 64-lane chunks in AVX-512 registers the single-row pass is
-        // not load-bound the way AVX2's is; no machine of ours has AVX-512
-        // now to measure a four-row version on, so it keeps the known one.
-        let mut colmax = colmax;
-        for (r, out) in outs.into_iter().enumerate() {
-            let inputs: Vec<&[f32]> = (r..r + 2 * h + 1).map(|d| &src[rows.at(d)..rows.at(d) + n]).collect();
-            vpass(&inputs, out, g, colmax.as_deref_mut());
-        }
-        return;
-    }
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-        // SAFETY: the CPU supports AVX2 and FMA (checked); the body is safe code.
+    if n >= 8
+        && !std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx2")
+        && std::arch::is_x86_feature_detected!("fma")
+    {
+        // SAFETY: the CPU supports AVX2 and FMA (checked); the rows and
+        // outputs hold n >= 8 sites (asserted).
         unsafe { vpass4_avx2(src, rows, n, outs, g, colmax) };
         return;
     }
-    vpass4_body::<8>(src, rows, n, outs, g, colmax);
+    // Elsewhere the single-row pass, row by row: with 64-lane chunks in
+    // AVX-512 registers it is not load-bound the way AVX2's is (two rows
+    // sharing loads measured 0.96x there), and no machine of ours now has
+    // AVX-512 or another architecture to measure a four-row version on.
+    let mut colmax = colmax;
+    for (r, out) in outs.into_iter().enumerate() {
+        let inputs: Vec<&[f32]> = (r..r + 2 * h + 1).map(|d| &src[rows.at(d)..rows.at(d) + n]).collect();
+        vpass(&inputs, out, g, colmax.as_deref_mut());
+    }
 }
 
-/// [`vpass4_body`] in AVX2 registers, written out: one register a row and
+/// [`vpass4`] in AVX2 registers, written out: one register a row and
 /// output, so the twelve live rows and four accumulators fit the sixteen
-/// registers (the compiler spilled the portable body's rotating arrays).
-/// The operations per output are the portable body's, so are the bits.
+/// registers (a portable body over rotating arrays spilled them and was
+/// slower than the single-row pass). The operations per output are
+/// [`vpass`]'s, so are the bits.
+///
+/// # Safety
+/// AVX2 and FMA must be present, `n >= 8`, and the rows and outputs
+/// as [`vpass4`] asserts them.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn vpass4_avx2(src: &[f32], rows: Rows, n: usize, outs: [&mut [f32]; 4], g: &[f32], colmax: Option<&mut [f32]>) {
-    if n < 8 {
-        return vpass4_body::<8>(src, rows, n, outs, g, colmax);
-    }
     // SAFETY (both): vpass4 checked that every input row holds n sites.
     match rows {
         Rows::Affine { first, stride } => unsafe { vpass4_avx2_at(src, |d| first + d * stride, n, outs, g, colmax) },
@@ -478,66 +481,6 @@ unsafe fn vpass4_avx2_at(src: &[f32], at: impl Fn(usize) -> usize, n: usize, mut
             return;
         }
         q0 += 8;
-    }
-}
-
-/// The portable body of [`vpass4`], `W` lanes a block.
-#[inline(always)]
-pub fn vpass4_body<const W: usize>(src: &[f32], rows: Rows, n: usize, mut outs: [&mut [f32]; 4], g: &[f32], colmax: Option<&mut [f32]>) {
-    let mut none = [0.0f32; 0];
-    let (track, colmax) = match colmax {
-        Some(m) => (true, m),
-        None => (false, &mut none[..]),
-    };
-    if n < W {
-        // Too short for one block: row by row, as vpass does it.
-        let h = g.len() - 1;
-        for (r, out) in outs.iter_mut().enumerate() {
-            let inputs: Vec<&[f32]> = (r..r + 2 * h + 1).map(|d| &src[rows.at(d)..rows.at(d) + n]).collect();
-            vblock_tail(&inputs, out, g, 0);
-            if track {
-                raise(colmax, out);
-            }
-        }
-        return;
-    }
-    let mut q0 = 0;
-    while q0 + W <= n {
-        vblock4::<W>(src, rows, &mut outs, g, q0, track, colmax);
-        q0 += W;
-    }
-    if q0 < n {
-        // One more block ending at the row's end (see vpass_body).
-        vblock4::<W>(src, rows, &mut outs, g, n - W, track, colmax);
-    }
-}
-
-/// `W` outputs from `q0` of each of [`vpass4`]'s four rows.
-#[inline(always)]
-fn vblock4<const W: usize>(src: &[f32], rows: Rows, outs: &mut [&mut [f32]; 4], g: &[f32], q0: usize, track: bool, colmax: &mut [f32]) {
-    let h = g.len() - 1;
-    let ld = |d: usize| -> [f32; W] {
-        let o = rows.at(d) + q0;
-        src[o..o + W].try_into().expect("W lanes")
-    };
-    let centre = [ld(h), ld(h + 1), ld(h + 2), ld(h + 3)];
-    let mut acc: [[f32; W]; 4] = std::array::from_fn(|r| std::array::from_fn(|l| g[0] * centre[r][l]));
-    // up[r] is input row h + r - k and down[r] row h + r + k at tap k.
-    let (mut up, mut down) = (centre, centre);
-    for (k, &gk) in g.iter().enumerate().skip(1) {
-        up = [ld(h - k), up[0], up[1], up[2]];
-        down = [down[1], down[2], down[3], ld(h + 3 + k)];
-        for r in 0..4 {
-            for l in 0..W {
-                acc[r][l] = gk.mul_add(up[r][l] + down[r][l], acc[r][l]);
-            }
-        }
-    }
-    for (out, a) in outs.iter_mut().zip(&acc) {
-        out[q0..q0 + W].copy_from_slice(a);
-        if track {
-            raise(&mut colmax[q0..q0 + W], a);
-        }
     }
 }
 
@@ -817,12 +760,10 @@ mod tests {
                 }
                 let mut paths: Vec<(&str, Box<dyn Fn([&mut [f32]; 4], Option<&mut [f32]>)>)> = vec![
                     ("dispatch", Box::new(|o, m| vpass4(&src, rows, n, o, &k.gy, m))),
-                    ("portable", Box::new(|o, m| vpass4_body::<8>(&src, rows, n, o, &k.gy, m))),
-                    ("portable-16", Box::new(|o, m| vpass4_body::<16>(&src, rows, n, o, &k.gy, m))),
                 ];
                 #[cfg(target_arch = "x86_64")]
-                if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-                    // SAFETY: AVX2 and FMA are present (checked).
+                if n >= 8 && std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                    // SAFETY: AVX2 and FMA are present (checked), n >= 8.
                     paths.push(("avx2", Box::new(|o, m| unsafe { vpass4_avx2(&src, rows, n, o, &k.gy, m) })));
                 }
                 for (name, f) in &paths {
