@@ -239,6 +239,28 @@ const PARALLEL_SENSING: usize = 256;
 /// cache lines each at most: 12 KB, well inside L1).
 const PREFETCH_BATCH: usize = 32;
 
+/// Walkers ahead of the current one, in turn order, whose state is
+/// prefetched during the turns (a walker's state was a cache miss a turn).
+const WALKER_PREFETCH: usize = 4;
+
+/// Ask for every cache line of `w` (its state, not its path).
+#[inline]
+fn prefetch_walker(w: &Walker) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let base = (w as *const Walker).cast::<i8>();
+        let mut o = 0;
+        while o < std::mem::size_of::<Walker>() {
+            // SAFETY: the address lies inside `w`; a prefetch never faults
+            // and has no effect the program can observe.
+            unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(base.wrapping_add(o)) };
+            o += 64;
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = w;
+}
+
 /// Bucket edge for recent T quanta. Contributions from farther than one
 /// bucket are below 1e-3 of the soma threshold for the default parameters
 /// (r^2 / 4 D tau > 5 for every age that still matters), so a soma reads only
@@ -302,6 +324,128 @@ fn along_axis(theta: f64, axis: f64) -> bool {
     d <= PI / 12.0 + 1e-9 || d >= PI - PI / 12.0 - 1e-9
 }
 
+/// Whether soma `k` at `site` answers the T it senses, `sensed`, at time
+/// `t`. A soma is blind to its own growth cones' trigger (self-avoidance).
+/// Their share is estimated with the free-space Green's function. Where it
+/// is small it is subtracted; where it dominates, walls may have reflected
+/// it well above the estimate, so the sensed value is split in the ratio of
+/// the own and foreign estimates instead, which reflections scale alike.
+/// It reads only the soma's own state and the walkers' quanta, which no
+/// soma changes, so all somata decide at once on large cultures.
+fn answers(p: &Params, site: &SomaSite, k: usize, st: &mut SomaState, sensed: f64, t: f64, t_quanta: &QuantaGrid) -> bool {
+    if sensed <= p.t_threshold {
+        return false;
+    }
+    let near = |q: &(f64, [f64; 2], usize)| {
+        let tau = t - q.0;
+        let r2 = (q.1[0] - site.pos[0]).powi(2) + (q.1[1] - site.pos[1]).powi(2);
+        if tau > 0.0 && r2 < 64.0 * p.d_t * tau { green(p.q_t, p.d_t, p.lambda_t, r2, tau) } else { 0.0 }
+    };
+    let quantum_life = 8.0 / p.lambda_t;
+    st.t_own.retain(|q| t - q.0 < quantum_life);
+    let own: f64 = st.t_own.iter().map(|&(tq, x)| near(&(tq, x, k))).sum();
+    let foreign_share = if own <= 0.3 * sensed {
+        sensed - own
+    } else {
+        let foreign: f64 = t_quanta.near(site.pos).filter(|q| q.2 != k).map(near).sum();
+        sensed * foreign / (foreign + own)
+    };
+    foreign_share > p.t_threshold
+}
+
+/// A growing walker's turn up to its random draw: its energy balance and the
+/// weights of its 12 directions. It depends only on the walker, the
+/// connections of its soma (which only this walker changes while it grows)
+/// and what it senses, so on large cultures every walker decides in
+/// parallel before the turns are taken in emission order.
+#[derive(Debug, Clone, Copy)]
+struct Decision {
+    a_here: f64,
+    /// The feeding rate Gamma(N_j) and dE/dt.
+    gamma: f64,
+    dedt: f64,
+    /// Weights of the directions and their total (zero: boxed in, it waits).
+    prob: [f64; 12],
+    total: f64,
+}
+
+/// [`Decision`] of walker `w` whose soma has made `connections`, sensing
+/// `here`; `bursting` when its soma bursts.
+fn decide(prep: &Prepared, p0: &[f64; 12], w: &Walker, connections: u32, here: Sensed, bursting: bool) -> Decision {
+    let p = &prep.p;
+    let (dom, a0) = (&prep.dom, p.a0_um);
+    let [w_um, h_um] = prep.culture.size_um;
+    let stripes = prep.culture.stripes;
+    let a_here = here.a;
+    let gamma = p.feeding(w.ordinal, connections);
+    // K(A) = k_abs k_a / (k_a + A): uptake saturates like the receptors.
+    let dedt = gamma - p.omega - p.lambda_e * w.length + p.k_abs * p.k_a / (p.k_a + a_here) * a_here;
+    // Direction probabilities.
+    let x = (dedt / (p.lambda_e * p.gain_width_um)).clamp(-50.0, 50.0);
+    let mut gain_a = p.g_a * sigmoid(-x);
+    if bursting {
+        gain_a *= p.burst_gain;
+    }
+    // G_R rises linearly with dE/dt from zero (paper, sections 3.3 and
+    // 3.6: more sensitive to R the closer to its soma, i.e. the larger
+    // dE/dt; insensitive once dE/dt < 0), up to g_r. A soma that feeds
+    // faster therefore makes its walkers more repelled at every length,
+    // which is how doubled feeding sends them past the nearest
+    // neighbours (figure 12).
+    let gain_r = p.g_r * (dedt / (p.lambda_e * p.g_r_ramp_um)).clamp(0.0, 1.0);
+    let (r_val, gr, ga) = (here.r, here.gr, here.ga);
+    let s_r = p.k_r / (p.k_r + r_val).powi(2);
+    let s_a = p.k_a / (p.k_a + a_here).powi(2);
+    let on_stripe = stripes.map(|s| s.contains(w.pos[0], w.pos[1])).unwrap_or(false);
+    let chemo = p.chemotaxis != 0.0;
+    let mut prob = [0.0f64; 12];
+    let mut total = 0.0;
+    // P0 of the open directions, for a walker whose every open
+    // direction the gradients clip to zero.
+    let mut plain = [0.0f64; 12];
+    let mut plain_total = 0.0;
+    for n in 0..12 {
+        let th = w.heading + n as f64 * PI / 6.0;
+        let [c, s] = w.dirs[n];
+        let end = [w.pos[0] + p.step_um * c, w.pos[1] + p.step_um * s];
+        if end[0] < 0.0 || end[1] < 0.0 || end[0] > w_um || end[1] > h_um {
+            continue;
+        }
+        let (ei, ej) = (((end[0] / a0) as usize).min(dom.nx - 1), ((end[1] / a0) as usize).min(dom.ny - 1));
+        if !dom.is_open(ei, ej) {
+            continue;
+        }
+        let mut base = p0[n];
+        if let Some(st) = stripes {
+            if on_stripe && along_axis(th, st.angle_deg.to_radians()) {
+                base *= p.stripe_factor;
+            }
+            if p.off_stripe_factor < 1.0 && !st.contains(end[0], end[1]) {
+                base *= p.off_stripe_factor;
+            }
+        }
+        plain[n] = base;
+        plain_total += base;
+        let mut v = base;
+        if chemo {
+            v += gain_a * s_a * (ga[0] * c + ga[1] * s) - gain_r * s_r * (gr[0] * c + gr[1] * s);
+        }
+        let v = v.max(0.0);
+        prob[n] = v;
+        total += v;
+    }
+    if total <= 0.0 {
+        // Pressed against a wall or barrier by the repellent, with every
+        // open direction clipped: it would wait there for ever with
+        // dE/dt > 0 (never calling, never degenerating). It draws from
+        // P0 of the open directions instead and slides along (or, boxed
+        // in, waits).
+        prob = plain;
+        total = plain_total;
+    }
+    Decision { a_here, gamma, dedt, prob, total }
+}
+
 /// Run one replicate on RNG stream `replicate` of `seed`.
 pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
     let p = &prep.p;
@@ -334,8 +478,6 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
     }
     let p0 = p.p0();
     let chemo = p.chemotaxis != 0.0;
-    let stripes = prep.culture.stripes;
-    let axis = stripes.map(|s| s.angle_deg.to_radians());
 
     let mut somata: Vec<SomaState> = prep
         .somata
@@ -393,19 +535,23 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
         // T stays above the threshold at most somata, and most of those
         // have just answered (the read is skipped, the decision is the same).
         let t_at = |site: &SomaSite| t_field.value_if_above(dom, site.pos[0] / a0, site.pos[1] / a0, p.t_threshold);
-        let t_seen: Vec<f64> = if chemo && prep.somata.len() >= PARALLEL_SENSING {
-            let somata = &somata;
-            prep.somata
-                .par_chunks(PREFETCH_BATCH)
+        let answered: Vec<bool> = if chemo && prep.somata.len() >= PARALLEL_SENSING {
+            let t_quanta = &t_quanta;
+            somata
+                .par_chunks_mut(PREFETCH_BATCH)
+                .zip(prep.somata.par_chunks(PREFETCH_BATCH))
                 .enumerate()
-                .flat_map_iter(|(c, batch)| {
-                    let ready = move |o: usize| t >= somata[c * PREFETCH_BATCH + o].refractory_until;
-                    for (o, site) in batch.iter().enumerate() {
-                        if ready(o) {
+                .flat_map_iter(|(c, (states, batch))| {
+                    for (st, site) in states.iter().zip(batch) {
+                        if t >= st.refractory_until {
                             t_field.prefetch_value(dom, site.pos[0] / a0, site.pos[1] / a0);
                         }
                     }
-                    batch.iter().enumerate().map(move |(o, site)| if ready(o) { t_at(site) } else { 0.0 })
+                    states
+                        .iter_mut()
+                        .zip(batch)
+                        .enumerate()
+                        .map(move |(o, (st, site))| t >= st.refractory_until && answers(p, site, c * PREFETCH_BATCH + o, st, t_at(site), t, t_quanta))
                 })
                 .collect()
         } else {
@@ -414,34 +560,12 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
         for (k, site) in prep.somata.iter().enumerate() {
             let st = &mut somata[k];
             if chemo && t >= st.refractory_until {
-                let sensed = if t_seen.is_empty() { t_at(site) } else { t_seen[k] };
-                if sensed > p.t_threshold {
-                    // A soma is blind to its own growth cones' trigger (self-
-                    // avoidance). Their share is estimated with the free-space
-                    // Green's function. Where it is small it is subtracted;
-                    // where it dominates, walls may have reflected it well
-                    // above the estimate, so the sensed value is split in the
-                    // ratio of the own and foreign estimates instead, which
-                    // reflections scale alike.
-                    let near = |q: &(f64, [f64; 2], usize)| {
-                        let tau = t - q.0;
-                        let r2 = (q.1[0] - site.pos[0]).powi(2) + (q.1[1] - site.pos[1]).powi(2);
-                        if tau > 0.0 && r2 < 64.0 * p.d_t * tau { green(p.q_t, p.d_t, p.lambda_t, r2, tau) } else { 0.0 }
-                    };
-                    st.t_own.retain(|q| t - q.0 < quantum_life);
-                    let own: f64 = st.t_own.iter().map(|&(tq, x)| near(&(tq, x, k))).sum();
-                    let foreign_share = if own <= 0.3 * sensed {
-                        sensed - own
-                    } else {
-                        let foreign: f64 = t_quanta.near(site.pos).filter(|q| q.2 != k).map(near).sum();
-                        sensed * foreign / (foreign + own)
-                    };
-                    if foreign_share > p.t_threshold {
-                        a_field.add_at(dom, site.pos[0] / a0, site.pos[1] / a0, (p.q_as / a2) as f32);
-                        st.a_quanta.push((t, p.q_as, site.pos));
-                        st.a_oldest = st.a_oldest.min(t);
-                        st.refractory_until = t + p.tau_a_s;
-                    }
+                let fires = if answered.is_empty() { answers(p, site, k, st, t_at(site), t, &t_quanta) } else { answered[k] };
+                if fires {
+                    a_field.add_at(dom, site.pos[0] / a0, site.pos[1] / a0, (p.q_as / a2) as f32);
+                    st.a_quanta.push((t, p.q_as, site.pos));
+                    st.a_oldest = st.a_oldest.min(t);
+                    st.refractory_until = t + p.tau_a_s;
                 }
             }
             if bursting(k) && p.burst_a_rate > 0.0 {
@@ -490,8 +614,8 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
         // unless walkers emit A themselves, so on large cultures every
         // growing walker senses in parallel first; the values are the same.
         growing.retain(|&wi| walkers[wi].fate == Fate::Growing);
-        let sensed: Vec<Sensed> = if p.q_agc == 0.0 && growing.len() >= PARALLEL_SENSING {
-            let (walkers, somata, a_dyn) = (&walkers, &somata, &a_field);
+        let decided: Vec<Decision> = if p.q_agc == 0.0 && growing.len() >= PARALLEL_SENSING {
+            let (walkers, somata, a_dyn, p0) = (&walkers, &somata, &a_field, &p0);
             growing
                 .par_chunks(PREFETCH_BATCH)
                 .flat_map_iter(|batch| {
@@ -502,24 +626,31 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                         }
                         a_dyn.prefetch_sample(dom, x, y);
                     }
-                    batch.iter().map(move |&wi| sense(prep, a_dyn, &somata[walkers[wi].soma].a_quanta, &walkers[wi], t))
+                    batch.iter().map(move |&wi| {
+                        let (w, st) = (&walkers[wi], &somata[walkers[wi].soma]);
+                        decide(prep, p0, w, st.connections, sense(prep, a_dyn, &st.a_quanta, w, t), bursting(w.soma))
+                    })
                 })
                 .collect()
         } else {
             Vec::new()
         };
         for (g, &wi) in growing.iter().enumerate() {
+            if let Some(&next) = growing.get(g + WALKER_PREFETCH) {
+                prefetch_walker(&walkers[next]);
+            }
             if walkers[wi].fate != Fate::Growing {
                 continue;
             }
             let k = walkers[wi].soma;
             let w = &walkers[wi];
             let (lx, ly) = (w.pos[0] / a0, w.pos[1] / a0);
-            let here = if sensed.is_empty() { sense(prep, &a_field, &somata[k].a_quanta, w, t) } else { sensed[g] };
-            let (a_here, ga) = (here.a, here.ga);
-            let gamma = p.feeding(w.ordinal, somata[k].connections);
-            // K(A) = k_abs k_a / (k_a + A): uptake saturates like the receptors.
-            let dedt = gamma - p.omega - p.lambda_e * w.length + p.k_abs * p.k_a / (p.k_a + a_here) * a_here;
+            let d = if decided.is_empty() {
+                decide(prep, &p0, w, somata[k].connections, sense(prep, &a_field, &somata[k].a_quanta, w, t), bursting(k))
+            } else {
+                decided[g]
+            };
+            let (a_here, gamma, dedt) = (d.a_here, d.gamma, d.dedt);
             let w = &mut walkers[wi];
             w.energy += dedt * tick;
             if w.energy <= 0.0 {
@@ -545,69 +676,9 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                 t_quanta.push((t, w.pos, k));
                 somata[k].t_own.push((t, w.pos));
             }
-            // Direction probabilities.
-            let x = (dedt / (p.lambda_e * p.gain_width_um)).clamp(-50.0, 50.0);
-            let mut gain_a = p.g_a * sigmoid(-x);
-            if prep.n_burst_units > 0 && t < burst_end[prep.burst_unit[k]] {
-                gain_a *= p.burst_gain;
-            }
-            // G_R rises linearly with dE/dt from zero (paper, sections 3.3 and
-            // 3.6: more sensitive to R the closer to its soma, i.e. the larger
-            // dE/dt; insensitive once dE/dt < 0), up to g_r. A soma that feeds
-            // faster therefore makes its walkers more repelled at every length,
-            // which is how doubled feeding sends them past the nearest
-            // neighbours (figure 12).
-            let gain_r = p.g_r * (dedt / (p.lambda_e * p.g_r_ramp_um)).clamp(0.0, 1.0);
-            let (r_val, gr) = (here.r, here.gr);
-            let s_r = p.k_r / (p.k_r + r_val).powi(2);
-            let s_a = p.k_a / (p.k_a + a_here).powi(2);
-            let on_stripe = stripes.map(|s| s.contains(w.pos[0], w.pos[1])).unwrap_or(false);
-            let mut prob = [0.0f64; 12];
-            let mut total = 0.0;
-            // P0 of the open directions, for a walker whose every open
-            // direction the gradients clip to zero.
-            let mut plain = [0.0f64; 12];
-            let mut plain_total = 0.0;
-            for n in 0..12 {
-                let th = w.heading + n as f64 * PI / 6.0;
-                let [c, s] = w.dirs[n];
-                let end = [w.pos[0] + p.step_um * c, w.pos[1] + p.step_um * s];
-                if end[0] < 0.0 || end[1] < 0.0 || end[0] > w_um || end[1] > h_um {
-                    continue;
-                }
-                let (ei, ej) = (((end[0] / a0) as usize).min(dom.nx - 1), ((end[1] / a0) as usize).min(dom.ny - 1));
-                if !dom.is_open(ei, ej) {
-                    continue;
-                }
-                let mut base = p0[n];
-                if let (Some(st), Some(ax)) = (stripes, axis) {
-                    if on_stripe && along_axis(th, ax) {
-                        base *= p.stripe_factor;
-                    }
-                    if p.off_stripe_factor < 1.0 && !st.contains(end[0], end[1]) {
-                        base *= p.off_stripe_factor;
-                    }
-                }
-                plain[n] = base;
-                plain_total += base;
-                let mut v = base;
-                if chemo {
-                    v += gain_a * s_a * (ga[0] * c + ga[1] * s) - gain_r * s_r * (gr[0] * c + gr[1] * s);
-                }
-                let v = v.max(0.0);
-                prob[n] = v;
-                total += v;
-            }
+            let (prob, total) = (d.prob, d.total);
             if total <= 0.0 {
-                // Pressed against a wall or barrier by the repellent, with every
-                // open direction clipped: it would wait there for ever with
-                // dE/dt > 0 (never calling, never degenerating). It draws from
-                // P0 of the open directions instead and slides along.
-                if plain_total <= 0.0 {
-                    continue; // boxed in: wait
-                }
-                prob = plain;
-                total = plain_total;
+                continue; // boxed in: wait
             }
             let mut u: f64 = rng.random::<f64>() * total;
             let mut n = 11;
@@ -636,7 +707,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             w.pos = to;
             w.length += p.step_um;
             w.path.push(to);
-            let lc_w = (p.feeding(w.ordinal, somata[k].connections) - p.omega) / p.lambda_e;
+            let lc_w = (gamma - p.omega) / p.lambda_e;
             let hd = if w.length <= lc_w {
                 &mut w.head_before
             } else {

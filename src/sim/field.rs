@@ -498,43 +498,77 @@ impl Field {
     /// the kernel of the ticks it has waited, and restart the batch.
     fn stamp_pending(&mut self, dom: &Domain) {
         let Some(b) = self.batch.as_mut() else { return };
-        let (nx, ny, tx) = (dom.nx, dom.ny, dom.tiles_x);
+        let (nx, ny, tx, stride) = (dom.nx, dom.ny, dom.tiles_x, dom.stride);
         let every = b.kernels.len();
-        let mut px = Vec::new();
-        for d in &b.pending {
-            let a = every - d.age - 1;
-            let k = &b.kernels[a];
-            let h = k.h;
-            // The deposit's column and row profiles over its window
-            // (before mirroring): i[0] - h ..= i[1] + h.
-            let profile = |g: &[f32], s: [usize; 2], w: [f32; 2], out: &mut Vec<f32>| {
-                let span = s[1] - s[0] + 2 * h + 1;
-                out.clear();
-                out.extend((0..span).map(|m| {
-                    let tap = |c: usize| if m >= c && m - c <= 2 * h { g[(m - c).abs_diff(h)] } else { 0.0 };
-                    w[0] * tap(0) + w[1] * tap(s[1] - s[0])
-                }));
-            };
-            profile(&k.gx, d.i, d.wx, &mut px);
-            let mut py = Vec::new();
-            profile(&k.gy, d.j, d.wy, &mut py);
-            let (lo_i, lo_j) = (d.i[0] as isize - h as isize, d.j[0] as isize - h as isize);
-            let inside = lo_i >= 0 && lo_i as usize + px.len() <= nx;
-            for (r, &wy) in py.iter().enumerate() {
-                let j = tick::reflect(lo_j + r as isize, ny);
-                let wy = d.amount * wy;
-                if inside {
-                    let row = &mut self.c[dom.idx(lo_i as usize, j)..][..px.len()];
-                    for (c, &g) in row.iter_mut().zip(&px) {
-                        *c += wy * g;
+        let kernel = |d: &Deposit| &b.kernels[every - d.age - 1];
+        // The bands of TILE rows each deposit's rows reach, mirror images
+        // included, in pending order. Each band then adds its rows of its
+        // deposits in that order, so every site receives its contributions
+        // in the order of one pass over the deposits, whichever thread
+        // takes the band (stamping was a serial 4% of a 10,000-soma run).
+        let bands = ny.div_ceil(TILE);
+        let mut in_band: Vec<Vec<u32>> = vec![Vec::new(); bands];
+        for (e, d) in b.pending.iter().enumerate() {
+            let h = kernel(d).h as isize;
+            for y in d.j[0] as isize - h..=(d.j[1] as isize + h) {
+                let list = &mut in_band[tick::reflect(y, ny) / TILE];
+                if list.last() != Some(&(e as u32)) {
+                    list.push(e as u32);
+                }
+            }
+        }
+        let (pending, in_band) = (&b.pending, &in_band);
+        let work = |(u, band): (usize, &mut [f32])| {
+            let rows = u * TILE..((u + 1) * TILE).min(ny);
+            let (mut px, mut py) = (Vec::new(), Vec::new());
+            for &e in &in_band[u] {
+                let d = &pending[e as usize];
+                let k = kernel(d);
+                let h = k.h;
+                // The deposit's column and row profiles over its window
+                // (before mirroring): i[0] - h ..= i[1] + h.
+                let profile = |g: &[f32], s: [usize; 2], w: [f32; 2], out: &mut Vec<f32>| {
+                    let span = s[1] - s[0] + 2 * h + 1;
+                    out.clear();
+                    out.extend((0..span).map(|m| {
+                        let tap = |c: usize| if m >= c && m - c <= 2 * h { g[(m - c).abs_diff(h)] } else { 0.0 };
+                        w[0] * tap(0) + w[1] * tap(s[1] - s[0])
+                    }));
+                };
+                profile(&k.gx, d.i, d.wx, &mut px);
+                profile(&k.gy, d.j, d.wy, &mut py);
+                let (lo_i, lo_j) = (d.i[0] as isize - h as isize, d.j[0] as isize - h as isize);
+                let inside = lo_i >= 0 && lo_i as usize + px.len() <= nx;
+                for (r, &wy) in py.iter().enumerate() {
+                    let j = tick::reflect(lo_j + r as isize, ny);
+                    if !rows.contains(&j) {
+                        continue;
                     }
-                } else {
-                    for (m, &g) in px.iter().enumerate() {
-                        let i = tick::reflect(lo_i + m as isize, nx);
-                        self.c[dom.idx(i, j)] += wy * g;
+                    // Site (i, j) of the padded plane, in this band.
+                    let row = (j - rows.start) * stride + 1;
+                    let wy = d.amount * wy;
+                    if inside {
+                        let at = &mut band[row + lo_i as usize..][..px.len()];
+                        for (c, &g) in at.iter_mut().zip(&px) {
+                            *c += wy * g;
+                        }
+                    } else {
+                        for (m, &g) in px.iter().enumerate() {
+                            band[row + tick::reflect(lo_i + m as isize, nx)] += wy * g;
+                        }
                     }
                 }
             }
+        };
+        let body = &mut self.c[stride..stride + ny * stride];
+        if nx * ny >= 250_000 {
+            body.par_chunks_mut(TILE * stride).enumerate().for_each(work);
+        } else {
+            body.chunks_mut(TILE * stride).enumerate().for_each(work);
+        }
+        for d in &b.pending {
+            let k = kernel(d);
+            let h = k.h;
             let (ta, tb) = (d.i[0].saturating_sub(h) / TILE, (d.i[1] + h).min(nx - 1) / TILE);
             let (ua, ub) = (d.j[0].saturating_sub(h) / TILE, (d.j[1] + h).min(ny - 1) / TILE);
             // No site receives more than the deposit times the central tap
