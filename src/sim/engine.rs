@@ -511,6 +511,8 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
     let quantum_life = 8.0 / p.lambda_t;
     let a_life = 8.0 / p.lambda_a;
 
+    // The walkers' decisions of a tick, when they are made in parallel.
+    let mut decided: Vec<Decision> = Vec::new();
     let mut step: u64 = 0;
     let mut stop = "time-limit";
     while step < max_steps {
@@ -614,27 +616,26 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
         // unless walkers emit A themselves, so on large cultures every
         // growing walker senses in parallel first; the values are the same.
         growing.retain(|&wi| walkers[wi].fate == Fate::Growing);
-        let decided: Vec<Decision> = if p.q_agc == 0.0 && growing.len() >= PARALLEL_SENSING {
+        decided.clear();
+        if p.q_agc == 0.0 && growing.len() >= PARALLEL_SENSING {
             let (walkers, somata, a_dyn, p0) = (&walkers, &somata, &a_field, &p0);
-            growing
-                .par_chunks(PREFETCH_BATCH)
-                .flat_map_iter(|batch| {
-                    for &wi in batch {
-                        let (x, y) = (walkers[wi].pos[0] / a0, walkers[wi].pos[1] / a0);
-                        for c in [&prep.a_static[..], &prep.r_static[..]] {
-                            field::prefetch(dom, c, x, y);
-                        }
-                        a_dyn.prefetch_sample(dom, x, y);
+            // Written in place (a collected vector was moved in pieces,
+            // 1.3 MB a tick at 10,000 walkers).
+            decided.resize(growing.len(), Decision { a_here: 0.0, gamma: 0.0, dedt: 0.0, prob: [0.0; 12], total: 0.0 });
+            decided.par_chunks_mut(PREFETCH_BATCH).zip(growing.par_chunks(PREFETCH_BATCH)).for_each(|(out, batch)| {
+                for &wi in batch {
+                    let (x, y) = (walkers[wi].pos[0] / a0, walkers[wi].pos[1] / a0);
+                    for c in [&prep.a_static[..], &prep.r_static[..]] {
+                        field::prefetch(dom, c, x, y);
                     }
-                    batch.iter().map(move |&wi| {
-                        let (w, st) = (&walkers[wi], &somata[walkers[wi].soma]);
-                        decide(prep, p0, w, st.connections, sense(prep, a_dyn, &st.a_quanta, w, t), bursting(w.soma))
-                    })
-                })
-                .collect()
-        } else {
-            Vec::new()
-        };
+                    a_dyn.prefetch_sample(dom, x, y);
+                }
+                for (d, &wi) in out.iter_mut().zip(batch) {
+                    let (w, st) = (&walkers[wi], &somata[walkers[wi].soma]);
+                    *d = decide(prep, p0, w, st.connections, sense(prep, a_dyn, &st.a_quanta, w, t), bursting(w.soma));
+                }
+            });
+        }
         for (g, &wi) in growing.iter().enumerate() {
             if let Some(&next) = growing.get(g + WALKER_PREFETCH) {
                 prefetch_walker(&walkers[next]);
