@@ -81,21 +81,20 @@ mod huge {
             // SAFETY: the caller guarantees that `n`, rounded up to the
             // alignment, does not overflow isize.
             let new = unsafe { Layout::from_size_align_unchecked(n, l.align()) };
-            if fit(l).align() == fit(new).align() {
-                let q = unsafe { System.realloc(p, fit(l), n) };
-                advise(q, n);
-                q
-            } else {
-                // Crossing the huge-page size changes the alignment.
-                let q = unsafe { self.alloc(new) };
-                if !q.is_null() {
-                    unsafe {
-                        std::ptr::copy_nonoverlapping(p, q, l.size().min(n));
-                        self.dealloc(p, l);
-                    }
-                }
-                q
+            if fit(l) == l && fit(new) == new {
+                return unsafe { System.realloc(p, l, n) };
             }
+            // A huge-page-aligned block on either side: System would move
+            // it anyway (over-aligned blocks are not resized in place), but
+            // would copy into the new block before the advice.
+            let q = unsafe { self.alloc(new) };
+            if !q.is_null() {
+                unsafe {
+                    std::ptr::copy_nonoverlapping(p, q, l.size().min(n));
+                    self.dealloc(p, l);
+                }
+            }
+            q
         }
     }
 }
