@@ -252,6 +252,7 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
             small_ring_max: p.soma_small_ring_max,
             noise_window: px(p.soma_noise_window_um, um_per_px),
             small_extent: matches!(prep.modality, Modality::Phase | Modality::Dhm),
+            shoulders: matches!(prep.modality, Modality::Phase | Modality::Brightfield),
         },
     )?;
     lap("somata", &mut timings);

@@ -62,6 +62,13 @@ pub struct SomaPx {
     /// often a neurite crossing or a bead of debris than several somata
     /// (the synthetic sweep lost 0.010 soma F1 on fluorescence with it).
     pub small_extent: bool,
+    /// Whether a second cut looks for dim somata touching a brighter one
+    /// (see [`detect`]): phase and brightfield, whose somata are discs.
+    /// In fluorescence the flanks of bright stripes, and in DHM the dense
+    /// neurite mesh around somata, form plateaus the second cut would take
+    /// for dim somata (the synthetic sweep lost 0.10 soma F1 on striped
+    /// fluorescence with it, the real DHM images up to 0.01).
+    pub shoulders: bool,
 }
 
 pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
@@ -95,6 +102,9 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // raised, to the level measured in blocks of the image.
     let thr_px = local_threshold(&s, p.noise_window.round().max(8.0) as usize, p.threshold_z as f32, 0.25 * sd, thr);
     let thr_min = thr_px.iter().fold(thr, |a, &b| a.min(b));
+    // Peak of every pixel's intensity basin (see [`basin_plane`]), for the
+    // flank test below and the shoulder cut.
+    let basin_plane = basin_plane(&s, thr_min, p.threshold_z as f32 * sd.max(1e-6));
     // Pixels above the noise threshold and `frac` of the way from the
     // background to their local maximum.
     let above = |frac: f32| -> Vec<u8> {
@@ -111,6 +121,8 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // with somata on it: its median becomes the local background and the
     // noise and half-maximum tests are applied again above it.
     let mut mask = mask;
+    // Pixels of those regions (empty when there are none).
+    let mut inbig: Vec<bool> = Vec::new();
     {
         let mm = cv::mask_to_mat(&mask, w, h)?;
         let (mut lab, mut stats, mut centroids) = (Mat::default(), Mat::default(), Mat::default());
@@ -124,9 +136,11 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         let big = std::f64::consts::PI * p.r_max * p.r_max;
         let mut members: Vec<Option<Vec<usize>>> = (0..n).map(|l| (l > 0 && stats[l * 5 + 4] as f64 > big).then(Vec::new)).collect();
         if members.iter().any(Option::is_some) {
+            inbig = vec![false; w * h];
             for i in 0..w * h {
                 if let Some(px) = &mut members[lab[i] as usize] {
                     px.push(i);
+                    inbig[i] = true;
                 }
             }
         }
@@ -148,7 +162,55 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     let mut opened = Mat::default();
     let r_open = (0.75 * p.r_min).ceil().max(1.0) as i32;
     opencv::imgproc::morphology_ex_def(&mm, &mut opened, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?).map_err(cv_err)?;
-    let mask = cv::mat_u8(&opened)?;
+    let mut mask = cv::mat_u8(&opened)?;
+    // Shoulders: a dim soma touching a bright one has no dip between them
+    // (it is a plateau on the bright one's flank, one intensity basin), so
+    // the half-maximum cut against the bright neighbour leaves only a
+    // crescent of it, which the opening removes or the flank test rejects.
+    // A second cut measures what lies outside the first one's somata
+    // against the brightest such pixel nearby: the core kept is the opened
+    // mask above half its basin's peak (a crescent below it is a flank of
+    // the bright soma and is cut again with the rest), the pixels within
+    // one pixel of the core are left out (so the second cut's regions stay
+    // apart from the first's), and the rest is cut at half the local
+    // maximum of the pixels outside that margin, and opened alike. Its
+    // regions are measured for the marker surface against that maximum.
+    let mut shoulder: Vec<u8> = Vec::new();
+    let mut shoulder_max = Gray::new(0, 0);
+    if p.shoulders {
+        for i in 0..w * h {
+            if mask[i] != 0 && s.data[i] < 0.5 * (basin_plane[i] - m) + m {
+                mask[i] = 0;
+            }
+        }
+        let k3 = opencv::imgproc::get_structuring_element(opencv::imgproc::MORPH_RECT, opencv::core::Size::new(3, 3), opencv::core::Point::new(-1, -1))
+            .map_err(cv_err)?;
+        let mut near = Mat::default();
+        opencv::imgproc::dilate_def(&cv::mask_to_mat(&mask, w, h)?, &mut near, &k3).map_err(cv_err)?;
+        let near = cv::mat_u8(&near)?;
+        let outside = Gray { w, h, data: s.data.iter().zip(&near).map(|(&v, &n)| if n != 0 { m } else { v }).collect() };
+        let lm2 = {
+            let src = cv::to_mat(&outside)?;
+            let r = (p.local_max_factor * p.r_min).round().max(1.0) as i32;
+            let k = opencv::imgproc::get_structuring_element(opencv::imgproc::MORPH_RECT, opencv::core::Size::new(2 * r + 1, 2 * r + 1), opencv::core::Point::new(-1, -1))
+                .map_err(cv_err)?;
+            cv::into_plane(w, h, |dst| opencv::imgproc::dilate_def(&src, dst, &k).map_err(cv_err))?
+        };
+        // Bright substrate measured above its own median stays as it was.
+        let cut: Vec<u8> = (0..w * h)
+            .map(|i| u8::from(near[i] == 0 && !inbig.get(i).copied().unwrap_or(false) && s.data[i] > thr_px[i] && s.data[i] >= 0.5 * (lm2.data[i] - m) + m))
+            .collect();
+        let mut opened2 = Mat::default();
+        opencv::imgproc::morphology_ex_def(&cv::mask_to_mat(&cut, w, h)?, &mut opened2, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?).map_err(cv_err)?;
+        shoulder = cv::mat_u8(&opened2)?;
+        for i in 0..w * h {
+            if shoulder[i] != 0 {
+                mask[i] = 1;
+            }
+        }
+        shoulder_max = lm2;
+    }
+    let mask = mask;
     let dt = distance(&mask, w, h)?;
     // Marker surface: the distance transform weighted by brightness relative
     // to the local maximum. Blur and the half-maximum cut fill the neck
@@ -157,7 +219,17 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     let surf = Gray {
         w,
         h,
-        data: dt.data.iter().zip(&s.data).zip(&local_max.data).map(|((&d, &v), &lm)| d * ((v - m) / (lm - m).max(1e-6)).clamp(0.0, 1.0)).collect(),
+        data: dt
+            .data
+            .iter()
+            .zip(&s.data)
+            .zip(&local_max.data)
+            .enumerate()
+            .map(|(i, ((&d, &v), &lm))| {
+                let lm = if !shoulder.is_empty() && shoulder[i] != 0 { shoulder_max.data[i] } else { lm };
+                d * ((v - m) / (lm - m).max(1e-6)).clamp(0.0, 1.0)
+            })
+            .collect(),
     };
     let markers = find_markers(&surf, &dt, &mask, p.r_min);
     let labels = watershed(&surf, &mask, &markers);
@@ -212,7 +284,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // keeps its own basin when its peak rises `threshold_z` noise sigmas
     // above the saddle between them (the same test as against the
     // background), and then is measured against itself.
-    let basin = basin_peaks(&s, thr_min, p.threshold_z as f32 * sd.max(1e-6), &peak_at);
+    let basin: Vec<f32> = peak_at.iter().map(|&i| basin_plane[i]).collect();
     let flank = |l: usize| -> bool { l > 0 && peak[l] < 0.5 * (basin[l] - m) + m };
     let ring_lab = super::graph::territory(&labels, w, h, 2);
     let mut ring: Vec<Vec<f32>> = vec![Vec::new(); n + 1];
@@ -269,7 +341,16 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         // A watershed fragment wedged between touching somata has no edge of
         // its own to grow into: the extent counts only for free regions.
         let size = if touches[l] { a } else { ext_area[l] as f64 };
-        if size >= a_min && a <= a_max && compact && stands_out(l) && !flank(l) {
+        // A region of the shoulder cut lies on a brighter soma's flank by
+        // construction: instead of the flank test it must stand out from
+        // its ring by half its height (mesh plateaus on phase and
+        // brightfield images stand out less).
+        let own = if !shoulder.is_empty() && shoulder[peak_at[l]] != 0 {
+            !ring[l].is_empty() && peak[l] - cv::median(&ring[l]) >= 0.5 * (peak[l] - m)
+        } else {
+            stands_out(l) && !flank(l)
+        };
+        if size >= a_min && a <= a_max && compact && own {
             let new = blobs.len() as u32 + 1;
             remap[l] = new;
             blobs.push(Blob { label: new, x_px: sx[l] / a, y_px: sy[l] / a, area_px: area[l], inscribed_px: inscribed[l] as f64 });
@@ -354,9 +435,15 @@ pub fn local_threshold(s: &Gray, win: usize, z: f32, sd_floor: f32, thr_max: f32
 /// pixels or more (far beyond the default limits) every pixel is its own
 /// peak, and no region is taken for a flank.
 pub fn basin_peaks(s: &Gray, thr: f32, dynamic: f32, at: &[usize]) -> Vec<f32> {
+    let plane = basin_plane(s, thr, dynamic);
+    at.iter().map(|&i| plane[i]).collect()
+}
+
+/// The basin peak ([`basin_peaks`]) of every pixel, as a plane.
+pub fn basin_plane(s: &Gray, thr: f32, dynamic: f32) -> Vec<f32> {
     let (w, h) = (s.w, s.h);
     if w * h >= u32::MAX as usize {
-        return at.iter().map(|&i| s.data[i]).collect();
+        return s.data.clone();
     }
     // Sort keys: the value's bits mapped to an unsigned order (flipped, so
     // brightest first) above the pixel index; sorting plain integers is
@@ -431,7 +518,8 @@ pub fn basin_peaks(s: &Gray, thr: f32, dynamic: f32, at: &[usize]) -> Vec<f32> {
             }
         }
     }
-    at.iter().map(|&i| if basin[i] == NONE { s.data[i] } else { peak[root(&mut parent, basin[i]) as usize] }).collect()
+    let top: Vec<f32> = (0..parent.len() as u32).map(|b| peak[root(&mut parent, b) as usize]).collect();
+    basin.iter().zip(&s.data).map(|(&b, &v)| if b == NONE { v } else { top[b as usize] }).collect()
 }
 
 /// Stable sort of `keys` by their upper 32 bits: a least-significant-digit
@@ -985,7 +1073,7 @@ mod tests {
     fn touching_discs_are_split_and_debris_dropped() {
         // Two touching discs (centre distance 1.8 r), one lone disc, one speck.
         let g = disc_image(120, 80, &[(30.0, 40.0, 8.0), (44.4, 40.0, 8.0), (90.0, 40.0, 8.0), (60.0, 10.0, 1.5)]);
-        let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 4.0, local_max_factor: 1.0, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0, small_extent: true }).unwrap();
+        let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 4.0, local_max_factor: 1.0, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0, small_extent: true, shoulders: false }).unwrap();
         assert_eq!(s.blobs.len(), 3, "{:?}", s.blobs);
         let mut xs: Vec<f64> = s.blobs.iter().map(|b| b.x_px).collect();
         xs.sort_by(f64::total_cmp);
@@ -1026,7 +1114,7 @@ mod small {
     }
 
     fn found_ring(g: &Gray, r_small: f64, small_ring_max: f64) -> Vec<(f64, f64)> {
-        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small, small_ring_max, noise_window: 100.0, small_extent: true };
+        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small, small_ring_max, noise_window: 100.0, small_extent: true, shoulders: false };
         detect(g, p).unwrap().blobs.iter().map(|b| (b.x_px, b.y_px)).collect()
     }
 
@@ -1063,7 +1151,7 @@ mod small {
         assert!(f.iter().all(|&(x, y)| (y - 30.0).abs() < 1.0 && ((x - 26.8).abs() < 1.5 || (x - 33.2).abs() < 1.5)), "{f:?}");
         // Without the extent rule (fluorescence, brightfield) a cluster is
         // not split, and too large for one small soma it is dropped.
-        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small: 2.75, small_ring_max: 0.15, noise_window: 100.0, small_extent: false };
+        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small: 2.75, small_ring_max: 0.15, noise_window: 100.0, small_extent: false, shoulders: false };
         assert!(detect(&pair, p).unwrap().blobs.is_empty());
         // A blurred disc (half height at 2.3 px, edge 1 px wide): its core
         // after the small opening is two imprints of its disc (22 px),
@@ -1141,7 +1229,7 @@ mod peanut {
                 g.data[y * w + x] = 30.0 * v + (((x * 31 + y * 17) % 13) as f32 - 6.0) / 6.0;
             }
         }
-        let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 3.5, local_max_factor: 1.5, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0, small_extent: true }).unwrap();
+        let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 3.5, local_max_factor: 1.5, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0, small_extent: true, shoulders: false }).unwrap();
         assert_eq!(s.blobs.len(), 2, "{:?}", s.blobs);
     }
 }
@@ -1173,7 +1261,7 @@ mod flank {
     }
 
     fn found(g: &Gray) -> Vec<(f64, f64)> {
-        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0, small_extent: true };
+        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0, small_extent: true, shoulders: false };
         detect(g, p).unwrap().blobs.iter().map(|b| (b.x_px, b.y_px)).collect()
     }
 
@@ -1191,6 +1279,31 @@ mod flank {
         assert!((f[0].0 - 30.0).abs() < 1.5, "{f:?}");
         let f = found(&scene(|_| 12.0, false));
         assert_eq!(f.len(), 2, "{f:?}");
+    }
+
+    /// A dim disc (radius 6 px, height 12) overlapping a bright one (height
+    /// 30) by a pixel: a shoulder of the bright disc, one basin with it.
+    /// The shoulder cut finds both; the bright one alone is found without it.
+    #[test]
+    fn dim_soma_on_the_shoulder_of_a_bright_one_is_found() {
+        let (w, h) = (80, 60);
+        let mut g = Gray::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let (px, py) = (x as f32 + 0.5, y as f32 + 0.5);
+                let d1 = ((px - 30.0).powi(2) + (py - 30.0).powi(2)).sqrt();
+                let d2 = ((px - 41.0).powi(2) + (py - 30.0).powi(2)).sqrt();
+                let v = (30.0 / (1.0 + ((d1 - 6.0) / 0.5).exp())).max(12.0 / (1.0 + ((d2 - 6.0) / 0.5).exp()));
+                g.data[y * w + x] = v + (((x * 31 + y * 17) % 13) as f32 - 6.0) / 6.0;
+            }
+        }
+        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0, small_extent: true, shoulders: true };
+        let mut f: Vec<(f64, f64)> = detect(&g, p).unwrap().blobs.iter().map(|b| (b.x_px, b.y_px)).collect();
+        f.sort_by(|a, b| a.0.total_cmp(&b.0));
+        assert_eq!(f.len(), 2, "{f:?}");
+        assert!((f[0].0 - 30.0).abs() < 1.5 && (f[1].0 - 41.0).abs() < 2.0 && f.iter().all(|q| (q.1 - 30.0).abs() < 1.5), "{f:?}");
+        let f = found(&g);
+        assert!(f.iter().any(|q| (q.0 - 30.0).abs() < 1.5), "{f:?}");
     }
 
     /// Basins: two maxima with background between them keep their own
