@@ -82,19 +82,18 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // (within 1.5 r_min). The half-maximum contour is where a soma's edge
     // is, whatever its brightness, so dim somata keep their size, halos and
     // blur stay outside, and touching somata keep a neck between them.
-    let local_max = {
-        let src = cv::to_mat(&s)?;
-        // A square window: separable, so fast on large images; the exact
-        // shape of the neighbourhood does not matter for a half-maximum cut.
+    // A square window: separable, so fast on large images; the exact
+    // shape of the neighbourhood does not matter for a half-maximum cut.
+    let window = {
         let r = (p.local_max_factor * p.r_min).round().max(1.0) as i32;
-        let k = opencv::imgproc::get_structuring_element(
-            opencv::imgproc::MORPH_RECT,
-            opencv::core::Size::new(2 * r + 1, 2 * r + 1),
-            opencv::core::Point::new(-1, -1),
-        )
-        .map_err(cv_err)?;
-        cv::into_plane(w, h, |dst| opencv::imgproc::dilate_def(&src, dst, &k).map_err(cv_err))?
+        opencv::imgproc::get_structuring_element(opencv::imgproc::MORPH_RECT, opencv::core::Size::new(2 * r + 1, 2 * r + 1), opencv::core::Point::new(-1, -1))
+            .map_err(cv_err)?
     };
+    let window_max = |g: &Gray| -> Result<Gray> {
+        let src = cv::to_mat(g)?;
+        cv::into_plane(w, h, |dst| opencv::imgproc::dilate_def(&src, dst, &window).map_err(cv_err))
+    };
+    let local_max = window_max(&s)?;
     // The image-wide noise figure is an upper bound: where dense neurite
     // mesh covers much of the field its texture inflates the spread, and
     // dim somata in the sparser parts fall below a threshold they clear
@@ -189,13 +188,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         opencv::imgproc::dilate_def(&cv::mask_to_mat(&mask, w, h)?, &mut near, &k3).map_err(cv_err)?;
         let near = cv::mat_u8(&near)?;
         let outside = Gray { w, h, data: s.data.iter().zip(&near).map(|(&v, &n)| if n != 0 { m } else { v }).collect() };
-        let lm2 = {
-            let src = cv::to_mat(&outside)?;
-            let r = (p.local_max_factor * p.r_min).round().max(1.0) as i32;
-            let k = opencv::imgproc::get_structuring_element(opencv::imgproc::MORPH_RECT, opencv::core::Size::new(2 * r + 1, 2 * r + 1), opencv::core::Point::new(-1, -1))
-                .map_err(cv_err)?;
-            cv::into_plane(w, h, |dst| opencv::imgproc::dilate_def(&src, dst, &k).map_err(cv_err))?
-        };
+        let lm2 = window_max(&outside)?;
         // Bright substrate measured above its own median stays as it was.
         let cut: Vec<u8> = (0..w * h)
             .map(|i| u8::from(near[i] == 0 && !inbig.get(i).copied().unwrap_or(false) && s.data[i] > thr_px[i] && s.data[i] >= 0.5 * (lm2.data[i] - m) + m))
@@ -277,7 +270,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // brightest pixel within 1.5 r_min, so a region beyond that reach keeps
     // pixels that lie on the flank of a brighter object: a patch of dense
     // neurite mesh running down from a soma, a neurite widening into it.
-    // The intensity basin of a region's peak (see [`basin_peaks`]) tells
+    // The intensity basin of a region's peak (see [`basin_plane`]) tells
     // which maximum it belongs to, however far; a region whose own peak
     // lies below half that maximum's height is its flank, outside its
     // half-maximum contour, and not a soma. A dim soma beside a bright one
@@ -424,8 +417,8 @@ pub fn local_threshold(s: &Gray, win: usize, z: f32, sd_floor: f32, thr_max: f32
     out
 }
 
-/// The peak of the intensity basin of each pixel in `at` (a pixel at or
-/// below `thr` is its own peak). Pixels above `thr` are flooded in
+/// The peak of the intensity basin of every pixel, as a plane (a pixel at
+/// or below `thr` is its own peak). Pixels above `thr` are flooded in
 /// decreasing order, 4-connected, building the max-tree by union-find:
 /// where two basins meet, the lower joins the higher unless its peak rises
 /// at least `dynamic` above the meeting point (the saddle), so noise bumps
@@ -434,12 +427,6 @@ pub fn local_threshold(s: &Gray, win: usize, z: f32, sd_floor: f32, thr_max: f32
 /// deterministic. Pixel indices are kept in 32 bits: on an image of 2^32
 /// pixels or more (far beyond the default limits) every pixel is its own
 /// peak, and no region is taken for a flank.
-pub fn basin_peaks(s: &Gray, thr: f32, dynamic: f32, at: &[usize]) -> Vec<f32> {
-    let plane = basin_plane(s, thr, dynamic);
-    at.iter().map(|&i| plane[i]).collect()
-}
-
-/// The basin peak ([`basin_peaks`]) of every pixel, as a plane.
 pub fn basin_plane(s: &Gray, thr: f32, dynamic: f32) -> Vec<f32> {
     let (w, h) = (s.w, s.h);
     if w * h >= u32::MAX as usize {
@@ -1303,13 +1290,13 @@ mod flank {
         assert_eq!(f.len(), 2, "{f:?}");
         assert!((f[0].0 - 30.0).abs() < 1.5 && (f[1].0 - 41.0).abs() < 2.0 && f.iter().all(|q| (q.1 - 30.0).abs() < 1.5), "{f:?}");
         let f = found(&g);
-        assert!(f.iter().any(|q| (q.0 - 30.0).abs() < 1.5), "{f:?}");
+        assert!(f.len() == 1 && (f[0].0 - 30.0).abs() < 1.5, "{f:?}");
     }
 
     /// Basins: two maxima with background between them keep their own
     /// peaks; a shoulder rising into a brighter maximum without a dip joins it.
     #[test]
-    fn basin_peaks_separate_maxima_and_join_shoulders() {
+    fn basins_separate_maxima_and_join_shoulders() {
         let (w, h) = (40, 1);
         let mut g = Gray::new(w, h);
         for x in 0..w {
@@ -1321,10 +1308,10 @@ mod flank {
                 g.data[x] = g.data[x].max(8.0 - 0.1 * (xf - 30.0));
             }
         }
-        let at = [5usize, 25, 33];
-        assert_eq!(basin_peaks(&g, 0.5, 1.0, &at), vec![10.0, 20.0, 20.0]);
+        let at = |plane: Vec<f32>| [5usize, 25, 33].map(|i| plane[i]);
+        assert_eq!(at(basin_plane(&g, 0.5, 1.0)), [10.0, 20.0, 20.0]);
         // A dynamic above the smaller peak's height joins it to the larger.
-        assert_eq!(basin_peaks(&g, -1.0, 50.0, &at), vec![20.0, 20.0, 20.0]);
+        assert_eq!(at(basin_plane(&g, -1.0, 50.0)), [20.0, 20.0, 20.0]);
     }
 }
 
