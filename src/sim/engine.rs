@@ -341,8 +341,8 @@ fn answers(p: &Params, site: &SomaSite, k: usize, st: &mut SomaState, sensed: f6
         let r2 = (q.1[0] - site.pos[0]).powi(2) + (q.1[1] - site.pos[1]).powi(2);
         if tau > 0.0 && r2 < 64.0 * p.d_t * tau { green(p.q_t, p.d_t, p.lambda_t, r2, tau) } else { 0.0 }
     };
-    let quantum_life = 8.0 / p.lambda_t;
-    st.t_own.retain(|q| t - q.0 < quantum_life);
+    let life = quantum_life(p);
+    st.t_own.retain(|q| t - q.0 < life);
     let own: f64 = st.t_own.iter().map(|&(tq, x)| near(&(tq, x, k))).sum();
     let foreign_share = if own <= 0.3 * sensed {
         sensed - own
@@ -353,12 +353,17 @@ fn answers(p: &Params, site: &SomaSite, k: usize, st: &mut SomaState, sensed: f6
     foreign_share > p.t_threshold
 }
 
+/// How long a T quantum counts for the somata: eight decay times.
+fn quantum_life(p: &Params) -> f64 {
+    8.0 / p.lambda_t
+}
+
 /// A growing walker's turn up to its random draw: its energy balance and the
 /// weights of its 12 directions. It depends only on the walker, the
 /// connections of its soma (which only this walker changes while it grows)
 /// and what it senses, so on large cultures every walker decides in
 /// parallel before the turns are taken in emission order.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, Default)]
 struct Decision {
     a_here: f64,
     /// The feeding rate Gamma(N_j) and dE/dt.
@@ -376,6 +381,7 @@ fn decide(prep: &Prepared, p0: &[f64; 12], w: &Walker, connections: u32, here: S
     let (dom, a0) = (&prep.dom, p.a0_um);
     let [w_um, h_um] = prep.culture.size_um;
     let stripes = prep.culture.stripes;
+    let axis = stripes.map(|st| st.angle_deg.to_radians());
     let a_here = here.a;
     let gamma = p.feeding(w.ordinal, connections);
     // K(A) = k_abs k_a / (k_a + A): uptake saturates like the receptors.
@@ -416,8 +422,8 @@ fn decide(prep: &Prepared, p0: &[f64; 12], w: &Walker, connections: u32, here: S
             continue;
         }
         let mut base = p0[n];
-        if let Some(st) = stripes {
-            if on_stripe && along_axis(th, st.angle_deg.to_radians()) {
+        if let (Some(st), Some(ax)) = (stripes, axis) {
+            if on_stripe && along_axis(th, ax) {
                 base *= p.stripe_factor;
             }
             if p.off_stripe_factor < 1.0 && !st.contains(end[0], end[1]) {
@@ -508,7 +514,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
     let mut grid = NeuriteGrid::new(w_um, h_um, a0);
     let mut connections: Vec<Connection> = Vec::new();
     let max_steps = (p.t_max_s / p.dt_s).ceil() as u64;
-    let quantum_life = 8.0 / p.lambda_t;
+    let quantum_life = quantum_life(p);
     let a_life = 8.0 / p.lambda_a;
 
     // The walkers' decisions of a tick, when they are made in parallel.
@@ -621,7 +627,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             let (walkers, somata, a_dyn, p0) = (&walkers, &somata, &a_field, &p0);
             // Written in place (a collected vector was moved in pieces,
             // 1.3 MB a tick at 10,000 walkers).
-            decided.resize(growing.len(), Decision { a_here: 0.0, gamma: 0.0, dedt: 0.0, prob: [0.0; 12], total: 0.0 });
+            decided.resize(growing.len(), Decision::default());
             decided.par_chunks_mut(PREFETCH_BATCH).zip(growing.par_chunks(PREFETCH_BATCH)).for_each(|(out, batch)| {
                 for &wi in batch {
                     let (x, y) = (walkers[wi].pos[0] / a0, walkers[wi].pos[1] / a0);
