@@ -6,7 +6,7 @@
 //! emission order), so a replicate depends only on its seed and stream.
 
 use super::contact::{NeuriteGrid, SomaIndex};
-use super::field::{self, Domain, Field};
+use super::field::{self, Domain, Field, ReadCache};
 use super::params::Params;
 use super::tick::{self, TickKernel};
 use crate::culture::{Culture, SomaKind};
@@ -192,12 +192,12 @@ struct Sensed {
 /// What walker `w` senses at time `t` where it stands: A (less its own
 /// soma's share, from that soma's recent quanta `own`) with its gradient,
 /// and R with its gradient, per um.
-fn sense(prep: &Prepared, a_dyn: &Field, own: &[(f64, f64, [f64; 2])], w: &Walker, t: f64) -> Sensed {
+fn sense(prep: &Prepared, a_dyn: &Field, own: &[(f64, f64, [f64; 2])], w: &Walker, t: f64, cache: &mut ReadCache) -> Sensed {
     let (p, dom) = (&prep.p, &prep.dom);
     let a0 = p.a0_um;
     let (lx, ly) = (w.pos[0] / a0, w.pos[1] / a0);
     let (a_stat, ga_stat) = field::sample(dom, &prep.a_static, lx, ly);
-    let (a_dyn, ga_dyn) = a_dyn.sample(dom, lx, ly);
+    let (a_dyn, ga_dyn) = a_dyn.sample_cached(dom, lx, ly, cache);
     // Growth cones ignore their own soma's attractant (self-avoidance, as for
     // the trigger): its share, estimated with the free-space Green's
     // function, is taken off the sensed value and gradient.
@@ -508,6 +508,9 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
     // Indices of the walkers still growing, in emission order (scanning
     // every walker ever emitted each tick reached 40,000 of them).
     let mut growing: Vec<usize> = Vec::new();
+    // Each growing walker's cache of its A reads (see `field::ReadCache`),
+    // in the order of `growing`.
+    let mut caches: Vec<ReadCache> = Vec::new();
     // Recent T quanta of all walkers, bucketed in space for the somata's
     // self-avoidance estimate.
     let mut t_quanta = QuantaGrid::new(w_um, h_um, QUANTA_CELL_UM);
@@ -593,6 +596,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                 ];
                 st.walker = Some(walkers.len());
                 growing.push(walkers.len());
+                caches.push(ReadCache::default());
                 walkers.push(Walker {
                     soma: k,
                     ordinal: st.sent,
@@ -621,26 +625,39 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
         // Nothing a walker does in its turn changes what the others sense
         // unless walkers emit A themselves, so on large cultures every
         // growing walker senses in parallel first; the values are the same.
-        growing.retain(|&wi| walkers[wi].fate == Fate::Growing);
+        let mut kept = 0;
+        for g in 0..growing.len() {
+            if walkers[growing[g]].fate == Fate::Growing {
+                (growing[kept], caches[kept]) = (growing[g], caches[g]);
+                kept += 1;
+            }
+        }
+        growing.truncate(kept);
+        caches.truncate(kept);
         decided.clear();
         if p.q_agc == 0.0 && growing.len() >= PARALLEL_SENSING {
             let (walkers, somata, a_dyn, p0) = (&walkers, &somata, &a_field, &p0);
             // Written in place (a collected vector was moved in pieces,
             // 1.3 MB a tick at 10,000 walkers).
             decided.resize(growing.len(), Decision::default());
-            decided.par_chunks_mut(PREFETCH_BATCH).zip(growing.par_chunks(PREFETCH_BATCH)).for_each(|(out, batch)| {
-                for &wi in batch {
+            let work = |((out, batch), caches): ((&mut [Decision], &[usize]), &mut [ReadCache])| {
+                for (&wi, cache) in batch.iter().zip(caches.iter()) {
                     let (x, y) = (walkers[wi].pos[0] / a0, walkers[wi].pos[1] / a0);
                     for c in [&prep.a_static[..], &prep.r_static[..]] {
                         field::prefetch(dom, c, x, y);
                     }
-                    a_dyn.prefetch_sample(dom, x, y);
+                    a_dyn.prefetch_sample_cached(dom, x, y, cache);
                 }
-                for (d, &wi) in out.iter_mut().zip(batch) {
+                for ((d, &wi), cache) in out.iter_mut().zip(batch).zip(caches) {
                     let (w, st) = (&walkers[wi], &somata[walkers[wi].soma]);
-                    *d = decide(prep, p0, w, st.connections, sense(prep, a_dyn, &st.a_quanta, w, t), bursting(w.soma));
+                    *d = decide(prep, p0, w, st.connections, sense(prep, a_dyn, &st.a_quanta, w, t, cache), bursting(w.soma));
                 }
-            });
+            };
+            decided
+                .par_chunks_mut(PREFETCH_BATCH)
+                .zip(growing.par_chunks(PREFETCH_BATCH))
+                .zip(caches.par_chunks_mut(PREFETCH_BATCH))
+                .for_each(work);
         }
         for (g, &wi) in growing.iter().enumerate() {
             if let Some(&next) = growing.get(g + WALKER_PREFETCH) {
@@ -653,7 +670,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             let w = &walkers[wi];
             let (lx, ly) = (w.pos[0] / a0, w.pos[1] / a0);
             let d = if decided.is_empty() {
-                decide(prep, &p0, w, somata[k].connections, sense(prep, &a_field, &somata[k].a_quanta, w, t), bursting(k))
+                decide(prep, &p0, w, somata[k].connections, sense(prep, &a_field, &somata[k].a_quanta, w, t, &mut caches[g]), bursting(k))
             } else {
                 decided[g]
             };

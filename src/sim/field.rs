@@ -179,6 +179,44 @@ struct Batch {
     touched: Vec<usize>,
     /// Per tile, an upper bound of the plane `c` in it.
     tile_max: Vec<f32>,
+    /// Propagations so far: a [`ReadCache`] holds values of one round.
+    round: u64,
+}
+
+/// Ages of a batch a [`ReadCache`] keeps (a batch of `every` ticks has
+/// `every - 1` ages that read windows; the default is 4).
+const CACHED_AGES: usize = 7;
+
+/// The plane's part of one reader's batched reads (see [`Field::sample_cached`]):
+/// within a batch the plane and its tile flags do not change, so a
+/// reader that stays on the same four sites reads the same window at every
+/// age. Its first read of a round sums the window under the kernels of
+/// that age and of every later one, one after the other, while the rows
+/// are in the first level of cache; the later reads take the sums from
+/// here. A walker moves once every `n_c` draws or more, so most of its
+/// reads are on the sites of the one before: the sums are as many, but on
+/// a lattice whose planes outgrow the last level of cache (2000 x 2000:
+/// 16 MB a plane) each windowed read had been a trip to memory. A cache
+/// belongs to one reader of one field.
+#[derive(Debug, Clone, Copy)]
+pub struct ReadCache {
+    round: u64,
+    sites: [usize; 4],
+    /// Bit `a` set: `plane[a - 1]` holds the sums at age `a`.
+    valid: u32,
+    plane: [[f32; 4]; CACHED_AGES],
+}
+
+impl Default for ReadCache {
+    fn default() -> Self {
+        ReadCache { round: u64::MAX, sites: [usize::MAX; 4], valid: 0, plane: [[0.0; 4]; CACHED_AGES] }
+    }
+}
+
+impl ReadCache {
+    fn holds(&self, b: &Batch, sites: [usize; 4]) -> bool {
+        self.round == b.round && self.sites == sites && self.valid & (1 << b.age) != 0
+    }
 }
 
 impl Batch {
@@ -268,6 +306,7 @@ impl Field {
             by_tile: vec![Vec::new(); dom.tiles_x * dom.tiles_y],
             touched: Vec::new(),
             tile_max: vec![0.0; dom.tiles_x * dom.tiles_y],
+            round: 0,
         });
         true
     }
@@ -402,6 +441,44 @@ impl Field {
         }
     }
 
+    /// [`Field::sample`] for a reader that keeps `cache` (see [`ReadCache`]):
+    /// the same values, the plane's part of a batched read taken from the
+    /// cache when the reader is on the sites of its last read of this
+    /// round.
+    pub fn sample_cached(&self, dom: &Domain, x: f64, y: f64, cache: &mut ReadCache) -> (f64, [f64; 2]) {
+        match &self.batch {
+            Some(b) if b.age > 0 || !b.pending.is_empty() => {
+                let (st, fx, fy) = stencil_of(dom, x, y);
+                let plane = if b.age == 0 {
+                    None
+                } else {
+                    if !cache.holds(b, st) {
+                        *cache = ReadCache { round: b.round, sites: st, ..ReadCache::default() };
+                        for a in b.age..b.kernels.len().min(CACHED_AGES + 1) {
+                            cache.plane[a - 1] = self.plane_now(dom, b, a, st);
+                            cache.valid |= 1 << a;
+                        }
+                    }
+                    Some(if b.age <= CACHED_AGES { cache.plane[b.age - 1] } else { self.plane_now(dom, b, b.age, st) })
+                };
+                interpolate(dom, st, fx, fy, self.block_with(dom, b, st, plane))
+            }
+            _ => sample(dom, &self.c, x, y),
+        }
+    }
+
+    /// [`Field::prefetch_sample`] for [`Field::sample_cached`]: nothing
+    /// when the plane's part is in the cache.
+    #[inline]
+    pub fn prefetch_sample_cached(&self, dom: &Domain, x: f64, y: f64, cache: &ReadCache) {
+        if let Some(b) = self.batch.as_ref().filter(|b| b.age > 0) {
+            if cache.holds(b, stencil_of(dom, x, y).0) {
+                return;
+            }
+        }
+        self.prefetch_sample(dom, x, y);
+    }
+
     /// [`prefetch`] for [`Field::value_at`] and [`Field::sample`]: only
     /// where it will read the plane directly.
     #[inline]
@@ -453,25 +530,39 @@ impl Field {
     /// under batching: the plane propagated by `b.age` ticks on just these
     /// sites (separable: `2h + 2` row sums, then the column sums), plus
     /// the waiting deposits, each propagated by its own age.
-    fn block_now(&self, dom: &Domain, b: &Batch, [i0, j0, i1, j1]: [usize; 4]) -> [f64; 4] {
+    fn block_now(&self, dom: &Domain, b: &Batch, st: [usize; 4]) -> [f64; 4] {
+        let plane = (b.age > 0).then(|| self.plane_now(dom, b, b.age, st));
+        self.block_with(dom, b, st, plane)
+    }
+
+    /// The plane `c` propagated by `age` (>= 1) ticks at the four sites
+    /// (zero where the window reaches no active tile).
+    fn plane_now(&self, dom: &Domain, b: &Batch, age: usize, [i0, j0, i1, j1]: [usize; 4]) -> [f32; 4] {
+        let (nx, ny, tx) = (dom.nx, dom.ny, dom.tiles_x);
+        let k = &b.kernels[age - 1];
+        let (h, g, gv) = (k.h, &b.full[age - 1].0, &b.full[age - 1].1);
+        let (lo_i, hi_i) = (i0 as isize - h as isize, i1 + h);
+        let (lo_j, hi_j) = (j0 as isize - h as isize, j1 + h);
+        // Tiles the window reaches (mirror images fold it onto itself).
+        let (ta, tb) = (lo_i.max(0) as usize / TILE, hi_i.min(nx - 1) / TILE);
+        let (ua, ub) = (lo_j.max(0) as usize / TILE, hi_j.min(ny - 1) / TILE);
+        if (ua..=ub).any(|u| (ta..=tb).any(|t| self.active[u * tx + t])) {
+            let win = Window { lo_i, lo_j, di: i1 - i0, dj: j1 - j0, nx, ny };
+            window_sums(dom, &self.c, &win, g, gv)
+        } else {
+            [0.0; 4]
+        }
+    }
+
+    /// [`Field::block_now`] with the plane's part given (`None` at age 0,
+    /// where the sites are read directly).
+    fn block_with(&self, dom: &Domain, b: &Batch, [i0, j0, i1, j1]: [usize; 4], plane: Option<[f32; 4]>) -> [f64; 4] {
         let (nx, ny, tx) = (dom.nx, dom.ny, dom.tiles_x);
         let corners = [(i0, j0), (i1, j0), (i0, j1), (i1, j1)];
-        let mut out = [0.0f64; 4];
-        if b.age == 0 {
-            out = corners.map(|(i, j)| self.c[dom.idx(i, j)] as f64);
-        } else {
-            let k = &b.kernels[b.age - 1];
-            let (h, g, gv) = (k.h, &b.full[b.age - 1].0, &b.full[b.age - 1].1);
-            let (lo_i, hi_i) = (i0 as isize - h as isize, i1 + h);
-            let (lo_j, hi_j) = (j0 as isize - h as isize, j1 + h);
-            // Tiles the window reaches (mirror images fold it onto itself).
-            let (ta, tb) = (lo_i.max(0) as usize / TILE, hi_i.min(nx - 1) / TILE);
-            let (ua, ub) = (lo_j.max(0) as usize / TILE, hi_j.min(ny - 1) / TILE);
-            if (ua..=ub).any(|u| (ta..=tb).any(|t| self.active[u * tx + t])) {
-                let win = Window { lo_i, lo_j, di: i1 - i0, dj: j1 - j0, nx, ny };
-                out = window_sums(dom, &self.c, &win, g, gv).map(|v| v as f64);
-            }
-        }
+        let mut out = match plane {
+            None => corners.map(|(i, j)| self.c[dom.idx(i, j)] as f64),
+            Some(v) => v.map(|v| v as f64),
+        };
         // Waiting deposits in the tiles within reach of the block (one site
         // further for their second sites).
         let reach = b.kernels[b.age.max(1) - 1].h + 1;
@@ -590,6 +681,7 @@ impl Field {
         }
         b.touched.clear();
         b.age = 0;
+        b.round += 1;
     }
 
     /// Value at site (i, j).
@@ -2367,6 +2459,59 @@ mod tests {
             assert!(checked == 2400 && shortcut > 0, "every {every}: {shortcut} shortcuts");
             assert!(worst < 2e-3, "every {every}: worst relative difference {worst}");
             eprintln!("every {every}: worst {worst:.2e}, {shortcut} of {checked} threshold reads spared");
+        }
+    }
+
+    #[test]
+    fn cached_reads_are_the_reads() {
+        // Readers that stay on their sites for a while, move, jump across a
+        // propagation or stand at an edge read through their caches exactly
+        // (bit for bit) what an uncached read gives, at every age, with
+        // deposits waiting and tiles switching on and off.
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let (nx, ny) = (120, 90);
+        let dom = Domain::new(nx, ny, |_, _| false);
+        let (sigma2, decay) = (5.22, (-0.001f64 * 26.1).exp());
+        for every in [3usize, 4, 9] {
+            let mut f = propagated(&dom, sigma2, decay, 1e-4);
+            assert!(f.batch_ticks(&dom, (1..=every).map(|a| TickKernel::new(a as f64 * sigma2, decay.powi(a as i32))).collect()));
+            let mut readers: Vec<([f64; 2], ReadCache)> = (0..30)
+                .map(|k| {
+                    let edge = k % 5 == 0;
+                    let x = if edge { rng.random_range(0.0..2.0) } else { rng.random_range(0.0..nx as f64) };
+                    ([x, rng.random_range(0.0..ny as f64)], ReadCache::default())
+                })
+                .collect();
+            let (mut hits, mut reads) = (0, 0);
+            for tick in 0..40 {
+                if tick < 6 || tick % 7 == 0 {
+                    for _ in 0..4 {
+                        let (x, y) = (rng.random_range(0.0..nx as f64), rng.random_range(0.0..ny as f64));
+                        f.add_at(&dom, x, y, rng.random_range(0.5..5.0));
+                    }
+                }
+                for (pos, cache) in &mut readers {
+                    // Most stay on their cell; some move within it or out of it.
+                    match rng.random_range(0..10) {
+                        0 => *pos = [(pos[0] + 1.3).min(nx as f64 - 0.01), pos[1]],
+                        1 => pos[1] = (pos[1] + 0.2).min(ny as f64 - 0.01),
+                        _ => {}
+                    }
+                    let b = f.batch.as_ref().unwrap();
+                    if b.age > 0 && cache.holds(b, stencil_of(&dom, pos[0], pos[1]).0) {
+                        hits += 1;
+                    }
+                    let (v, g) = f.sample(&dom, pos[0], pos[1]);
+                    let (vc, gc) = f.sample_cached(&dom, pos[0], pos[1], cache);
+                    assert_eq!((v.to_bits(), g.map(f64::to_bits)), (vc.to_bits(), gc.map(f64::to_bits)), "every {every}, tick {tick}");
+                    reads += 1;
+                }
+                f.advance(&dom, 9);
+            }
+            // The cache is used (every ages after the first of a round).
+            eprintln!("every {every}: {hits} of {reads} reads from the cache");
+            assert!(hits * every * 2 > reads * (every - 2), "every {every}: {hits} hits in {reads} reads");
         }
     }
 
