@@ -511,6 +511,10 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
     // Each growing walker's cache of its A reads (see `field::ReadCache`),
     // in the order of `growing`.
     let mut caches: Vec<ReadCache> = Vec::new();
+    // Places in `growing` of the walkers that stopped growing in the last
+    // turns, in increasing order (reading each walker's fate to find them
+    // was a cache miss per walker and tick, serial).
+    let mut ended: Vec<usize> = Vec::new();
     // Recent T quanta of all walkers, bucketed in space for the somata's
     // self-avoidance estimate.
     let mut t_quanta = QuantaGrid::new(w_um, h_um, QUANTA_CELL_UM);
@@ -625,15 +629,21 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
         // Nothing a walker does in its turn changes what the others sense
         // unless walkers emit A themselves, so on large cultures every
         // growing walker senses in parallel first; the values are the same.
-        let mut kept = 0;
-        for g in 0..growing.len() {
-            if walkers[growing[g]].fate == Fate::Growing {
+        if !ended.is_empty() {
+            let (mut kept, mut e) = (0, 0);
+            for g in 0..growing.len() {
+                if ended.get(e) == Some(&g) {
+                    e += 1;
+                    continue;
+                }
                 (growing[kept], caches[kept]) = (growing[g], caches[g]);
                 kept += 1;
             }
+            growing.truncate(kept);
+            caches.truncate(kept);
+            ended.clear();
         }
-        growing.truncate(kept);
-        caches.truncate(kept);
+        debug_assert!(growing.iter().all(|&wi| walkers[wi].fate == Fate::Growing));
         decided.clear();
         if p.q_agc == 0.0 && growing.len() >= PARALLEL_SENSING {
             let (walkers, somata, a_dyn, p0) = (&walkers, &somata, &a_field, &p0);
@@ -679,6 +689,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             w.energy += dedt * tick;
             if w.energy <= 0.0 {
                 w.fate = Fate::Degenerated;
+                ended.push(g);
                 w.t_end = t;
                 somata[k].walker = None;
                 somata[k].next_start = t;
@@ -759,6 +770,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             if let Some((target, contact)) = target {
                 let w = &mut walkers[wi];
                 w.fate = Fate::Connected;
+                ended.push(g);
                 w.t_end = t;
                 let (a, b) = (prep.somata[k].pos, prep.somata[target].pos);
                 connections.push(Connection {
@@ -775,7 +787,8 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             }
         }
 
-        let any_growing = growing.iter().any(|&wi| walkers[wi].fate == Fate::Growing);
+        // Every walker in `growing` grew into this tick; `ended` holds those that stopped in it.
+        let any_growing = ended.len() < growing.len();
         let can_sprout = prep
             .somata
             .iter()
