@@ -773,20 +773,23 @@ impl Field {
         for &k in &self.closed {
             self.next[k] = 0.0;
         }
-        self.finish(dom, results);
+        self.finish(dom, results, false);
     }
 
     /// Swap in the new values and apply the recounted tile activity: an
     /// inactive tile is zeroed in both buffers, so every tile outside the
     /// active set is exactly zero whichever buffer is current.
-    fn finish(&mut self, dom: &Domain, results: Vec<(u64, Vec<(usize, bool)>)>) {
+    /// The tile flags of a step or propagation that wrote `next`, and the
+    /// swap; `zeroed`: the tiles that went off are zero in both buffers
+    /// already.
+    fn finish(&mut self, dom: &Domain, results: Vec<(u64, Vec<(usize, bool)>)>, zeroed: bool) {
         let tx = dom.tiles_x;
         std::mem::swap(&mut self.c, &mut self.next);
         for (n, flags) in results {
             self.updates += n;
             for (tile, on) in flags {
                 self.active[tile] = on;
-                if !on {
+                if !on && !zeroed {
                     // Values below the cutoff are dropped in both buffers so an
                     // inactive tile is exactly zero whichever buffer is current.
                     let (s, t) = (tile % tx, tile / tx);
@@ -911,7 +914,12 @@ impl Field {
             let mirror: Vec<usize> = (0..ny + 2 * h).map(|j| tick::reflect(j as isize - h as isize, ny)).collect();
             let mirror = &mirror;
             let body = &mut self.next[stride..stride + ny * stride];
-            let work = |(t, band): (usize, &mut [f32])| -> (u64, Vec<(usize, bool)>, Vec<f32>) {
+            // The current plane's rows of each band, to zero there the tiles
+            // that go off (the horizontal pass has read it): both buffers
+            // hold exactly zero on inactive tiles, whichever is current
+            // (this was a serial 1% of a 10,000-soma run).
+            let old = &mut self.c[stride..stride + ny * stride];
+            let work = |(t, (band, old)): (usize, (&mut [f32], &mut [f32]))| -> (u64, Vec<(usize, bool)>, Vec<f32>) {
                 let (mut n, mut flags, mut maxima) = (0u64, Vec::new(), Vec::new());
                 let (j0, j1) = (t * TILE, ((t + 1) * TILE).min(ny));
                 let mut rows: Vec<&[f32]> = Vec::with_capacity(2 * h + 1);
@@ -951,14 +959,21 @@ impl Field {
                         let max = colmax[q * TILE..q * TILE + w].iter().fold(f32::NEG_INFINITY, |a, &m| a.max(m));
                         flags.push((t * tx + tile, max > cutoff));
                         maxima.push(max);
+                        if !(max > cutoff) {
+                            for r in 0..j1 - j0 {
+                                let o = r * stride + 1 + tile * TILE;
+                                band[o..o + w].fill(0.0);
+                                old[o..o + w].fill(0.0);
+                            }
+                        }
                     }
                 }
                 (n, flags, maxima)
             };
             if parallel {
-                body.par_chunks_mut(band_len).enumerate().map(work).collect()
+                body.par_chunks_mut(band_len).zip(old.par_chunks_mut(band_len)).enumerate().map(work).collect()
             } else {
-                body.chunks_mut(band_len).enumerate().map(work).collect()
+                body.chunks_mut(band_len).zip(old.chunks_mut(band_len)).enumerate().map(work).collect()
             }
         };
         self.tmp_tiles = hx;
@@ -971,7 +986,7 @@ impl Field {
                 }
             }
         }
-        self.finish(dom, results.into_iter().map(|(n, flags, _)| (n, flags)).collect());
+        self.finish(dom, results.into_iter().map(|(n, flags, _)| (n, flags)).collect(), true);
     }
 }
 
