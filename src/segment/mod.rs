@@ -253,6 +253,7 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
             noise_window: px(p.soma_noise_window_um, um_per_px),
             small_extent: matches!(prep.modality, Modality::Phase | Modality::Dhm),
             shoulders: matches!(prep.modality, Modality::Phase | Modality::Brightfield),
+            pairs: matches!(prep.modality, Modality::Phase | Modality::Brightfield),
         },
     )?;
     lap("somata", &mut timings);

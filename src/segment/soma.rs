@@ -2,6 +2,8 @@
 //! with a disc narrower than the smallest soma (neurites and debris vanish),
 //! split touching somata by a marker-controlled watershed on the distance
 //! transform, and keep regions whose area lies within the soma size limits.
+//! A region elongated like two touching discs whose neck blur has filled
+//! (phase, brightfield) is cut in two along their radical axis.
 //! A region that lies wholly below half the height of the brighter maximum
 //! whose intensity basin it belongs to (a flank of that object: the mesh
 //! or a neurite leaving a soma) is not a soma. A second, stricter pass
@@ -69,6 +71,14 @@ pub struct SomaPx {
     /// for dim somata (the synthetic sweep lost 0.10 soma F1 on striped
     /// fluorescence with it, the real DHM images up to 0.01).
     pub shoulders: bool,
+    /// Whether a region elongated like two touching discs is split in two
+    /// ([`split_elongated`]): phase and brightfield, whose somata are
+    /// discs. DHM somata are domes and fluorescent ones blurred discs, and
+    /// in the real DHM cultures many somata are spindles or elongated
+    /// bodies as long as two discs (soma F1 there fell by 0.006-0.015 with
+    /// it, on the synthetic fluorescence images by 0.002; phase gained
+    /// 0.0036, DHM and brightfield were unchanged).
+    pub pairs: bool,
 }
 
 pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
@@ -225,11 +235,11 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
             .collect(),
     };
     let markers = find_markers(&surf, &dt, &mask, p.r_min);
-    let labels = watershed(&surf, &mask, &markers);
+    let mut labels = watershed(&surf, &mask, &markers);
+    let n = if p.pairs { split_elongated(&mut labels, markers.len(), w, h, p.r_min)? } else { markers.len() };
     // Region statistics in one pass over the labels: centroid sums, area,
     // inscribed radius, the brightest pixel (the first in raster order
     // among equals) and whether a region touches another (4-adjacent).
-    let n = markers.len();
     let mut sx = vec![0f64; n + 1];
     let mut sy = vec![0f64; n + 1];
     let mut area = vec![0usize; n + 1];
@@ -361,6 +371,128 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         }
     }
     Ok(Somata { labels, blobs })
+}
+
+/// Smallest ratio of the long to the short axis (from the second moments)
+/// of a region that is taken for two touching somata (1.75). A disc-shaped
+/// soma (phase, brightfield; see [`SomaPx::pairs`]) is at most a 4:5
+/// ellipse, rarely beyond 2:3 (aspect 1.5); two equal discs of radius r whose centres lie d apart have aspect
+/// about sqrt(1 + (d / r)^2), 1.8 where they overlap by a quarter of their
+/// diameter (d = 1.5 r) and 2.2 where they just touch. Blur and the
+/// half-maximum cut fill the neck between them, so the shape shows no
+/// neck for [`find_markers`] to see, but the elongation remains.
+const PAIR_ASPECT: f64 = 1.75;
+
+/// Touching somata whose neck is filled in: a watershed region elongated
+/// past [`PAIR_ASPECT`] with room for two somata (twice the smallest
+/// soma's area) is split in two along the radical axis of the largest
+/// discs inside it on either side of its centroid along its long axis.
+/// The split stands only when the discs are at least `r_min` in radius
+/// (as for a neck in [`find_markers`]; a neurite stub or a knob is
+/// narrower) and both pieces pass the main pass's size floor and
+/// compactness test (an elongated single soma cut in two gives two halves
+/// far from round). New labels follow the `n`
+/// existing ones; returns the new count.
+fn split_elongated(labels: &mut [u32], n: usize, w: usize, h: usize, r_min: f64) -> Result<usize> {
+    let a_min = std::f64::consts::PI * r_min * r_min;
+    // Per region: area, coordinate sums, second-moment sums and bounding box.
+    let mut mom = vec![[0f64; 6]; n + 1];
+    let mut bbox = vec![(usize::MAX, usize::MAX, 0usize, 0usize); n + 1];
+    for y in 0..h {
+        for x in 0..w {
+            let l = labels[y * w + x] as usize;
+            if l == 0 {
+                continue;
+            }
+            let (fx, fy) = (x as f64, y as f64);
+            let m = &mut mom[l];
+            m[0] += 1.0;
+            m[1] += fx;
+            m[2] += fy;
+            m[3] += fx * fx;
+            m[4] += fy * fy;
+            m[5] += fx * fy;
+            let b = &mut bbox[l];
+            *b = (b.0.min(x), b.1.min(y), b.2.max(x), b.3.max(y));
+        }
+    }
+    let mut count = n;
+    for l in 1..=n {
+        let m = mom[l];
+        if m[0] < 2.0 * a_min {
+            continue;
+        }
+        let (cx, cy) = (m[1] / m[0], m[2] / m[0]);
+        let (vxx, vyy, vxy) = (m[3] / m[0] - cx * cx, m[4] / m[0] - cy * cy, m[5] / m[0] - cx * cy);
+        let half_tr = 0.5 * (vxx + vyy);
+        let disc = (0.25 * (vxx - vyy).powi(2) + vxy * vxy).sqrt();
+        let (l1, l2) = (half_tr + disc, (half_tr - disc).max(1e-9));
+        if l1 < PAIR_ASPECT * PAIR_ASPECT * l2 {
+            continue;
+        }
+        // Long axis: the eigenvector of the larger eigenvalue.
+        let (ex, ey) = if vxy.abs() > 1e-12 { (vxy, l1 - vxx) } else if vxx >= vyy { (1.0, 0.0) } else { (0.0, 1.0) };
+        let norm = (ex * ex + ey * ey).sqrt();
+        let (ex, ey) = (ex / norm, ey / norm);
+        // Local planes with a margin of a pixel: the region (1), the rest (0).
+        let (x0, y0, x1, y1) = bbox[l];
+        let (bx0, by0) = (x0.saturating_sub(1), y0.saturating_sub(1));
+        let (bw, bh) = ((x1 + 2).min(w) - bx0, (y1 + 2).min(h) - by0);
+        let at = |k: usize| (by0 + k / bw) * w + bx0 + k % bw;
+        let local: Vec<u32> = (0..bw * bh).map(|k| u32::from(labels[at(k)] as usize == l)).collect();
+        let dt = local_dt(&local, 1, bw, bh)?;
+        // The deepest pixel on either side, among equals the farthest out
+        // along the axis (the distance transform of two overlapping discs
+        // whose neck is filled is flat between their centres), then the
+        // first in raster order.
+        let mut best = [(f32::MIN, 0f64, 0usize); 2];
+        for k in 0..bw * bh {
+            if local[k] == 0 {
+                continue;
+            }
+            let (x, y) = ((bx0 + k % bw) as f64, (by0 + k / bw) as f64);
+            let t = (x - cx) * ex + (y - cy) * ey;
+            let side = usize::from(t > 0.0);
+            let (d, b) = (dt.data[k], &mut best[side]);
+            if d > b.0 || (d == b.0 && t.abs() > b.1) {
+                *b = (d, t.abs(), k);
+            }
+        }
+        if best.iter().any(|&(d, _, _)| (d as f64) < r_min) {
+            continue;
+        }
+        // The two discs' radical axis (the line through the points where
+        // their circles cross) divides the region: each pixel goes to the
+        // disc of the smaller power, its squared distance from the centre
+        // less the squared radius. A flood would not do: with no dip
+        // between them, the brighter marker's flood runs over the neck.
+        let disc: Vec<(f64, f64, f64)> = best.iter().map(|&(d, _, k)| ((k % bw) as f64, (k / bw) as f64, d as f64)).collect();
+        let split: Vec<u32> = (0..bw * bh)
+            .map(|k| {
+                if local[k] == 0 {
+                    return 0;
+                }
+                let (x, y) = ((k % bw) as f64, (k / bw) as f64);
+                let pow = |&(px, py, r): &(f64, f64, f64)| (x - px).powi(2) + (y - py).powi(2) - r * r;
+                if pow(&disc[0]) <= pow(&disc[1]) { 1 } else { 2 }
+            })
+            .collect();
+        let round = |k: u32| -> Result<bool> {
+            let a = split.iter().filter(|&&v| v == k).count() as f64;
+            let inscribed = local_dt(&split, k, bw, bh)?.data.iter().fold(0f32, |a, &b| a.max(b)) as f64;
+            Ok(a >= a_min && inscribed + 0.5 >= 0.75 * (a / std::f64::consts::PI).sqrt())
+        };
+        if !(round(1)? && round(2)?) {
+            continue;
+        }
+        count += 1;
+        for k in 0..bw * bh {
+            if split[k] == 2 {
+                labels[at(k)] = count as u32;
+            }
+        }
+    }
+    Ok(count)
 }
 
 /// Per-pixel noise threshold, never above `thr_max` (the image-wide one):
@@ -1060,7 +1192,7 @@ mod tests {
     fn touching_discs_are_split_and_debris_dropped() {
         // Two touching discs (centre distance 1.8 r), one lone disc, one speck.
         let g = disc_image(120, 80, &[(30.0, 40.0, 8.0), (44.4, 40.0, 8.0), (90.0, 40.0, 8.0), (60.0, 10.0, 1.5)]);
-        let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 4.0, local_max_factor: 1.0, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0, small_extent: true, shoulders: false }).unwrap();
+        let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 4.0, local_max_factor: 1.0, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0, small_extent: true, shoulders: false, pairs: false }).unwrap();
         assert_eq!(s.blobs.len(), 3, "{:?}", s.blobs);
         let mut xs: Vec<f64> = s.blobs.iter().map(|b| b.x_px).collect();
         xs.sort_by(f64::total_cmp);
@@ -1101,7 +1233,7 @@ mod small {
     }
 
     fn found_ring(g: &Gray, r_small: f64, small_ring_max: f64) -> Vec<(f64, f64)> {
-        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small, small_ring_max, noise_window: 100.0, small_extent: true, shoulders: false };
+        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small, small_ring_max, noise_window: 100.0, small_extent: true, shoulders: false, pairs: false };
         detect(g, p).unwrap().blobs.iter().map(|b| (b.x_px, b.y_px)).collect()
     }
 
@@ -1138,7 +1270,7 @@ mod small {
         assert!(f.iter().all(|&(x, y)| (y - 30.0).abs() < 1.0 && ((x - 26.8).abs() < 1.5 || (x - 33.2).abs() < 1.5)), "{f:?}");
         // Without the extent rule (fluorescence, brightfield) a cluster is
         // not split, and too large for one small soma it is dropped.
-        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small: 2.75, small_ring_max: 0.15, noise_window: 100.0, small_extent: false, shoulders: false };
+        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small: 2.75, small_ring_max: 0.15, noise_window: 100.0, small_extent: false, shoulders: false, pairs: false };
         assert!(detect(&pair, p).unwrap().blobs.is_empty());
         // A blurred disc (half height at 2.3 px, edge 1 px wide): its core
         // after the small opening is two imprints of its disc (22 px),
@@ -1216,7 +1348,7 @@ mod peanut {
                 g.data[y * w + x] = 30.0 * v + (((x * 31 + y * 17) % 13) as f32 - 6.0) / 6.0;
             }
         }
-        let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 3.5, local_max_factor: 1.5, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0, small_extent: true, shoulders: false }).unwrap();
+        let s = detect(&g, SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 3.5, local_max_factor: 1.5, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0, small_extent: true, shoulders: false, pairs: false }).unwrap();
         assert_eq!(s.blobs.len(), 2, "{:?}", s.blobs);
     }
 }
@@ -1248,7 +1380,7 @@ mod flank {
     }
 
     fn found(g: &Gray) -> Vec<(f64, f64)> {
-        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0, small_extent: true, shoulders: false };
+        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0, small_extent: true, shoulders: false, pairs: false };
         detect(g, p).unwrap().blobs.iter().map(|b| (b.x_px, b.y_px)).collect()
     }
 
@@ -1284,7 +1416,7 @@ mod flank {
                 g.data[y * w + x] = v + (((x * 31 + y * 17) % 13) as f32 - 6.0) / 6.0;
             }
         }
-        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0, small_extent: true, shoulders: true };
+        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0, small_extent: true, shoulders: true, pairs: false };
         let mut f: Vec<(f64, f64)> = detect(&g, p).unwrap().blobs.iter().map(|b| (b.x_px, b.y_px)).collect();
         f.sort_by(|a, b| a.0.total_cmp(&b.0));
         assert_eq!(f.len(), 2, "{f:?}");
@@ -1438,5 +1570,65 @@ mod neck {
         }
         let knob = markers(60, 40, &[(20.0, 20.0, 7.0), (27.5, 20.0, 3.0)], &[], 4.0);
         assert_eq!(knob.len(), 1, "{knob:?}");
+    }
+}
+
+#[cfg(test)]
+mod pairs {
+    use super::*;
+
+    /// Soft-edged discs (cx, cy, r) and ellipses (cx, cy, a, b), height 30,
+    /// max-combined, on deterministic pseudo-noise of unit scale.
+    fn scene(w: usize, h: usize, discs: &[(f32, f32, f32)], ellipses: &[(f32, f32, f32, f32)]) -> Gray {
+        let mut g = Gray::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let (px, py) = (x as f32 + 0.5, y as f32 + 0.5);
+                let mut v: f32 = 0.0;
+                for &(cx, cy, r) in discs {
+                    let d = ((px - cx).powi(2) + (py - cy).powi(2)).sqrt();
+                    v = v.max(1.0 / (1.0 + ((d - r) / 0.5).exp()));
+                }
+                for &(cx, cy, a, b) in ellipses {
+                    // Distance to the edge along the ray, scaled to the radius.
+                    let q = (((px - cx) / a).powi(2) + ((py - cy) / b).powi(2)).sqrt();
+                    let r = a.min(b);
+                    v = v.max(1.0 / (1.0 + ((q - 1.0) * r / 0.5).exp()));
+                }
+                g.data[y * w + x] = 30.0 * v + (((x * 31 + y * 17) % 13) as f32 - 6.0) / 6.0;
+            }
+        }
+        g
+    }
+
+    fn found(g: &Gray, pairs: bool) -> Vec<(f64, f64)> {
+        let p = SomaPx { r_min: 4.0, r_max: 20.0, threshold_z: 2.5, local_max_factor: 1.5, r_small: 4.0, small_ring_max: 0.15, noise_window: 100.0, small_extent: true, shoulders: true, pairs };
+        let mut f: Vec<(f64, f64)> = detect(g, p).unwrap().blobs.iter().map(|b| (b.x_px, b.y_px)).collect();
+        f.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)));
+        f
+    }
+
+    /// Two equal discs (radius 6 px) whose centres lie 10 px apart, the
+    /// neck between them filled (a third such disc at the middle, as
+    /// blur and the half-maximum cut fill it): no neck for the marker test,
+    /// so without the split they are one soma; with it, two, each near its
+    /// centre, also on a diagonal. One soma of aspect 1.5 (semi-axes 9 and
+    /// 6 px), and a disc, stay one.
+    #[test]
+    fn filled_neck_pair_is_split_single_elongated_soma_is_not() {
+        let pair = scene(70, 50, &[(30.0, 25.0, 6.0), (40.0, 25.0, 6.0), (35.0, 25.0, 6.0)], &[]);
+        let one = found(&pair, false);
+        assert_eq!(one.len(), 1, "{one:?}");
+        let two = found(&pair, true);
+        assert_eq!(two.len(), 2, "{two:?}");
+        assert!((two[0].0 - 30.0).abs() < 1.5 && (two[1].0 - 40.0).abs() < 1.5 && two.iter().all(|q| (q.1 - 25.0).abs() < 1.0), "{two:?}");
+        let k = std::f32::consts::FRAC_1_SQRT_2 * 10.0;
+        let diag = scene(70, 70, &[(30.0, 30.0, 6.0), (30.0 + k, 30.0 + k, 6.0), (30.0 + 0.5 * k, 30.0 + 0.5 * k, 6.0)], &[]);
+        assert_eq!(found(&diag, true).len(), 2);
+        for (a, b) in [(9.0, 6.0), (6.0, 9.0)] {
+            let f = found(&scene(70, 70, &[], &[(35.0, 35.0, a, b)]), true);
+            assert_eq!(f.len(), 1, "{f:?}");
+        }
+        assert_eq!(found(&scene(70, 70, &[(35.0, 35.0, 7.0)], &[]), true).len(), 1);
     }
 }
