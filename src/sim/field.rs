@@ -432,13 +432,7 @@ impl Field {
     /// value and gradient per site at lattice position (x, y). With batched
     /// propagation the four sites are evaluated at the current age.
     pub fn sample(&self, dom: &Domain, x: f64, y: f64) -> (f64, [f64; 2]) {
-        match &self.batch {
-            Some(b) if b.age > 0 || !b.pending.is_empty() => {
-                let (st, fx, fy) = stencil_of(dom, x, y);
-                interpolate(dom, st, fx, fy, self.block_now(dom, b, st))
-            }
-            _ => sample(dom, &self.c, x, y),
-        }
+        self.sample_with(dom, x, y, |b, st| self.plane_now(dom, b, b.age, st))
     }
 
     /// [`Field::sample`] for a reader that keeps `cache` (see [`ReadCache`]):
@@ -446,21 +440,28 @@ impl Field {
     /// cache when the reader is on the sites of its last read of this
     /// round.
     pub fn sample_cached(&self, dom: &Domain, x: f64, y: f64, cache: &mut ReadCache) -> (f64, [f64; 2]) {
+        self.sample_with(dom, x, y, |b, st| {
+            if b.age > CACHED_AGES {
+                return self.plane_now(dom, b, b.age, st);
+            }
+            if !cache.holds(b, st) {
+                *cache = ReadCache { round: b.round, sites: st, ..ReadCache::default() };
+                for a in b.age..b.kernels.len().min(CACHED_AGES + 1) {
+                    cache.plane[a - 1] = self.plane_now(dom, b, a, st);
+                    cache.valid |= 1 << a;
+                }
+            }
+            cache.plane[b.age - 1]
+        })
+    }
+
+    /// [`Field::sample`] with the plane's part of a batched read at age
+    /// >= 1 given by `plane(batch, sites)`.
+    fn sample_with(&self, dom: &Domain, x: f64, y: f64, plane: impl FnOnce(&Batch, [usize; 4]) -> [f32; 4]) -> (f64, [f64; 2]) {
         match &self.batch {
             Some(b) if b.age > 0 || !b.pending.is_empty() => {
                 let (st, fx, fy) = stencil_of(dom, x, y);
-                let plane = if b.age == 0 {
-                    None
-                } else {
-                    if !cache.holds(b, st) {
-                        *cache = ReadCache { round: b.round, sites: st, ..ReadCache::default() };
-                        for a in b.age..b.kernels.len().min(CACHED_AGES + 1) {
-                            cache.plane[a - 1] = self.plane_now(dom, b, a, st);
-                            cache.valid |= 1 << a;
-                        }
-                    }
-                    Some(if b.age <= CACHED_AGES { cache.plane[b.age - 1] } else { self.plane_now(dom, b, b.age, st) })
-                };
+                let plane = (b.age > 0).then(|| plane(b, st));
                 interpolate(dom, st, fx, fy, self.block_with(dom, b, st, plane))
             }
             _ => sample(dom, &self.c, x, y),
@@ -526,17 +527,9 @@ impl Field {
         self.active.iter().any(|&a| a) || self.batch.as_ref().is_some_and(|b| !b.pending.is_empty())
     }
 
-    /// The values now at sites `(i0, j0), (i1, j0), (i0, j1), (i1, j1)`
-    /// under batching: the plane propagated by `b.age` ticks on just these
-    /// sites (separable: `2h + 2` row sums, then the column sums), plus
-    /// the waiting deposits, each propagated by its own age.
-    fn block_now(&self, dom: &Domain, b: &Batch, st: [usize; 4]) -> [f64; 4] {
-        let plane = (b.age > 0).then(|| self.plane_now(dom, b, b.age, st));
-        self.block_with(dom, b, st, plane)
-    }
-
     /// The plane `c` propagated by `age` (>= 1) ticks at the four sites
-    /// (zero where the window reaches no active tile).
+    /// (separable: the window's column sums, then one dot product per
+    /// site; zero where the window reaches no active tile).
     fn plane_now(&self, dom: &Domain, b: &Batch, age: usize, [i0, j0, i1, j1]: [usize; 4]) -> [f32; 4] {
         let (nx, ny, tx) = (dom.nx, dom.ny, dom.tiles_x);
         let k = &b.kernels[age - 1];
@@ -554,8 +547,11 @@ impl Field {
         }
     }
 
-    /// [`Field::block_now`] with the plane's part given (`None` at age 0,
-    /// where the sites are read directly).
+    /// The values now at sites `(i0, j0), (i1, j0), (i0, j1), (i1, j1)`
+    /// under batching: the plane's part `plane`, the plane propagated by
+    /// `b.age` ticks on just these sites (`None` at age 0, where the sites
+    /// are read directly), plus the waiting deposits, each propagated by
+    /// its own age.
     fn block_with(&self, dom: &Domain, b: &Batch, [i0, j0, i1, j1]: [usize; 4], plane: Option<[f32; 4]>) -> [f64; 4] {
         let (nx, ny, tx) = (dom.nx, dom.ny, dom.tiles_x);
         let corners = [(i0, j0), (i1, j0), (i0, j1), (i1, j1)];
@@ -777,11 +773,11 @@ impl Field {
     }
 
     /// Swap in the new values and apply the recounted tile activity: an
-    /// inactive tile is zeroed in both buffers, so every tile outside the
-    /// active set is exactly zero whichever buffer is current.
-    /// The tile flags of a step or propagation that wrote `next`, and the
-    /// swap; `zeroed`: the tiles that went off are zero in both buffers
-    /// already.
+    /// inactive tile is zero in both buffers, so every tile outside the
+    /// active set is exactly zero whichever buffer is current. With
+    /// `zeroed` the caller has zeroed the tiles that went off already (the
+    /// propagator, band by band); the explicit step cannot, since its bands
+    /// read the current plane's rows across their edges while they run.
     fn finish(&mut self, dom: &Domain, results: Vec<(u64, Vec<(usize, bool)>)>, zeroed: bool) {
         let tx = dom.tiles_x;
         std::mem::swap(&mut self.c, &mut self.next);
