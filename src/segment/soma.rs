@@ -1199,14 +1199,17 @@ mod tests {
         assert!((xs[0] - 30.0).abs() < 2.0 && (xs[1] - 44.4).abs() < 2.0 && (xs[2] - 90.0).abs() < 1.0, "{xs:?}");
     }
 }
+/// Synthetic test images.
 #[cfg(test)]
-mod small {
-    use super::*;
+mod scenes {
+    use super::Gray;
 
-    /// A soft-edged disc of radius `r` px at (cx, cy), height 30, on
-    /// deterministic pseudo-noise of unit scale, plus lines (x0, y0, x1, y1)
-    /// of Gaussian cross-section (sigma 1 px) and the same height.
-    fn scene(w: usize, h: usize, discs: &[(f32, f32, f32)], lines: &[(f32, f32, f32, f32)]) -> Gray {
+    /// Discs (cx, cy, r) with a logistic edge of width `edge` px, ellipses
+    /// (cx, cy, a, b) with the same edge scaled to their smaller semi-axis,
+    /// and lines (x0, y0, x1, y1) of Gaussian cross-section (sigma 1 px),
+    /// all of height 30 and max-combined, on deterministic pseudo-noise of
+    /// unit scale.
+    pub fn soft(w: usize, h: usize, discs: &[(f32, f32, f32)], ellipses: &[(f32, f32, f32, f32)], lines: &[(f32, f32, f32, f32)], edge: f32) -> Gray {
         let mut g = Gray::new(w, h);
         for y in 0..h {
             for x in 0..w {
@@ -1214,7 +1217,13 @@ mod small {
                 let mut v: f32 = 0.0;
                 for &(cx, cy, r) in discs {
                     let d = ((px - cx).powi(2) + (py - cy).powi(2)).sqrt();
-                    v = v.max(1.0 / (1.0 + ((d - r) / 0.4).exp()));
+                    v = v.max(1.0 / (1.0 + ((d - r) / edge).exp()));
+                }
+                for &(cx, cy, a, b) in ellipses {
+                    // Distance to the edge along the ray, scaled to the radius.
+                    let q = (((px - cx) / a).powi(2) + ((py - cy) / b).powi(2)).sqrt();
+                    let r = a.min(b);
+                    v = v.max(1.0 / (1.0 + ((q - 1.0) * r / edge).exp()));
                 }
                 for &(x0, y0, x1, y1) in lines {
                     let (vx, vy) = (x1 - x0, y1 - y0);
@@ -1226,6 +1235,17 @@ mod small {
             }
         }
         g
+    }
+}
+
+#[cfg(test)]
+mod small {
+    use super::*;
+
+    /// Soft-edged discs (cx, cy, r) and lines (x0, y0, x1, y1): see
+    /// [`scenes::soft`].
+    fn scene(w: usize, h: usize, discs: &[(f32, f32, f32)], lines: &[(f32, f32, f32, f32)]) -> Gray {
+        scenes::soft(w, h, discs, &[], lines, 0.4)
     }
 
     fn found(g: &Gray, r_small: f64) -> Vec<(f64, f64)> {
@@ -1577,28 +1597,10 @@ mod neck {
 mod pairs {
     use super::*;
 
-    /// Soft-edged discs (cx, cy, r) and ellipses (cx, cy, a, b), height 30,
-    /// max-combined, on deterministic pseudo-noise of unit scale.
+    /// Soft-edged discs (cx, cy, r) and ellipses (cx, cy, a, b): see
+    /// [`scenes::soft`].
     fn scene(w: usize, h: usize, discs: &[(f32, f32, f32)], ellipses: &[(f32, f32, f32, f32)]) -> Gray {
-        let mut g = Gray::new(w, h);
-        for y in 0..h {
-            for x in 0..w {
-                let (px, py) = (x as f32 + 0.5, y as f32 + 0.5);
-                let mut v: f32 = 0.0;
-                for &(cx, cy, r) in discs {
-                    let d = ((px - cx).powi(2) + (py - cy).powi(2)).sqrt();
-                    v = v.max(1.0 / (1.0 + ((d - r) / 0.5).exp()));
-                }
-                for &(cx, cy, a, b) in ellipses {
-                    // Distance to the edge along the ray, scaled to the radius.
-                    let q = (((px - cx) / a).powi(2) + ((py - cy) / b).powi(2)).sqrt();
-                    let r = a.min(b);
-                    v = v.max(1.0 / (1.0 + ((q - 1.0) * r / 0.5).exp()));
-                }
-                g.data[y * w + x] = 30.0 * v + (((x * 31 + y * 17) % 13) as f32 - 6.0) / 6.0;
-            }
-        }
-        g
+        scenes::soft(w, h, discs, ellipses, &[], 0.5)
     }
 
     fn found(g: &Gray, pairs: bool) -> Vec<(f64, f64)> {
