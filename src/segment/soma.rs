@@ -337,10 +337,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     let mut blobs = Vec::new();
     for l in 1..=n {
         let a = area[l] as f64;
-        // Somata are compact: the inscribed radius of a disc equals its
-        // equivalent radius, of a 4:5 ellipse 0.9 of it; a bundle of
-        // neurites that survived the opening is far thinner than it is long.
-        let compact = inscribed[l] as f64 + 0.5 >= 0.75 * (a / std::f64::consts::PI).sqrt();
+        let compact = compact(inscribed[l] as f64, a);
         // A watershed fragment wedged between touching somata has no edge of
         // its own to grow into: the extent counts only for free regions.
         let size = if touches[l] { a } else { ext_area[l] as f64 };
@@ -480,7 +477,7 @@ fn split_elongated(labels: &mut [u32], n: usize, w: usize, h: usize, r_min: f64)
         let round = |k: u32| -> Result<bool> {
             let a = split.iter().filter(|&&v| v == k).count() as f64;
             let inscribed = local_dt(&split, k, bw, bh)?.data.iter().fold(0f32, |a, &b| a.max(b)) as f64;
-            Ok(a >= a_min && inscribed + 0.5 >= 0.75 * (a / std::f64::consts::PI).sqrt())
+            Ok(a >= a_min && compact(inscribed, a))
         };
         if !(round(1)? && round(2)?) {
             continue;
@@ -884,7 +881,7 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, ext_raw: &[u8], 
         let a = px.len() as f64;
         let whole = local_dt(&local, 1, bw, bh)?;
         let inscribed = whole.data.iter().fold(0f32, |a, &b| a.max(b)) as f64;
-        let single = a < a_max && inscribed + 0.5 >= 0.75 * (a / std::f64::consts::PI).sqrt();
+        let single = a < a_max && compact(inscribed, a);
         let pieces = if single {
             1
         } else if !p.extent {
@@ -918,8 +915,7 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, ext_raw: &[u8], 
                 }
                 local_dt(&local, k, bw, bh)?.data.iter().fold(0f32, |a, &b| a.max(b)) as f64
             };
-            // The main pass's compactness test.
-            if inscribed + 0.5 < 0.75 * (a / std::f64::consts::PI).sqrt() {
+            if !compact(inscribed, a) {
                 continue;
             }
             // The ring: pixels outside the cluster within 2 px of the piece
@@ -961,6 +957,14 @@ fn grow4(w: usize, h: usize, seeds: impl IntoIterator<Item = usize>, steps: u32,
 }
 
 /// OpenCV's exact distance transform of the pixels of `local` equal to `k`.
+/// Whether a region of `area` px with inscribed radius `inscribed` px is
+/// compact enough for a soma: the inscribed radius of a disc equals its
+/// equivalent radius, of a 4:5 ellipse 0.9 of it; a bundle of neurites
+/// that survived the opening is far thinner than it is long.
+fn compact(inscribed: f64, area: f64) -> bool {
+    inscribed + 0.5 >= 0.75 * (area / std::f64::consts::PI).sqrt()
+}
+
 fn local_dt(local: &[u32], k: u32, bw: usize, bh: usize) -> Result<Gray> {
     let bin: Vec<u8> = local.iter().map(|&l| u8::from(l == k)).collect();
     let src = cv::mask_to_mat(&bin, bw, bh)?;
