@@ -476,7 +476,7 @@ fn split_elongated(labels: &mut [u32], n: usize, w: usize, h: usize, r_min: f64)
             .collect();
         let round = |k: u32| -> Result<bool> {
             let a = split.iter().filter(|&&v| v == k).count() as f64;
-            let inscribed = local_dt(&split, k, bw, bh)?.data.iter().fold(0f32, |a, &b| a.max(b)) as f64;
+            let inscribed = deepest(&local_dt(&split, k, bw, bh)?);
             Ok(a >= a_min && compact(inscribed, a))
         };
         if !(round(1)? && round(2)?) {
@@ -880,7 +880,7 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, ext_raw: &[u8], 
         }
         let a = px.len() as f64;
         let whole = local_dt(&local, 1, bw, bh)?;
-        let inscribed = whole.data.iter().fold(0f32, |a, &b| a.max(b)) as f64;
+        let inscribed = deepest(&whole);
         let single = a < a_max && compact(inscribed, a);
         let pieces = if single {
             1
@@ -913,7 +913,7 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, ext_raw: &[u8], 
                 if piece.len() <= disc_area || a < a_min || a >= a_max {
                     continue;
                 }
-                local_dt(&local, k, bw, bh)?.data.iter().fold(0f32, |a, &b| a.max(b)) as f64
+                deepest(&local_dt(&local, k, bw, bh)?)
             };
             if !compact(inscribed, a) {
                 continue;
@@ -963,6 +963,11 @@ fn grow4(w: usize, h: usize, seeds: impl IntoIterator<Item = usize>, steps: u32,
 /// that survived the opening is far thinner than it is long.
 fn compact(inscribed: f64, area: f64) -> bool {
     inscribed + 0.5 >= 0.75 * (area / std::f64::consts::PI).sqrt()
+}
+
+/// The largest value of a distance transform: the inscribed radius, px.
+fn deepest(dt: &Gray) -> f64 {
+    dt.data.iter().fold(0f32, |a, &b| a.max(b)) as f64
 }
 
 fn local_dt(local: &[u32], k: u32, bw: usize, bh: usize) -> Result<Gray> {
