@@ -181,6 +181,10 @@ pub struct Activity {
 pub struct Observed {
     /// Soma pairs joined through the neurite graph.
     pub connections: Vec<ObservedConnection>,
+    /// Which contacts `connections` holds (absent: `soma`, all that
+    /// segmentation reported before this field existed).
+    #[serde(default)]
+    pub contacts: Contacts,
     /// Histogram of connection lengths.
     pub connection_length_histogram: Histogram,
     /// Neurite alignment with the stripe axis, or null without stripes.
@@ -191,6 +195,36 @@ pub struct Observed {
     pub soma_count: usize,
 }
 
+/// Which contacts a list of connections holds. In the model a growth cone
+/// makes a synapse when it reaches another cell's soma or another cell's
+/// neurite; in an image the first is a neurite running from soma to soma,
+/// the second a neurite ending on the side of another, whose owner the image
+/// does not show. A comparison counts the simulated synapses the
+/// observation could have seen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Contacts {
+    /// Neurites that reach another cell's soma (segmentation's default).
+    #[default]
+    Soma,
+    /// Those and neurites that end on another cell's neurite.
+    All,
+}
+
+impl Contacts {
+    /// Whether a simulated synapse of this kind is counted.
+    pub fn counts(self, c: crate::network::Contact) -> bool {
+        self == Contacts::All || c == crate::network::Contact::Soma
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Contacts::Soma => "soma",
+            Contacts::All => "all",
+        }
+    }
+}
+
 /// An observed connection between somata `a` and `b` (ids).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -199,6 +233,11 @@ pub struct ObservedConnection {
     pub b: u32,
     /// Straight-line distance between the two somata, um.
     pub length_um: f64,
+    /// What the neurite reached, where known (synthetic truth of a
+    /// simulated network: `neurite` when every synapse between the pair
+    /// is on a neurite); segmentation leaves it out.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contact: Option<crate::network::Contact>,
 }
 
 /// A histogram with uniform bins starting at 0.

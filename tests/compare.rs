@@ -3,7 +3,7 @@
 use crate::common::{assert_bad_input, selfwire};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use selfwire::culture::{Alignment, Histogram, Observed, ObservedConnection, Soma, SomaKind, Stripes};
+use selfwire::culture::{Alignment, Contacts, Histogram, Observed, ObservedConnection, Soma, SomaKind, Stripes};
 use selfwire::network::{Connection, Contact, Fate, LatticeInfo, Replicate, WalkerRecord};
 use selfwire::{Culture, Network};
 use std::path::Path;
@@ -88,12 +88,13 @@ pub fn observed_from(net: &Network, k: usize) -> Culture {
     let mut pairs: Vec<ObservedConnection> = net.replicates[k]
         .connections
         .iter()
-        .map(|x| ObservedConnection { a: x.from.min(x.to), b: x.from.max(x.to), length_um: x.length_um })
+        .map(|x| ObservedConnection { a: x.from.min(x.to), b: x.from.max(x.to), length_um: x.length_um, contact: Some(x.contact) })
         .collect();
     pairs.sort_by_key(|p| (p.a, p.b));
     pairs.dedup_by_key(|p| (p.a, p.b));
     c.observed = Some(Observed {
         connections: pairs,
+        contacts: Contacts::All,
         connection_length_histogram: Histogram { bin_um: 20.0, counts: vec![] },
         alignment: net.replicates[k].alignment.map(|a| Alignment { order_parameter: a, fraction_within_10deg: 0.2 }),
         neurite_length_um: 1.0,

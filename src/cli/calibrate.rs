@@ -64,7 +64,7 @@ pub fn run(a: Args) -> Result<i32> {
         let input = compare::load_input(path)?;
         let mut o = Observation::from_input(&input, path)?;
         o.measurement = match (&input, a.through_segmentation) {
-            (_, false) => Measurement::Direct,
+            (_, false) => o.measurement.clone(),
             (compare::Input::Culture(c), true) => Measurement::segmented_like(c, path)?,
             (compare::Input::Network(_), true) => {
                 anyhow::bail!("{}: --through-segmentation needs a segmented culture.json, not a net.json", path.display())

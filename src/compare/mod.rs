@@ -16,7 +16,7 @@
 
 pub mod stats;
 
-use crate::culture::Culture;
+use crate::culture::{Contacts, Culture};
 use crate::error::{Error, Result};
 use crate::network::Network;
 use serde::{Deserialize, Serialize};
@@ -56,6 +56,10 @@ pub struct Sample {
     pub seed: Option<u64>,
     /// Histogram bin width the observation used, if any, um.
     pub bin_um: Option<f64>,
+    /// Which contacts the connections hold.
+    pub contacts: Contacts,
+    /// Synapses of the network that `contacts` left out (on neurites).
+    pub left_out: usize,
 }
 
 fn index_of(ids: &BTreeMap<u32, usize>, id: u32, path: &Path, what: &str) -> Result<usize> {
@@ -110,26 +114,43 @@ impl Sample {
             graphs: vec![graph_from_pairs(pairs, alignment)],
             seed: None,
             bin_um: (bin.is_finite() && bin > 0.0).then_some(bin),
+            contacts: obs.contacts,
+            left_out: 0,
         })
     }
 
-    /// Every replicate of a simulated network; every soma is a vertex.
-    pub fn from_network(n: &Network, path: &Path) -> Result<Sample> {
+    /// Every replicate of a simulated network; every soma is a vertex. Only
+    /// the synapses `contacts` names count (the observation's kind).
+    pub fn from_network(n: &Network, path: &Path, contacts: Contacts) -> Result<Sample> {
         let mut vertices: Vec<u32> = n.culture.somata.iter().map(|s| s.id).collect();
         vertices.sort_unstable();
         let ids: BTreeMap<u32, usize> = vertices.iter().enumerate().map(|(i, &id)| (id, i)).collect();
         let mut graphs = Vec::with_capacity(n.replicates.len());
+        let mut left_out = 0;
         for (r, rep) in n.replicates.iter().enumerate() {
             let mut pairs = Vec::with_capacity(rep.connections.len());
             for (k, c) in rep.connections.iter().enumerate() {
                 let f = |s: &str| format!("replicates[{r}].connections[{k}].{s}");
                 let a = index_of(&ids, c.from, path, &f("from"))?;
                 let b = index_of(&ids, c.to, path, &f("to"))?;
-                pairs.push((a, b, c.length_um));
+                if contacts.counts(c.contact) {
+                    pairs.push((a, b, c.length_um));
+                } else {
+                    left_out += 1;
+                }
             }
             graphs.push(graph_from_pairs(pairs, rep.alignment));
         }
-        Ok(Sample { kind: "network", vertices, size_um: n.culture.size_um, graphs, seed: Some(n.seed), bin_um: None })
+        Ok(Sample {
+            kind: "network",
+            vertices,
+            size_um: n.culture.size_um,
+            graphs,
+            seed: Some(n.seed),
+            bin_um: None,
+            contacts,
+            left_out,
+        })
     }
 
     /// All connection lengths of all replicates, um.
@@ -213,7 +234,7 @@ impl Input {
     pub fn sample(&self, path: &Path) -> Result<Sample> {
         match self {
             Input::Culture(c) => Sample::from_culture(c, path),
-            Input::Network(n) => Sample::from_network(n, path),
+            Input::Network(n) => Sample::from_network(n, path, Contacts::All),
         }
     }
 }
@@ -356,6 +377,9 @@ pub struct Comparison {
     pub inputs: BTreeMap<String, InputInfo>,
     /// Comparison options and the simulation's parameters.
     pub params: serde_json::Value,
+    /// Which connections both sides count: `soma`, neurites that reach
+    /// another cell's soma; `all`, also those ending on its neurites.
+    pub contacts: Contacts,
     pub bins: Bins,
     pub histogram: Stat<HistogramStats>,
     pub alignment: Stat<AlignmentStats>,
@@ -402,6 +426,20 @@ pub fn compare(
         }
     }
     let mut notes = Vec::new();
+    if obs.contacts != sim.contacts {
+        return Err(Error::invalid(
+            sim_path,
+            "contacts",
+            sim.contacts.name(),
+            format!("the observation counts \"{}\" contacts; count the simulated ones alike", obs.contacts.name()),
+        ));
+    }
+    if sim.left_out > 0 {
+        notes.push(format!(
+            "{} simulated synapses on another cell's neurite are not counted: the observation reports only neurites that reach a soma (segment with side_branches to report both)",
+            sim.left_out
+        ));
+    }
     if obs.vertices.len() != sim.vertices.len() {
         notes.push(format!(
             "observed has {} somata, the simulation {} (differing somata)",
@@ -560,6 +598,7 @@ pub fn compare(
             "bootstrap_resamples": opts.resamples,
             "simulation": sim_params,
         }),
+        contacts: obs.contacts,
         bins: Bins {
             bin_um: bin,
             observed: ho,
@@ -635,6 +674,6 @@ pub fn compare_files(observed: &Path, simulated: &Path, opts: &Options) -> Resul
             "the simulated side must be a network (selfwire.network/1) from `selfwire simulate`",
         ));
     };
-    let sim = Sample::from_network(net, simulated)?;
+    let sim = Sample::from_network(net, simulated, obs.contacts)?;
     compare(&obs, observed, &sim, simulated, &net.params, opts)
 }

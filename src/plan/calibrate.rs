@@ -43,7 +43,7 @@
 
 use super::{knobs, Variant};
 use crate::compare::{stats, Input};
-use crate::culture::Culture;
+use crate::culture::{Contacts, Culture};
 use crate::error::{Error, Result};
 use crate::network::{Fate, Replicate};
 use crate::sim::Params;
@@ -142,8 +142,8 @@ pub struct Field {
 impl Field {
     /// A simulated replicate: distinct pairs (a pair wired both ways counts
     /// once, as in `compare`), and the neurites that were not removed.
-    pub fn from_replicate(rep: &Replicate, somata: usize) -> Field {
-        let pairs = super::distinct_pairs(rep);
+    pub fn from_replicate(rep: &Replicate, somata: usize, contacts: Contacts) -> Field {
+        let pairs = super::distinct_pairs(rep, contacts);
         let total: f64 = rep.walkers.iter().filter(|w| w.fate != Fate::Degenerated).map(|w| w.path_length_um).sum();
         let neurite = total / somata.max(1) as f64;
         Field { lengths_um: pairs.iter().map(|p| p.2).collect(), neurite_length_um: Some(neurite), alignment: rep.alignment }
@@ -181,7 +181,7 @@ impl Observation {
             }
             Input::Network(n) => (
                 n.culture.clone(),
-                n.replicates.iter().map(|r| Field::from_replicate(r, n.culture.somata.len()).neurite_length_um).collect(),
+                n.replicates.iter().map(|r| Field::from_replicate(r, n.culture.somata.len(), Contacts::All).neurite_length_um).collect(),
             ),
         };
         culture.observed = None;
@@ -191,15 +191,16 @@ impl Observation {
             .zip(neurites)
             .map(|(g, n)| Field { lengths_um: g.lengths_um.clone(), neurite_length_um: n, alignment: g.alignment })
             .collect();
-        Ok(Observation { fields, culture, measurement: Measurement::Direct })
+        Ok(Observation { fields, culture, measurement: Measurement::Direct(sample.contacts) })
     }
 }
 
 /// How each simulated replicate is measured before it is compared.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Measurement {
-    /// Straight from the simulator: every connection and neurite as simulated.
-    Direct,
+    /// Straight from the simulator: the connections of the kind the
+    /// observation counts, and every neurite, as simulated.
+    Direct(Contacts),
     /// Rendered as a micrograph with `synth` and segmented with the
     /// observation's pixel size, modality and segmentation parameters, so
     /// simulated and observed networks pass through the same measurement
@@ -243,17 +244,12 @@ impl Measurement {
     /// rendering noise.
     pub fn measure(&self, culture: &Culture, rep: &Replicate, seed: u64) -> Result<Field> {
         match self {
-            Measurement::Direct => Ok(Field::from_replicate(rep, culture.somata.len())),
+            Measurement::Direct(contacts) => Ok(Field::from_replicate(rep, culture.somata.len(), *contacts)),
             Measurement::Segmented { render, modality, params } => {
-                let neurites = rep
-                    .walkers
-                    .iter()
-                    .filter(|w| w.fate != Fate::Degenerated && w.path_um.len() >= 2)
-                    .map(|w| w.path_um.clone())
-                    .collect();
+                let neurites = crate::synth::drawn_neurites(culture, rep);
                 let mut c = culture.clone();
                 c.observed = None;
-                let scene = crate::synth::Scene { culture: c, neurites, connections: Vec::new() };
+                let scene = crate::synth::Scene { culture: c, neurites, connections: Vec::new(), contacts: crate::culture::Contacts::Soma };
                 let img = crate::synth::render(&scene, render, seed)?;
                 let max = if render.bit_depth == 8 { 255.0 } else { 65535.0 };
                 let gray = crate::segment::load::Gray {
@@ -1129,7 +1125,7 @@ mod tests {
         knobs::set_anisotropy(&mut p, an).unwrap();
         let v = Variant { culture: c.clone(), params: p };
         let fields = (0..fields).map(|k| stand_in(&v, 99, k).unwrap()).collect();
-        Observation { fields, culture: c, measurement: Measurement::Direct }
+        Observation { fields, culture: c, measurement: Measurement::Direct(Contacts::All) }
     }
 
     fn spec(an: Option<Vec<f64>>) -> CalibrateSpec {

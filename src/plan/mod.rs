@@ -17,7 +17,7 @@ pub mod knobs;
 pub mod validate;
 
 use crate::compare::stats;
-use crate::culture::{Culture, Stripes};
+use crate::culture::{Contacts, Culture, Stripes};
 use crate::error::{Error, Result};
 use crate::network::Replicate;
 use crate::sim::Params;
@@ -69,6 +69,10 @@ pub struct UnitResult {
     pub lengths_um: Vec<f64>,
     /// Distinct connected pairs, as soma ids (smaller first).
     pub pairs: Vec<(u32, u32)>,
+    /// Per pair: whether a neurite of one reached the other's soma (else
+    /// every synapse between them is on a neurite), for comparisons with
+    /// an observation that sees only those.
+    pub reach_soma: Vec<bool>,
 }
 
 /// Refuse a sweep whose variants would not fit in memory (the default limit
@@ -86,11 +90,11 @@ pub fn check_memory(variants: &[Variant], replicates: u64, path: &std::path::Pat
 
 /// A replicate's connected pairs `(low id, high id, soma distance um)`, each
 /// once: a pair wired both ways counts once, as in `compare`.
-pub fn distinct_pairs(rep: &Replicate) -> Vec<(u32, u32, f64)> {
+pub fn distinct_pairs(rep: &Replicate, contacts: Contacts) -> Vec<(u32, u32, f64)> {
     let mut pairs: Vec<(u32, u32, f64)> = rep
         .connections
         .iter()
-        .filter(|c| c.from != c.to)
+        .filter(|c| c.from != c.to && contacts.counts(c.contact))
         .map(|c| (c.from.min(c.to), c.from.max(c.to), c.length_um))
         .collect();
     pairs.sort_by_key(|a| (a.0, a.1));
@@ -100,7 +104,8 @@ pub fn distinct_pairs(rep: &Replicate) -> Vec<(u32, u32, f64)> {
 
 /// Reduce a simulated replicate to what sweeps aggregate.
 pub fn summarise(culture: &Culture, unit: Unit, rep: &Replicate) -> UnitResult {
-    let pairs = distinct_pairs(rep);
+    let pairs = distinct_pairs(rep, Contacts::All);
+    let soma = distinct_pairs(rep, Contacts::Soma);
     let mut touched: Vec<u32> = pairs.iter().flat_map(|p| [p.0, p.1]).collect();
     touched.sort_unstable();
     touched.dedup();
@@ -111,6 +116,7 @@ pub fn summarise(culture: &Culture, unit: Unit, rep: &Replicate) -> UnitResult {
         connected_fraction: touched.len() as f64 / n as f64,
         lengths_um: pairs.iter().map(|p| p.2).collect(),
         pairs: pairs.iter().map(|p| (p.0, p.1)).collect(),
+        reach_soma: pairs.iter().map(|p| soma.binary_search_by_key(&(p.0, p.1), |s| (s.0, s.1)).is_ok()).collect(),
     }
 }
 
@@ -458,8 +464,10 @@ pub fn plan(culture: &Culture, path: &std::path::Path, spec: &PlanSpec, progress
     plan_with(culture, path, spec, |v, u| run_unit(v, seed, u), progress)
 }
 
-/// The simulated replicates of one variant as a comparison sample.
-pub fn sample_of(culture: &Culture, results: &[&UnitResult], seed: u64) -> crate::compare::Sample {
+/// The simulated replicates of one variant as a comparison sample, counting
+/// the pairs `contacts` names.
+pub fn sample_of(culture: &Culture, results: &[&UnitResult], seed: u64, contacts: Contacts) -> crate::compare::Sample {
+    let mut left_out = 0;
     let mut vertices: Vec<u32> = culture.somata.iter().map(|s| s.id).collect();
     vertices.sort_unstable();
     let ids: BTreeMap<u32, usize> = vertices.iter().enumerate().map(|(i, &id)| (id, i)).collect();
@@ -468,7 +476,11 @@ pub fn sample_of(culture: &Culture, results: &[&UnitResult], seed: u64) -> crate
         .map(|r| {
             let mut edges = Vec::new();
             let mut lengths = Vec::new();
-            for (&(a, b), &l) in r.pairs.iter().zip(&r.lengths_um) {
+            for ((&(a, b), &l), &soma) in r.pairs.iter().zip(&r.lengths_um).zip(&r.reach_soma) {
+                if contacts == Contacts::Soma && !soma {
+                    left_out += 1;
+                    continue;
+                }
                 if let (Some(&i), Some(&j)) = (ids.get(&a), ids.get(&b)) {
                     edges.push((i.min(j), i.max(j)));
                     lengths.push(l);
@@ -484,6 +496,8 @@ pub fn sample_of(culture: &Culture, results: &[&UnitResult], seed: u64) -> crate
         graphs,
         seed: Some(seed),
         bin_um: None,
+        contacts,
+        left_out,
     }
 }
 

@@ -191,7 +191,8 @@ where
     let mut rows = Vec::new();
     for (v, (p, c, s)) in m.entries.iter().enumerate() {
         let rs: Vec<&UnitResult> = results.iter().filter(|r| r.unit.variant == v).collect();
-        let sim: Sample = sample_of(&variants[v].culture, &rs, m.seed);
+        let contacts = c.observed.as_ref().map_or(crate::culture::Contacts::All, |o| o.contacts);
+        let sim: Sample = sample_of(&variants[v].culture, &rs, m.seed, contacts);
         let obs = Sample::from_culture(c, p)?;
         let opts = Options { bin_um: None, resamples: super::RESAMPLES, seed: m.seed.wrapping_add(v as u64) };
         let cmp = compare::compare(&obs, p, &sim, Path::new("(simulated)"), &serde_json::Value::Null, &opts)?;
@@ -250,9 +251,10 @@ mod tests {
         let mut c = super::super::tests::grid_culture(25);
         c.stripes = Some(Stripes { angle_deg: 0.0, period_um: period, width_um: 10.0, phase_um: 0.0 });
         let conns: Vec<ObservedConnection> =
-            (0..20).map(|i| ObservedConnection { a: i, b: i + 1, length_um: 150.0 + 10.0 * (i % 5) as f64 }).collect();
+            (0..20).map(|i| ObservedConnection { a: i, b: i + 1, length_um: 150.0 + 10.0 * (i % 5) as f64, contact: None }).collect();
         c.observed = Some(Observed {
             connections: conns,
+            contacts: crate::culture::Contacts::Soma,
             connection_length_histogram: Histogram { bin_um: 20.0, counts: vec![] },
             alignment: Some(crate::culture::Alignment { order_parameter: align, fraction_within_10deg: 0.3 }),
             neurite_length_um: 1000.0,

@@ -153,7 +153,7 @@ fn finish_job(
     let reps: Vec<crate::network::Replicate> =
         crate::plan::run_journaled(&indices, jr, |r| Ok(crate::sim::engine::run(prep, job.seed, r)), progress)?;
     let net = crate::sim::network(prep, job.seed, reps);
-    let sim = Sample::from_network(&net, Path::new("net.json"))?;
+    let sim = Sample::from_network(&net, Path::new("net.json"), obs.contacts)?;
     let opts = Options { bin_um: None, resamples: 2000, seed: job.seed };
     let cmp = compare::compare(&obs, Path::new("culture.json"), &sim, Path::new("net.json"), &net.params, &opts)?;
     let hist = super::histogram_png(&cmp)?;

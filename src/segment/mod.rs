@@ -24,7 +24,7 @@ pub mod soma;
 pub mod stripes;
 pub mod swc;
 
-use crate::culture::{Alignment, Culture, Histogram, Observed, ObservedConnection, Provenance, Soma, SomaKind, Stripes};
+use crate::culture::{Alignment, Contacts, Culture, Histogram, Observed, ObservedConnection, Provenance, Soma, SomaKind, Stripes};
 use crate::error::{Error, Result};
 use load::Gray;
 use serde::{Deserialize, Serialize};
@@ -367,7 +367,7 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
         .iter()
         .map(|&(a, b)| {
             let (sa, sb) = (&c.somata[a as usize - 1], &c.somata[b as usize - 1]);
-            ObservedConnection { a: sa.id, b: sb.id, length_um: ((sa.x_um - sb.x_um).powi(2) + (sa.y_um - sb.y_um).powi(2)).sqrt() }
+            ObservedConnection { a: sa.id, b: sb.id, length_um: ((sa.x_um - sb.x_um).powi(2) + (sa.y_um - sb.y_um).powi(2)).sqrt(), contact: None }
         })
         .collect();
     let lengths: Vec<f64> = connections.iter().map(|c| c.length_um).collect();
@@ -379,6 +379,7 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
     });
     c.observed = Some(Observed {
         connections,
+        contacts: if p.side_branches { Contacts::All } else { Contacts::Soma },
         connection_length_histogram: histogram(&lengths, p.histogram_bin_um),
         alignment,
         neurite_length_um: graph::total_length(&g, chord) * um_per_px,

@@ -261,10 +261,15 @@ impl Truth {
                 let (somata, assign) = match_points(&tp, &det, MATCH_UM);
                 let tidx = |id: u32| tc.somata.iter().position(|s| s.id == id);
                 let didx = |id: u32| c.somata.iter().position(|s| s.id == id);
+                // Truth of a simulated network also lists neurites ending on
+                // another's; a segmentation that does not report those is
+                // scored on the soma contacts.
+                let all = c.observed.as_ref().is_some_and(|o| o.contacts == crate::culture::Contacts::All);
                 let tpairs: Vec<(usize, usize)> = tc
                     .observed
                     .iter()
                     .flat_map(|o| o.connections.iter())
+                    .filter(|k| all || k.contact != Some(crate::network::Contact::Neurite))
                     .filter_map(|k| Some((tidx(k.a)?, tidx(k.b)?)))
                     .collect();
                 let dpairs: Vec<(usize, usize)> =

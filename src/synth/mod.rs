@@ -8,9 +8,9 @@
 //! Randomness: one ChaCha8 seed, stream 0 for the scene and stream 1 for
 //! the rendering noise, so the same seed gives the same bytes.
 
-use crate::culture::{Alignment, Culture, Observed, ObservedConnection, Soma, SomaKind, Stripes};
+use crate::culture::{Alignment, Contacts, Culture, Observed, ObservedConnection, Soma, SomaKind, Stripes};
 use crate::error::{Error, Result};
-use crate::network::{Fate, Network};
+use crate::network::{Contact, Fate, Network, Replicate, WalkerRecord};
 use crate::segment::load::Gray;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -146,8 +146,11 @@ pub struct Scene {
     pub culture: Culture,
     /// Neurite polylines, um.
     pub neurites: Vec<Vec<[f64; 2]>>,
-    /// Soma id pairs joined by a neurite.
-    pub connections: Vec<(u32, u32)>,
+    /// Soma id pairs (low first) joined by a neurite, and what the
+    /// neurite reached: the other soma, or a neurite of the other cell.
+    pub connections: Vec<(u32, u32, Contact)>,
+    /// Which contacts `connections` holds.
+    pub contacts: Contacts,
 }
 
 /// The truth file written beside a synthetic image.
@@ -325,23 +328,71 @@ pub fn grow_neurites(culture: Culture, spec: &SceneSpec, r: &mut ChaCha8Rng) -> 
         }
     }
     conns.sort_unstable();
-    Scene { culture, neurites, connections: conns }
+    Scene { culture, neurites, connections: conns.into_iter().map(|(a, b)| (a, b, Contact::Soma)).collect(), contacts: Contacts::Soma }
 }
 
-/// A scene from a simulated network: replicate 0's surviving neurites and connections.
+/// The neurites of a simulated replicate as an image shows them: the paths
+/// of the walkers that were not removed. A walker stops when it comes
+/// within its contact distance of a soma or another cell's neurite (a growth
+/// cone's reach, several um); in the image the growth cone touches what it
+/// synapsed on, so each connected path is drawn on to the contact: the
+/// soma's edge, or the nearest point of the other cell's neurites.
+pub fn drawn_neurites(culture: &Culture, rep: &Replicate) -> Vec<Vec<[f64; 2]>> {
+    let alive = |w: &WalkerRecord| w.fate != Fate::Degenerated && w.path_um.len() >= 2;
+    let mut nr = Vec::new();
+    for (i, w) in rep.walkers.iter().enumerate() {
+        if !alive(w) {
+            continue;
+        }
+        let mut path = w.path_um.clone();
+        let tip = path[path.len() - 1];
+        let target = rep.connections.iter().find(|c| c.walker == i).and_then(|c| match c.contact {
+            Contact::Soma => culture.somata.iter().find(|s| s.id == c.to).map(|s| {
+                let (dx, dy) = (tip[0] - s.x_um, tip[1] - s.y_um);
+                let d = dx.hypot(dy).max(1e-9);
+                let r = (s.radius_um - 1.0).max(0.0).min(d);
+                [s.x_um + dx / d * r, s.y_um + dy / d * r]
+            }),
+            Contact::Neurite => rep
+                .walkers
+                .iter()
+                .enumerate()
+                .filter(|&(j, o)| j != i && o.soma == c.to && alive(o))
+                .flat_map(|(_, o)| o.path_um.windows(2).map(|s| nearest_on_segment(tip, s[0], s[1])))
+                .min_by(|a, b| dist(*a, tip).total_cmp(&dist(*b, tip))),
+        });
+        if let Some(q) = target.filter(|q| dist(*q, tip) > 0.5) {
+            path.push(q);
+        }
+        nr.push(path);
+    }
+    nr
+}
+
+/// A scene from a simulated network: replicate 0's drawn neurites and its
+/// connections, soma and neurite contacts alike.
 pub fn scene_from_network(n: &Network) -> Scene {
     let culture = n.culture.clone();
     let (neurites, connections) = match n.replicates.first() {
         Some(rep) => {
-            let nr = rep.walkers.iter().filter(|w| w.fate != Fate::Degenerated && w.path_um.len() >= 2).map(|w| w.path_um.clone()).collect();
-            let mut c: Vec<(u32, u32)> = rep.connections.iter().map(|c| (c.from.min(c.to), c.from.max(c.to))).collect();
-            c.sort_unstable();
-            c.dedup();
-            (nr, c)
+            // One entry per pair, a soma contact if either synapse is one.
+            let mut c: Vec<(u32, u32, Contact)> =
+                rep.connections.iter().filter(|c| c.from != c.to).map(|c| (c.from.min(c.to), c.from.max(c.to), c.contact)).collect();
+            c.sort_by_key(|k| (k.0, k.1, k.2 != Contact::Soma));
+            c.dedup_by_key(|k| (k.0, k.1));
+            (drawn_neurites(&culture, rep), c)
         }
         None => (Vec::new(), Vec::new()),
     };
-    Scene { culture, neurites, connections }
+    Scene { culture, neurites, connections, contacts: Contacts::All }
+}
+
+/// The point of segment `a`-`b` nearest to `p`.
+fn nearest_on_segment(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    let l2 = dx * dx + dy * dy;
+    let t = if l2 > 0.0 { (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / l2).clamp(0.0, 1.0) } else { 0.0 };
+    [a[0] + t * dx, a[1] + t * dy]
 }
 
 /// Observed quantities of a scene, as segmentation would report them.
@@ -350,9 +401,10 @@ pub fn observe(scene: &Scene, bin_um: f64) -> Observed {
     let conns: Vec<ObservedConnection> = scene
         .connections
         .iter()
-        .filter_map(|&(a, b)| {
+        .filter_map(|&(a, b, k)| {
             let (sa, sb) = (s.iter().find(|x| x.id == a)?, s.iter().find(|x| x.id == b)?);
-            Some(ObservedConnection { a, b, length_um: dist([sa.x_um, sa.y_um], [sb.x_um, sb.y_um]) })
+            let contact = (scene.contacts == Contacts::All).then_some(k);
+            Some(ObservedConnection { a, b, length_um: dist([sa.x_um, sa.y_um], [sb.x_um, sb.y_um]), contact })
         })
         .collect();
     let lengths: Vec<f64> = conns.iter().map(|c| c.length_um).collect();
@@ -363,6 +415,7 @@ pub fn observe(scene: &Scene, bin_um: f64) -> Observed {
     Observed {
         connection_length_histogram: crate::segment::histogram(&lengths, bin_um),
         connections: conns,
+        contacts: scene.contacts,
         alignment,
         neurite_length_um: pieces().map(|(a, b)| dist(a, b)).sum(),
         soma_count: s.len(),
@@ -604,7 +657,7 @@ mod tests {
     fn observed_alignment_of_axis_parallel_neurites() {
         let mut c = Culture::new(100.0, 100.0);
         c.stripes = Some(Stripes { angle_deg: 0.0, period_um: 20.0, width_um: 5.0, phase_um: 0.0 });
-        let scene = Scene { culture: c, neurites: vec![vec![[0.0, 10.0], [50.0, 10.0]]], connections: vec![] };
+        let scene = Scene { culture: c, neurites: vec![vec![[0.0, 10.0], [50.0, 10.0]]], connections: vec![], contacts: Contacts::Soma };
         let o = observe(&scene, 25.0);
         assert!((o.alignment.unwrap().order_parameter - 1.0).abs() < 1e-12);
         assert!((o.neurite_length_um - 50.0).abs() < 1e-12);

@@ -594,7 +594,7 @@ proptest! {
 fn manifest_dir() -> &'static Path {
     static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
     DIR.get_or_init(|| {
-        use selfwire::culture::{Histogram, Observed, Soma, SomaKind, Stripes};
+        use selfwire::culture::{Contacts, Histogram, Observed, Soma, SomaKind, Stripes};
         let d = tempfile::tempdir().unwrap();
         let mut c = Culture::new(400.0, 300.0);
         for (id, x) in [100.0, 300.0].into_iter().enumerate() {
@@ -602,6 +602,7 @@ fn manifest_dir() -> &'static Path {
         }
         let observed = Observed {
             connections: vec![],
+            contacts: Contacts::Soma,
             connection_length_histogram: Histogram { bin_um: 25.0, counts: vec![] },
             alignment: None,
             neurite_length_um: 0.0,
