@@ -140,6 +140,66 @@ fn compare_writes_every_statistic_and_a_real_plot() {
     assert_eq!((img.width(), img.height()), (900, 560));
 }
 
+/// The network with every other connection made on a neurite of the
+/// other cell instead of its soma.
+fn half_on_neurites(mut n: Network) -> Network {
+    for r in &mut n.replicates {
+        for (k, c) in r.connections.iter_mut().enumerate() {
+            if k % 2 == 1 {
+                c.contact = Contact::Neurite;
+            }
+        }
+    }
+    n
+}
+
+/// Distinct pairs (low first) with a soma contact, over all replicates.
+fn soma_pairs(n: &Network) -> usize {
+    n.replicates
+        .iter()
+        .map(|r| {
+            let mut p: Vec<(u32, u32)> =
+                r.connections.iter().filter(|c| c.contact == Contact::Soma).map(|c| (c.from.min(c.to), c.from.max(c.to))).collect();
+            p.sort_unstable();
+            p.dedup();
+            p.len()
+        })
+        .sum()
+}
+
+#[test]
+fn compare_counts_the_simulated_contacts_the_observation_can_see() {
+    let d = tempfile::tempdir().unwrap();
+    let c = hand_culture();
+    let sim = half_on_neurites(hand_network(&c, 2, 3, 4));
+    write(d.path(), "sim.json", &sim);
+    // A segmented culture sees neurites that reach a soma.
+    let mut soma_only = observed_from(&hand_network(&c, 1, 3, 1), 0);
+    soma_only.observed.as_mut().unwrap().contacts = Contacts::Soma;
+    write(d.path(), "soma.json", &soma_only);
+    let mut all = soma_only.clone();
+    all.observed.as_mut().unwrap().contacts = Contacts::All;
+    write(d.path(), "all.json", &all);
+    let total: usize = sim.replicates.iter().map(|r| r.connections.len()).sum();
+    let (soma, left) = (soma_pairs(&sim), total / 2);
+    assert!(soma > 0 && left > 0);
+    for (obs, contacts) in [("soma.json", "soma"), ("all.json", "all")] {
+        let out = selfwire(d.path(), &["compare", obs, "sim.json", "-o", "cmp.json"]);
+        assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+        let v = read(d.path(), "cmp.json");
+        assert_eq!(v["contacts"], contacts);
+        let counted = v["inputs"]["simulated"]["connections"].as_u64().unwrap() as usize;
+        let note = v["notes"].as_array().unwrap().iter().any(|n| n.as_str().unwrap().contains(&format!("{left} simulated synapses")));
+        if contacts == "soma" {
+            assert_eq!(counted, soma, "{v}");
+            assert!(note, "{}", v["notes"]);
+        } else {
+            assert!(counted > soma, "{v}");
+            assert!(!note, "{}", v["notes"]);
+        }
+    }
+}
+
 #[test]
 fn compare_tells_different_length_scales_apart() {
     let d = tempfile::tempdir().unwrap();

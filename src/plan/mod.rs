@@ -570,6 +570,27 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn sample_of_counts_the_contacts_asked_for() {
+        let c = grid_culture(9);
+        let unit = Unit { index: 0, variant: 0, replicate: 0 };
+        let conns = vec![
+            Connection { from: 0, to: 1, contact: Contact::Soma, t: 1.0, length_um: 10.0, walker: 0 },
+            // 2 -> 3 on a neurite, 3 -> 2 on the soma: one pair, a soma contact.
+            Connection { from: 2, to: 3, contact: Contact::Neurite, t: 1.0, length_um: 20.0, walker: 1 },
+            Connection { from: 3, to: 2, contact: Contact::Soma, t: 2.0, length_um: 20.0, walker: 2 },
+            Connection { from: 4, to: 5, contact: Contact::Neurite, t: 1.0, length_um: 30.0, walker: 3 },
+        ];
+        let rep = Replicate { replicate: 0, seed: 0, connections: conns, walkers: vec![], alignment: None, t_end_s: 1.0, stop: "quiescent".into() };
+        let r = summarise(&c, unit, &rep);
+        assert_eq!(r.pairs, vec![(0, 1), (2, 3), (4, 5)]);
+        assert_eq!(r.reach_soma, vec![true, true, false]);
+        let soma = sample_of(&c, &[&r], 1, Contacts::Soma);
+        assert_eq!((soma.graphs[0].lengths_um.clone(), soma.left_out), (vec![10.0, 20.0], 1));
+        let all = sample_of(&c, &[&r], 1, Contacts::All);
+        assert_eq!((all.graphs[0].lengths_um.len(), all.left_out), (3, 0));
+    }
+
+    #[test]
     fn units_are_variant_major_with_unique_streams() {
         let u = units(3, 4);
         assert_eq!(u.len(), 12);

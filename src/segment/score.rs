@@ -295,6 +295,45 @@ mod tests {
     use super::*;
 
     #[test]
+    fn neurite_contacts_count_only_against_a_segmentation_that_reports_them() {
+        use crate::culture::{Contacts, Culture, Soma, SomaKind};
+        use crate::network::Contact;
+        let mut c = Culture::new(400.0, 100.0);
+        for (id, x) in [(0, 50.0), (1, 150.0), (2, 250.0)] {
+            c.somata.push(Soma { id, x_um: x, y_um: 50.0, radius_um: 6.0, kind: SomaKind::Normal });
+        }
+        // Truth of a simulated network: 0-1 through a soma, 1-2 on a neurite.
+        let scene = crate::synth::Scene {
+            culture: c.clone(),
+            neurites: vec![],
+            connections: vec![(0, 1, Contact::Soma), (1, 2, Contact::Neurite)],
+            contacts: Contacts::All,
+        };
+        let mut tc = c.clone();
+        tc.observed = Some(crate::synth::observe(&scene, 25.0));
+        let truth = Truth::Synth(Box::new(crate::synth::Truth {
+            schema: String::new(),
+            version: String::new(),
+            seed: 0,
+            params: serde_json::Value::Null,
+            culture: tc,
+            neurites_um: vec![],
+        }));
+        // A segmentation that found 0-1 only.
+        let mut det = c.clone();
+        let mut o = crate::synth::observe(&crate::synth::Scene { connections: vec![(0, 1, Contact::Soma)], contacts: Contacts::Soma, ..scene }, 25.0);
+        let f = |d: &crate::culture::Culture| truth.score(d).connections.unwrap();
+        det.observed = Some(o.clone());
+        let soma = f(&det);
+        assert_eq!((soma.tp, soma.fp, soma.fn_), (1, 0, 0));
+        // Claiming to report neurite contacts too, it missed one.
+        o.contacts = Contacts::All;
+        det.observed = Some(o);
+        let all = f(&det);
+        assert_eq!((all.tp, all.fp, all.fn_), (1, 0, 1));
+    }
+
+    #[test]
     fn hungarian_matches_brute_force() {
         // Seeded pseudo-random 5x6 cost matrices against all permutations.
         let mut s = 12345u64;
