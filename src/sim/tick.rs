@@ -406,7 +406,6 @@ pub fn vpass4(src: &[f32], rows: Rows, n: usize, outs: [&mut [f32]; 4], g: &[f32
     assert!(outs.iter().all(|o| o.len() == n) && colmax.as_ref().is_none_or(|m| m.len() == n));
     #[cfg(target_arch = "x86_64")]
     if n >= 8
-        && !std::arch::is_x86_feature_detected!("avx512f")
         && std::arch::is_x86_feature_detected!("avx2")
         && std::arch::is_x86_feature_detected!("fma")
     {
@@ -415,10 +414,11 @@ pub fn vpass4(src: &[f32], rows: Rows, n: usize, outs: [&mut [f32]; 4], g: &[f32
         unsafe { vpass4_avx2(src, rows, n, outs, g, colmax) };
         return;
     }
-    // Elsewhere the single-row pass, row by row: with 64-lane chunks in
-    // AVX-512 registers it is not load-bound the way AVX2's is (two rows
-    // sharing loads measured 0.96x there), and no machine of ours now has
-    // AVX-512 or another architecture to measure a four-row version on.
+    // Elsewhere the single-row pass, row by row. (AVX-512 CPUs take the
+    // AVX2 block too: on an Intel Xeon with AVX-512 it made the batched
+    // propagator 1.6x faster than the single-row pass in 64-lane AVX-512
+    // chunks, `selfwire bench sim`; an older AVX-512 machine had measured
+    // two rows sharing loads at 0.96x.)
     let mut colmax = colmax;
     for (r, out) in outs.into_iter().enumerate() {
         let inputs: Vec<&[f32]> = (r..r + 2 * h + 1).map(|d| &src[rows.at(d)..rows.at(d) + n]).collect();
@@ -484,8 +484,9 @@ unsafe fn vpass4_avx2_at(src: &[f32], at: impl Fn(usize) -> usize, n: usize, mut
     }
 }
 
-/// [`hpass`] for eight rows at once, on CPUs where that is faster (AVX2
-/// without AVX-512; `false` elsewhere, and nothing is written):
+/// [`hpass`] for eight rows at once, on CPUs with AVX2 and FMA (also
+/// those with AVX-512, see [`vpass4`]; `false` elsewhere, and nothing is
+/// written):
 /// `outs[r][q]` gets the pass of `rows[r]` at column `p + q`, the row
 /// extended past its ends `0` and `nx = rows[r].len()` by mirror images
 /// (as [`reflect`]). The eight rows are transposed in 8 x 8 blocks into
@@ -499,7 +500,6 @@ pub fn hpass8(rows: [&[f32]; 8], p: usize, outs: [&mut [f32]; 8], g: &[f32], scr
     assert!(rows.iter().all(|r| r.len() == nx) && outs.iter().all(|o| o.len() == n) && p + n <= nx);
     #[cfg(target_arch = "x86_64")]
     if n >= 8
-        && !std::arch::is_x86_feature_detected!("avx512f")
         && std::arch::is_x86_feature_detected!("avx2")
         && std::arch::is_x86_feature_detected!("fma")
     {
