@@ -405,6 +405,13 @@ pub fn vpass4(src: &[f32], rows: Rows, n: usize, outs: [&mut [f32]; 4], g: &[f32
     assert!((0..2 * h + 4).all(|d| rows.at(d) + n <= src.len()));
     assert!(outs.iter().all(|o| o.len() == n) && colmax.as_ref().is_none_or(|m| m.len() == n));
     #[cfg(target_arch = "x86_64")]
+    if n >= 16 && std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU supports AVX-512F (checked); the rows and
+        // outputs hold n >= 16 sites (asserted).
+        unsafe { vpass4_avx512(src, rows, n, outs, g, colmax) };
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
     if n >= 8
         && std::arch::is_x86_feature_detected!("avx2")
         && std::arch::is_x86_feature_detected!("fma")
@@ -442,6 +449,83 @@ unsafe fn vpass4_avx2(src: &[f32], rows: Rows, n: usize, outs: [&mut [f32]; 4], 
     match rows {
         Rows::Affine { first, stride } => unsafe { vpass4_avx2_at(src, |d| first + d * stride, n, outs, g, colmax) },
         Rows::Table(t) => unsafe { vpass4_avx2_at(src, |d| t[d], n, outs, g, colmax) },
+    }
+}
+
+/// [`vpass4_avx2`] in AVX-512 registers: sixteen lanes a register, the
+/// same operations per output, so the same bits.
+///
+/// # Safety
+/// AVX-512F must be present, `n >= 16`, and the rows and outputs as
+/// [`vpass4`] asserts them.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn vpass4_avx512(src: &[f32], rows: Rows, n: usize, outs: [&mut [f32]; 4], g: &[f32], colmax: Option<&mut [f32]>) {
+    // SAFETY (both): vpass4 checked that every input row holds n sites.
+    match rows {
+        Rows::Affine { first, stride } => unsafe { vpass4_avx512_at(src, |d| first + d * stride, n, outs, g, colmax) },
+        Rows::Table(t) => unsafe { vpass4_avx512_at(src, |d| t[d], n, outs, g, colmax) },
+    }
+}
+
+/// The loop of [`vpass4_avx512`] with the row starts `at(d)`.
+///
+/// # Safety
+/// AVX-512F must be present; `at(d) + n <= src.len()` for every
+/// d in 0 ..= 2h + 3, `n >= 16`, and each output and `colmax` hold n sites.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn vpass4_avx512_at(src: &[f32], at: impl Fn(usize) -> usize, n: usize, mut outs: [&mut [f32]; 4], g: &[f32], mut colmax: Option<&mut [f32]>) {
+    use std::arch::x86_64::*;
+    let p = src.as_ptr();
+    let h = g.len() - 1;
+    let mut q0 = 0;
+    loop {
+        // The last block ends at the row's end (see vpass_body).
+        let q = q0.min(n - 16);
+        let base = p.wrapping_add(q);
+        macro_rules! ld {
+            ($d:expr) => {
+                // SAFETY: row d holds n sites from at(d), and q + 16 <= n.
+                unsafe { _mm512_loadu_ps(base.add(at($d))) }
+            };
+        }
+        // four_outputs in sixteen lanes.
+        let g0 = _mm512_set1_ps(g[0]);
+        let (c0, c1, c2, c3) = (ld!(h), ld!(h + 1), ld!(h + 2), ld!(h + 3));
+        let (mut a0, mut a1, mut a2, mut a3) = (_mm512_mul_ps(g0, c0), _mm512_mul_ps(g0, c1), _mm512_mul_ps(g0, c2), _mm512_mul_ps(g0, c3));
+        #[allow(unused_assignments)]
+        let (mut u0, mut u1, mut u2, mut u3) = (c0, c1, c2, c3);
+        #[allow(unused_assignments)]
+        let (mut d0, mut d1, mut d2, mut d3) = (c0, c1, c2, c3);
+        for (k, &gk) in g.iter().enumerate().skip(1) {
+            let gk = _mm512_set1_ps(gk);
+            (u3, u2, u1, u0) = (u2, u1, u0, ld!(h - k));
+            (d0, d1, d2, d3) = (d1, d2, d3, ld!(h + 3 + k));
+            a0 = _mm512_fmadd_ps(gk, _mm512_add_ps(u0, d0), a0);
+            a1 = _mm512_fmadd_ps(gk, _mm512_add_ps(u1, d1), a1);
+            a2 = _mm512_fmadd_ps(gk, _mm512_add_ps(u2, d2), a2);
+            a3 = _mm512_fmadd_ps(gk, _mm512_add_ps(u3, d3), a3);
+        }
+        for (out, a) in outs.iter_mut().zip([a0, a1, a2, a3]) {
+            // SAFETY: q + 16 <= n = out.len().
+            unsafe { _mm512_storeu_ps(out.as_mut_ptr().add(q), a) };
+        }
+        if let Some(m) = colmax.as_deref_mut() {
+            // SAFETY: q + 16 <= n = m.len(); the rule of vpass4_avx2_at.
+            unsafe {
+                let mp = m.as_mut_ptr().add(q);
+                let mut v = _mm512_loadu_ps(mp);
+                for a in [a0, a1, a2, a3] {
+                    v = _mm512_max_ps(a, v);
+                }
+                _mm512_storeu_ps(mp, v);
+            }
+        }
+        if q + 16 >= n {
+            return;
+        }
+        q0 += 16;
     }
 }
 
@@ -765,6 +849,11 @@ mod tests {
                 if n >= 8 && std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
                     // SAFETY: AVX2 and FMA are present (checked), n >= 8.
                     paths.push(("avx2", Box::new(|o, m| unsafe { vpass4_avx2(&src, rows, n, o, &k.gy, m) })));
+                }
+                #[cfg(target_arch = "x86_64")]
+                if n >= 16 && std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: AVX-512F is present (checked), n >= 16.
+                    paths.push(("avx512", Box::new(|o, m| unsafe { vpass4_avx512(&src, rows, n, o, &k.gy, m) })));
                 }
                 for (name, f) in &paths {
                     let mut got = vec![vec![0.0f32; n]; 4];
