@@ -253,8 +253,8 @@ pub fn merge_forks(g: &mut Graph, max_px: f32, k: usize) {
 /// flagged in `small` (1-based; somata found only by their extent or
 /// narrower than the smallest soma) whose
 /// segments pair up into straight continuations (within `straight_deg`;
-/// one arm may stay unpaired; two arms always pair), its soma nodes become
-/// one junction at `centre`. Returns the labels so dissolved, ascending.
+/// one arm may stay unpaired), its soma nodes become one junction at
+/// `centre`. Returns the labels so dissolved, ascending.
 pub fn dissolve_crossed_somata(g: &mut Graph, small: &[bool], centre: &[[f32; 2]], straight_deg: f64, k: usize) -> Vec<u32> {
     let cos_max = straight_deg.to_radians().cos() as f32;
     let mut ends: std::collections::BTreeMap<u32, Vec<(usize, bool)>> = Default::default();
@@ -292,9 +292,7 @@ pub fn dissolve_crossed_somata(g: &mut Graph, small: &[bool], centre: &[[f32; 2]
         }
         // One arm may be missing: where a neurite enters the blob at a
         // shallow angle it fuses with it and leaves no trace of its own.
-        // Two arms are one neurite through the blob whatever their angle: a
-        // sharp bend of a neurite blurs into a blob too.
-        if ends.len() > 2 && paired.iter().filter(|&&p| !p).count() > 1 {
+        if paired.iter().filter(|&&p| !p).count() > 1 {
             continue;
         }
         let v = g.nodes.len();
@@ -923,36 +921,6 @@ mod tests {
         small[5] = true;
         assert_eq!(dissolve_crossed_somata(&mut g, &small, &c, 45.0, 6), vec![5]);
         assert_eq!(connections(&g, 45.0, 6, false), vec![(1, 2), (3, 4)]);
-    }
-
-    #[test]
-    fn a_small_blob_at_a_sharp_bend_is_part_of_the_neurite() {
-        // 1 -> 5 -> 2 turns by 56 degrees at the small blob 5 (a bend of a
-        // neurite blurred into a blob): two arms are one neurite, so the blob
-        // dissolves, and neither 1 nor 2 is paired with it (the turn is too
-        // sharp to pair 1 with 2 either). With a third arm to 3 no two of the
-        // three run straight on, and the blob stays a soma.
-        let (w, h) = (200, 200);
-        let (mut sk, mut lab) = (vec![0u8; w * h], vec![0u32; w * h]);
-        soma(&mut lab, w, (20, 100), 6, 1);
-        soma(&mut lab, w, (150, 30), 6, 2);
-        soma(&mut lab, w, (150, 180), 6, 3);
-        soma(&mut lab, w, (100, 100), 3, 5);
-        draw(&mut sk, w, (27, 100), (96, 100));
-        draw(&mut sk, w, (103, 97), (145, 35));
-        let t = territory(&lab, w, h, 2);
-        let g = build(&sk, w, h, &t, 6.0, 45.0, 6);
-        let c = [[0.0f32; 2], [20.5, 100.5], [150.5, 30.5], [150.5, 180.5], [0.0, 0.0], [100.5, 100.5]];
-        let mut small = vec![false; 6];
-        small[5] = true;
-        assert_eq!(connections(&g, 45.0, 6, false), vec![(1, 5), (2, 5)]);
-        let mut bent = g.clone();
-        assert_eq!(dissolve_crossed_somata(&mut bent, &small, &c, 45.0, 6), vec![5]);
-        assert_eq!(connections(&bent, 45.0, 6, false), Vec::<(u32, u32)>::new());
-        draw(&mut sk, w, (103, 104), (146, 174));
-        let mut g = build(&sk, w, h, &t, 6.0, 45.0, 6);
-        assert_eq!(dissolve_crossed_somata(&mut g, &small, &c, 45.0, 6), Vec::<u32>::new());
-        assert_eq!(connections(&g, 45.0, 6, false), vec![(1, 5), (2, 5), (3, 5)]);
     }
 
     #[test]
