@@ -129,6 +129,28 @@ pub struct WalkerRecord {
     pub path_um: Vec<[f64; 2]>,
 }
 
+impl WalkerRecord {
+    /// A neurite known only by its path `[x, y]` in um, from the soma to the
+    /// tip (a tracing, a hand-made network): its length is the path's; it
+    /// has no times, trigger quanta or headings.
+    pub fn along(soma: u32, fate: Fate, path_um: Vec<[f64; 2]>) -> Self {
+        let path_length_um = path_um.windows(2).map(|s| (s[1][0] - s[0][0]).hypot(s[1][1] - s[0][1])).sum();
+        WalkerRecord {
+            soma,
+            fate,
+            t_start: 0.0,
+            t_end: 0.0,
+            path_length_um,
+            t_quanta: 0,
+            first_trigger_length_um: None,
+            first_trigger_lc_um: None,
+            heading_before_lc: [0.0, 0.0],
+            heading_after_lc: [0.0, 0.0],
+            path_um,
+        }
+    }
+}
+
 impl Network {
     /// All connection lengths of all replicates, um.
     pub fn connection_lengths(&self) -> Vec<f64> {

@@ -45,19 +45,7 @@ pub fn hand_network(c: &Culture, seed: u64, reach: usize, replicates: u64) -> Ne
                 near.sort_by(|&a, &b| dist(c, i, a).total_cmp(&dist(c, i, b)));
                 let j = near[rng.random_range(0..reach)];
                 let (s, t) = (&c.somata[i], &c.somata[j]);
-                walkers.push(WalkerRecord {
-                    soma: s.id,
-                    fate: Fate::Connected,
-                    t_start: 0.0,
-                    t_end: 1.0,
-                    path_length_um: dist(c, i, j),
-                    t_quanta: 1,
-                    first_trigger_length_um: None,
-                    first_trigger_lc_um: None,
-                    heading_before_lc: [0.0, 0.0],
-                    heading_after_lc: [0.0, 0.0],
-                    path_um: vec![[s.x_um, s.y_um], [t.x_um, t.y_um]],
-                });
+                walkers.push(WalkerRecord::along(s.id, Fate::Connected, vec![[s.x_um, s.y_um], [t.x_um, t.y_um]]));
                 conns.push(Connection { from: s.id, to: t.id, contact: Contact::Soma, t: 1.0, length_um: dist(c, i, j), walker: i });
             }
             Replicate {

@@ -356,19 +356,6 @@ fn synth_renders_a_simulated_network() {
     for (i, x) in [60.0, 240.0, 150.0].into_iter().enumerate() {
         c.somata.push(selfwire::culture::Soma { id: i as u32, x_um: x, y_um: 100.0, radius_um: 7.0, kind: Default::default() });
     }
-    let walker = |soma: u32, fate: Fate, path: Vec<[f64; 2]>| WalkerRecord {
-        soma,
-        fate,
-        t_start: 0.0,
-        t_end: 1.0,
-        path_length_um: 0.0,
-        t_quanta: 0,
-        first_trigger_length_um: None,
-                    first_trigger_lc_um: None,
-        heading_before_lc: [0.0, 0.0],
-        heading_after_lc: [0.0, 0.0],
-        path_um: path,
-    };
     let net = Network {
         schema: selfwire::network::NETWORK_SCHEMA.into(),
         version: selfwire::VERSION.into(),
@@ -381,8 +368,8 @@ fn synth_renders_a_simulated_network() {
             seed: 1,
             connections: vec![Connection { from: 0, to: 1, contact: Contact::Soma, t: 1.0, length_um: 180.0, walker: 0 }],
             walkers: vec![
-                walker(0, Fate::Connected, (0..=83).map(|k| [67.0 + 2.0 * k as f64, 100.0 + 20.0 * (k as f64 / 83.0 * 3.14).sin()]).collect()),
-                walker(2, Fate::Degenerated, vec![[150.0, 107.0], [150.0, 180.0]]),
+                WalkerRecord::along(0, Fate::Connected, (0..=83).map(|k| [67.0 + 2.0 * k as f64, 100.0 + 20.0 * (k as f64 / 83.0 * 3.14).sin()]).collect()),
+                WalkerRecord::along(2, Fate::Degenerated, vec![[150.0, 107.0], [150.0, 180.0]]),
             ],
             alignment: None,
             t_end_s: 1.0,

@@ -660,32 +660,19 @@ mod tests {
         for (id, x) in [(0, 100.0), (1, 200.0)] {
             c.somata.push(Soma { id, x_um: x, y_um: 100.0, radius_um: 6.0, kind: SomaKind::Normal });
         }
-        let walker = |soma: u32, fate: Fate, path_um: Vec<[f64; 2]>| WalkerRecord {
-            soma,
-            fate,
-            t_start: 0.0,
-            t_end: 1.0,
-            path_length_um: 0.0,
-            t_quanta: 0,
-            first_trigger_length_um: None,
-            first_trigger_lc_um: None,
-            heading_before_lc: [0.0, 0.0],
-            heading_after_lc: [0.0, 0.0],
-            path_um,
-        };
         let conn = |from: u32, to: u32, contact: Contact, walker: usize| Connection { from, to, contact, t: 1.0, length_um: 100.0, walker };
         let rep = Replicate {
             replicate: 0,
             seed: 0,
             walkers: vec![
                 // Stopped 12 um short of soma 1, on the line through both centres.
-                walker(0, Fate::Connected, vec![[106.0, 100.0], [182.0, 100.0]]),
+                WalkerRecord::along(0, Fate::Connected, vec![[106.0, 100.0], [182.0, 100.0]]),
                 // Soma 1's neurite running down (still growing); soma 0's
                 // second one stops 4 um beside it.
-                walker(1, Fate::Connected, vec![[200.0, 106.0], [200.0, 180.0]]),
-                walker(0, Fate::Connected, vec![[104.0, 104.0], [196.0, 150.0]]),
+                WalkerRecord::along(1, Fate::Connected, vec![[200.0, 106.0], [200.0, 180.0]]),
+                WalkerRecord::along(0, Fate::Connected, vec![[104.0, 104.0], [196.0, 150.0]]),
                 // Removed: not drawn, and no contact point on it.
-                walker(1, Fate::Degenerated, vec![[194.0, 100.0], [150.0, 150.0]]),
+                WalkerRecord::along(1, Fate::Degenerated, vec![[194.0, 100.0], [150.0, 150.0]]),
             ],
             connections: vec![conn(0, 1, Contact::Soma, 0), conn(0, 1, Contact::Neurite, 2)],
             alignment: None,
