@@ -590,23 +590,53 @@ pub fn hpass8(rows: [&[f32]; 8], p: usize, outs: [&mut [f32]; 8], g: &[f32], scr
         let m = n + 2 * h;
         scratch.clear();
         scratch.resize(8 * (m + n), 0.0);
-        // SAFETY: the CPU supports AVX2 and FMA (checked); the lengths were
-        // checked above and the scratch holds m + n columns of eight.
-        unsafe { hpass8_avx2(rows, p, nx, h, outs, g, scratch) };
+        // SAFETY: the CPU supports AVX2 and FMA, and AVX-512F for the wide
+        // path (checked); the lengths were checked above and the scratch
+        // holds m + n columns of eight.
+        unsafe {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                hpass8_avx512(rows, p, nx, h, outs, g, scratch)
+            } else {
+                hpass8_avx2(rows, p, nx, h, outs, g, scratch)
+            }
+        };
         return true;
     }
     let _ = (rows, p, outs, g, scratch, h);
     false
 }
 
-/// The body of [`hpass8`].
+/// [`hpass8`] in AVX2 registers.
 ///
 /// # Safety
 /// AVX2 and FMA must be present; every row holds `nx` sites, every output
 /// `n >= 8` with `p + n <= nx`, and `scratch` `8 (n + 2h + n)` floats.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn hpass8_avx2(rows: [&[f32]; 8], p: usize, nx: usize, h: usize, mut outs: [&mut [f32]; 8], g: &[f32], scratch: &mut [f32]) {
+unsafe fn hpass8_avx2(rows: [&[f32]; 8], p: usize, nx: usize, h: usize, outs: [&mut [f32]; 8], g: &[f32], scratch: &mut [f32]) {
+    // SAFETY: as this function's contract.
+    unsafe { hpass8_body::<false>(rows, p, nx, h, outs, g, scratch) }
+}
+
+/// [`hpass8`] filtering two columns of eight in each AVX-512 register (the
+/// transposes stay in AVX2 registers).
+///
+/// # Safety
+/// As [`hpass8_avx2`], and AVX-512F must be present.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+unsafe fn hpass8_avx512(rows: [&[f32]; 8], p: usize, nx: usize, h: usize, outs: [&mut [f32]; 8], g: &[f32], scratch: &mut [f32]) {
+    // SAFETY: as this function's contract.
+    unsafe { hpass8_body::<true>(rows, p, nx, h, outs, g, scratch) }
+}
+
+/// The body of [`hpass8`]; `WIDE` filters in AVX-512 registers.
+///
+/// # Safety
+/// As [`hpass8_avx2`], and AVX-512F must be present when `WIDE`.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn hpass8_body<const WIDE: bool>(rows: [&[f32]; 8], p: usize, nx: usize, h: usize, mut outs: [&mut [f32]; 8], g: &[f32], scratch: &mut [f32]) {
     use std::arch::x86_64::*;
     let n = outs[0].len();
     let m = n + 2 * h;
@@ -636,9 +666,30 @@ unsafe fn hpass8_avx2(rows: [&[f32]; 8], p: usize, nx: usize, h: usize, mut outs
             e += 1;
         }
     }
-    // Four output columns at a time (the last four end at the row's end).
+    // Eight output columns at a time in AVX-512 registers, two a register
+    // (the last eight end at the row's end).
     let mut q0 = 0;
+    while WIDE {
+        let q = q0.min(n - 8);
+        assert!(ext.len() >= 8 * (q + 2 * h + 8));
+        // SAFETY: columns q ..= q + 2h + 7 of eight floats lie in ext
+        // (asserted), columns q .. q + 8 <= n in res.
+        unsafe {
+            let a = eight_columns(ext.as_ptr().add(8 * q), g);
+            for (k, a) in a.into_iter().enumerate() {
+                _mm512_storeu_ps(res.as_mut_ptr().add(16 * k + 8 * q), a);
+            }
+        }
+        if q + 8 >= n {
+            break;
+        }
+        q0 += 8;
+    }
+    // Four output columns at a time (the last four end at the row's end).
     loop {
+        if WIDE {
+            break;
+        }
         let q = q0.min(n - 4);
         assert!(ext.len() >= 8 * (q + 2 * h + 4));
         // SAFETY: columns q ..= q + 2h + 3 of eight floats lie in ext (asserted).
@@ -712,6 +763,37 @@ unsafe fn four_outputs(base: *const f32, at: &impl Fn(usize) -> usize, g: &[f32]
         a3 = _mm256_fmadd_ps(gk, _mm256_add_ps(u3, d3), a3);
     }
     [a0, a1, a2, a3]
+}
+
+/// Eight output columns of [`hpass8`]'s filter, two in each AVX-512
+/// register: register `r` holds columns `2r` and `2r + 1`, centred on the
+/// columns of eight `h + 2r` and `h + 2r + 1` at `base`; tap k loads the
+/// pair k columns before and the pair k after. Each lane's operations are
+/// [`four_outputs`]'s, in its order, so the bits are the same.
+///
+/// # Safety
+/// AVX-512F must be present, and columns 0 ..= 2h + 7 of eight floats
+/// readable at `base`.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn eight_columns(base: *const f32, g: &[f32]) -> [std::arch::x86_64::__m512; 4] {
+    use std::arch::x86_64::*;
+    let h = g.len() - 1;
+    macro_rules! ld {
+        ($c:expr) => {
+            // SAFETY: readable by the caller's contract (c + 1 <= 2h + 7).
+            unsafe { _mm512_loadu_ps(base.add(8 * ($c))) }
+        };
+    }
+    let g0 = _mm512_set1_ps(g[0]);
+    let mut a: [__m512; 4] = std::array::from_fn(|r| _mm512_mul_ps(g0, ld!(h + 2 * r)));
+    for (k, &gk) in g.iter().enumerate().skip(1) {
+        let gk = _mm512_set1_ps(gk);
+        for (r, a) in a.iter_mut().enumerate() {
+            *a = _mm512_fmadd_ps(gk, _mm512_add_ps(ld!(h + 2 * r - k), ld!(h + 2 * r + k)), *a);
+        }
+    }
+    a
 }
 
 /// The 8 x 8 transpose of eight AVX2 registers (row r, lane c -> row c,
@@ -812,6 +894,24 @@ mod tests {
                     }
                     for r in 0..8 {
                         assert!(got[r].iter().zip(&want[r]).all(|(x, y)| x.to_bits() == y.to_bits()), "sigma2 {sigma2} nx {nx} p {p} n {n} row {r}");
+                    }
+                    // The AVX2 body too where the dispatch took AVX-512.
+                    #[cfg(target_arch = "x86_64")]
+                    if std::arch::is_x86_feature_detected!("avx512f") {
+                        let mut got = vec![vec![0.0f32; n]; 8];
+                        let outs: [&mut [f32]; 8] = {
+                            let mut it = got.iter_mut();
+                            std::array::from_fn(|_| it.next().unwrap().as_mut_slice())
+                        };
+                        let hu = k.h;
+                        scratch.clear();
+                        scratch.resize(8 * (2 * n + 2 * hu), 0.0);
+                        // SAFETY: AVX2 and FMA are present (hpass8 took a
+                        // vector path); the lengths are as hpass8 checks.
+                        unsafe { hpass8_avx2(rows, p, nx, hu, outs, &k.gx, &mut scratch) };
+                        for r in 0..8 {
+                            assert!(got[r].iter().zip(&want[r]).all(|(x, y)| x.to_bits() == y.to_bits()), "avx2 sigma2 {sigma2} nx {nx} p {p} n {n} row {r}");
+                        }
                     }
                 }
             }
