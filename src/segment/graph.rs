@@ -30,8 +30,9 @@ pub struct Graph {
 }
 
 /// Grow soma labels outwards by up to `r` pixels (8-neighbour steps).
+/// The labels alone: no plane of distances is made.
 pub fn territory(labels: &[u32], w: usize, h: usize, r: usize) -> Vec<u32> {
-    territory_dist(labels, w, h, r).0
+    grow_labels(labels, w, h, r, None)
 }
 
 /// Grow soma labels outwards by up to `r` pixels, with the number of
@@ -45,13 +46,21 @@ pub fn territory(labels: &[u32], w: usize, h: usize, r: usize) -> Vec<u32> {
 /// from an index, and pixels off the image border are expanded through
 /// fixed index offsets without bounds tests.
 pub fn territory_dist(labels: &[u32], w: usize, h: usize, r: usize) -> (Vec<u32>, Vec<u32>) {
+    let mut dist: Vec<u32> = labels.iter().map(|&l| if l != 0 { 0 } else { u32::MAX }).collect();
+    let t = grow_labels(labels, w, h, r, Some(&mut dist));
+    (t, dist)
+}
+
+/// [`territory_dist`]'s growth, writing the step counts into `dist` (0 at
+/// the somata, `u32::MAX` elsewhere on entry) when it is given. A pixel is
+/// reached when its label is set: every label grown from is non-zero, so
+/// the labels mark the pixels reached as the distances would.
+fn grow_labels(labels: &[u32], w: usize, h: usize, r: usize, mut dist: Option<&mut [u32]>) -> Vec<u32> {
     let mut t = labels.to_vec();
-    let mut dist = vec![u32::MAX; w * h];
     let mut level: Vec<(usize, usize)> = Vec::new();
     for y in 0..h {
         for x in 0..w {
             if t[y * w + x] != 0 {
-                dist[y * w + x] = 0;
                 level.push((x, y));
             }
         }
@@ -69,12 +78,12 @@ pub fn territory_dist(labels: &[u32], w: usize, h: usize, r: usize) -> (Vec<u32>
             const AHEAD: usize = 16;
             if let Some(&(ax, ay)) = level.get(n + AHEAD) {
                 let j = ay * w + ax;
-                super::cv::prefetch(&dist[j]);
+                super::cv::prefetch(&t[j]);
                 if ay > 0 {
-                    super::cv::prefetch(&dist[j - w]);
+                    super::cv::prefetch(&t[j - w]);
                 }
                 if ay + 1 < h {
-                    super::cv::prefetch(&dist[j + w]);
+                    super::cv::prefetch(&t[j + w]);
                 }
             }
             let i = y * w + x;
@@ -82,8 +91,10 @@ pub fn territory_dist(labels: &[u32], w: usize, h: usize, r: usize) -> (Vec<u32>
             if x > 0 && y > 0 && x + 1 < w && y + 1 < h {
                 for (k, &s) in step.iter().enumerate() {
                     let j = i.wrapping_add_signed(s);
-                    if dist[j] == u32::MAX {
-                        dist[j] = d;
+                    if t[j] == 0 {
+                        if let Some(dist) = dist.as_deref_mut() {
+                            dist[j] = d;
+                        }
                         t[j] = l;
                         next.push(((x as i64 + OFFS[k].0) as usize, (y as i64 + OFFS[k].1) as usize));
                     }
@@ -95,8 +106,10 @@ pub fn territory_dist(labels: &[u32], w: usize, h: usize, r: usize) -> (Vec<u32>
                         continue;
                     }
                     let j = ny as usize * w + nx as usize;
-                    if dist[j] == u32::MAX {
-                        dist[j] = d;
+                    if t[j] == 0 {
+                        if let Some(dist) = dist.as_deref_mut() {
+                            dist[j] = d;
+                        }
                         t[j] = l;
                         next.push((nx as usize, ny as usize));
                     }
@@ -105,7 +118,7 @@ pub fn territory_dist(labels: &[u32], w: usize, h: usize, r: usize) -> (Vec<u32>
         }
         std::mem::swap(&mut level, &mut next);
     }
-    (t, dist)
+    t
 }
 
 /// Split segments where they turn back close to a soma. Two neurites that
@@ -345,17 +358,19 @@ pub fn build(sk_in: &[u8], w: usize, h: usize, terr: &[u32], merge_px: f32, stra
         }
     }
     // Node clusters.
-    let mut cluster = vec![usize::MAX; w * h];
+    // Cluster ids in 32 bits (fewer than the pixels, which the loader
+    // keeps far below 2^32): half the plane of a usize per pixel.
+    let mut cluster = vec![u32::MAX; w * h];
     let mut nodes: Vec<Node> = Vec::new();
     for i in 0..w * h {
-        if !is_node[i] || cluster[i] != usize::MAX {
+        if !is_node[i] || cluster[i] != u32::MAX {
             continue;
         }
         let id = nodes.len();
         let (mut sx, mut sy, mut n) = (0f64, 0f64, 0f64);
         let mut soma = None;
         let mut q = vec![i];
-        cluster[i] = id;
+        cluster[i] = id as u32;
         while let Some(p) = q.pop() {
             let (x, y) = (p % w, p / w);
             sx += x as f64 + 0.5;
@@ -370,8 +385,8 @@ pub fn build(sk_in: &[u8], w: usize, h: usize, terr: &[u32], merge_px: f32, stra
                     continue;
                 }
                 let j = ny as usize * w + nx as usize;
-                if is_node[j] && cluster[j] == usize::MAX {
-                    cluster[j] = id;
+                if is_node[j] && cluster[j] == u32::MAX {
+                    cluster[j] = id as u32;
                     q.push(j);
                 }
             }
@@ -430,7 +445,7 @@ pub fn build(sk_in: &[u8], w: usize, h: usize, terr: &[u32], merge_px: f32, stra
                 }
                 if let Some(j) = node_next {
                     path.push(j);
-                    end = cluster[j];
+                    end = cluster[j] as usize;
                     break;
                 }
                 if let Some((_, j)) = line_next {
@@ -447,7 +462,7 @@ pub fn build(sk_in: &[u8], w: usize, h: usize, terr: &[u32], merge_px: f32, stra
                 end = id;
                 break;
             }
-            edges.push(Edge { a: cluster[s], b: end, pts: path.iter().map(|&p| pt(p)).collect() });
+            edges.push(Edge { a: cluster[s] as usize, b: end, pts: path.iter().map(|&p| pt(p)).collect() });
         }
     }
     merge_short(Graph { nodes, edges }, merge_px, straight_deg, k)

@@ -232,6 +232,13 @@ fn px(um: f64, um_per_px: f64) -> f64 {
 
 /// Run the pipeline on a decoded image.
 pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, pattern: PatternSource) -> Result<Segmentation> {
+    segment_cow(std::borrow::Cow::Borrowed(img), um_per_px, modality, p, pattern)
+}
+
+/// [`segment`] of an image it may own: an owned image is dropped as soon as
+/// the preprocessing has made its planes from it, so its pixels are not
+/// held through the later stages (the peak of a run is within them).
+fn segment_cow(img: std::borrow::Cow<Gray>, um_per_px: f64, modality: Modality, p: &Params, pattern: PatternSource) -> Result<Segmentation> {
     let (w, h) = (img.w, img.h);
     let mut timings = Vec::new();
     let mut t = std::time::Instant::now();
@@ -239,10 +246,12 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
         timings.push((name, t.elapsed().as_secs_f64()));
         t = std::time::Instant::now();
     };
-    let prep = preprocess::prepare(img, modality, px(p.background_radius_um, um_per_px))?;
+    let prep = preprocess::prepare(&img, modality, px(p.background_radius_um, um_per_px))?;
+    drop(img);
+    let preprocess::Prepared { z, flat, modality: prep_modality } = prep;
     lap("preprocess", &mut timings);
     let mut som = soma::detect(
-        &prep.z,
+        &z,
         soma::SomaPx {
             r_min: px(p.soma_radius_min_um, um_per_px),
             r_max: px(p.soma_radius_max_um, um_per_px),
@@ -251,15 +260,16 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
             r_small: px(p.soma_radius_small_um, um_per_px),
             small_ring_max: p.soma_small_ring_max,
             noise_window: px(p.soma_noise_window_um, um_per_px),
-            small_extent: matches!(prep.modality, Modality::Phase | Modality::Dhm),
-            shoulders: matches!(prep.modality, Modality::Phase | Modality::Brightfield),
-            pairs: matches!(prep.modality, Modality::Phase | Modality::Brightfield),
+            small_extent: matches!(prep_modality, Modality::Phase | Modality::Dhm),
+            shoulders: matches!(prep_modality, Modality::Phase | Modality::Brightfield),
+            pairs: matches!(prep_modality, Modality::Phase | Modality::Brightfield),
         },
     )?;
     lap("somata", &mut timings);
     // Ridge response, with somata (grown by a pixel) cut out.
     let scales: Vec<f64> = p.neurite_scales_um.iter().map(|s| px(*s, um_per_px).max(0.7)).collect();
-    let mut r = neurite::ridge(&prep.z, &scales)?;
+    let mut r = neurite::ridge(&z, &scales)?;
+    drop(z);
     // One growth of the soma labels serves every stage that needs a
     // neighbourhood of the somata: each takes the pixels within its own reach.
     let attach = px(p.attach_um, um_per_px).ceil().max(1.0) as usize;
@@ -277,9 +287,11 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
     // and MAD of all pixels would collapse to zero.
     let positive: Vec<f32> = r.data.iter().copied().filter(|&v| v > 0.0).collect();
     let (rm, rs) = cv::robust_stats(&positive);
+    drop(positive);
     let rs = rs.max(1e-6);
     let min_px = (px(p.neurite_min_length_um, um_per_px) * 2.0).ceil() as usize;
     let mask = neurite::hysteresis(&r, rm + p.neurite_low_z as f32 * rs, rm + p.neurite_high_z as f32 * rs, min_px)?;
+    drop(r);
     lap("ridge+hysteresis", &mut timings);
     let mut sk = neurite::thin(&mask, w, h);
     neurite::prune(&mut sk, w, h, px(p.spur_length_um, um_per_px).ceil() as usize);
@@ -344,7 +356,7 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
             let ex: Vec<u8> =
                 near.0.iter().zip(&near.1).zip(&mask).map(|((&l, &d), &m)| u8::from((l != 0 && d <= grow) || m != 0)).collect();
             let ex = dilate(&ex, w, h, 2)?;
-            stripes::detect(&prep.flat, Some(&ex), um_per_px, sp)?
+            stripes::detect(&flat, Some(&ex), um_per_px, sp)?
         }
     };
     let stripe_snr = det.map_or(0.0, |d| d.snr);
@@ -386,7 +398,7 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
         soma_count: c.somata.len(),
     });
     lap("culture", &mut timings);
-    Ok(Segmentation { culture: c, soma_labels: som.labels, skeleton: sk, graph: g, modality: prep.modality, stripe_snr, w, h, um_per_px, timings })
+    Ok(Segmentation { culture: c, soma_labels: som.labels, skeleton: sk, graph: g, modality: prep_modality, stripe_snr, w, h, um_per_px, timings })
 }
 
 fn dilate(m: &[u8], w: usize, h: usize, r: i32) -> Result<Vec<u8>> {
@@ -482,7 +494,12 @@ pub struct FileJob {
 pub fn segment_file(job: &FileJob) -> Result<Segmentation> {
     let bytes = crate::io::read_bytes(&job.image)?;
     let loaded = load::decode(&job.image, &bytes, job.channel, job.page)?;
-    let (um, src) = resolve_pixel_size(&job.image, loaded.pixel_size, &job.pixel_size, &job.calibration)?;
+    // The file's bytes are needed only for their checksum, taken now so
+    // they are not held through the segmentation.
+    let image_sha256 = sha256_hex(&bytes);
+    drop(bytes);
+    let load::Loaded { image, bit_depth, pixel_size } = loaded;
+    let (um, src) = resolve_pixel_size(&job.image, pixel_size, &job.pixel_size, &job.calibration)?;
     let pat = match &job.pattern {
         Some(pp) => {
             let b = crate::io::read_bytes(pp)?;
@@ -494,10 +511,10 @@ pub fn segment_file(job: &FileJob) -> Result<Segmentation> {
         Some(g) => PatternSource::Pattern(g),
         None => PatternSource::Image,
     };
-    let mut seg = segment(&loaded.image, um, job.modality, &job.params, source)?;
+    let mut seg = segment_cow(std::borrow::Cow::Owned(image), um, job.modality, &job.params, source)?;
     seg.culture.provenance = Some(Provenance {
         image: job.image.display().to_string(),
-        image_sha256: sha256_hex(&bytes),
+        image_sha256,
         um_per_px: um,
         pixel_size_source: src,
         params: serde_json::json!({
@@ -506,7 +523,7 @@ pub fn segment_file(job: &FileJob) -> Result<Segmentation> {
             "modality_used": seg.modality,
             "channel": job.channel,
             "page": job.page,
-            "bit_depth": loaded.bit_depth,
+            "bit_depth": bit_depth,
             "pattern": job.pattern.as_ref().map(|p| p.display().to_string()),
             "stripe_snr": (seg.stripe_snr * 1000.0).round() / 1000.0,
             "segment": job.params,

@@ -158,6 +158,7 @@ pub fn prepare(img: &Gray, modality: Modality, bg_radius_px: f64) -> Result<Prep
     } else {
         cv::gauss(&fg, 0.8)?
     };
+    drop(fg);
     let bg = background(&den, bg_radius_px)?;
     // Flat-field: transmitted-light images are multiplied by the illumination,
     // so divide; fluorescence sits on an additive background, so subtract.
@@ -176,6 +177,7 @@ pub fn prepare(img: &Gray, modality: Modality, bg_radius_px: f64) -> Result<Prep
     } else {
         pixels.for_each(|((c, &d), &b)| *c = d - b);
     }
+    drop(bg);
     let (m, s) = cv::robust_stats(&corr.data);
     let s = s.max(1e-6);
     corr.data.iter_mut().for_each(|v| *v = (*v - m) / s);

@@ -125,6 +125,9 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
             .collect()
     };
     let mask = above(0.5);
+    // The extent mask (see below) is cut now, so the planes it is cut
+    // from can go as soon as their other uses are past.
+    let ext_raw = above(0.25);
     // A region far larger than any soma is bright substrate (a stripe, a
     // glial carpet) that the background window could not follow, perhaps
     // with somata on it: its median becomes the local background and the
@@ -172,6 +175,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     let r_open = (0.75 * p.r_min).ceil().max(1.0) as i32;
     opencv::imgproc::morphology_ex_def(&mm, &mut opened, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?).map_err(cv_err)?;
     let mut mask = cv::mat_u8(&opened)?;
+    drop(opened);
     // Shoulders: a dim soma touching a bright one has no dip between them
     // (it is a plateau on the bright one's flank, one intensity basin), so
     // the half-maximum cut against the bright neighbour leaves only a
@@ -194,11 +198,14 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         }
         let k3 = opencv::imgproc::get_structuring_element(opencv::imgproc::MORPH_RECT, opencv::core::Size::new(3, 3), opencv::core::Point::new(-1, -1))
             .map_err(cv_err)?;
-        let mut near = Mat::default();
-        opencv::imgproc::dilate_def(&cv::mask_to_mat(&mask, w, h)?, &mut near, &k3).map_err(cv_err)?;
-        let near = cv::mat_u8(&near)?;
+        let near = {
+            let mut near = Mat::default();
+            opencv::imgproc::dilate_def(&cv::mask_to_mat(&mask, w, h)?, &mut near, &k3).map_err(cv_err)?;
+            cv::mat_u8(&near)?
+        };
         let outside = Gray { w, h, data: s.data.iter().zip(&near).map(|(&v, &n)| if n != 0 { m } else { v }).collect() };
         let lm2 = window_max(&outside)?;
+        drop(outside);
         // Bright substrate measured above its own median stays as it was.
         let cut: Vec<u8> = (0..w * h)
             .map(|i| u8::from(near[i] == 0 && !inbig.get(i).copied().unwrap_or(false) && s.data[i] > thr_px[i] && s.data[i] >= 0.5 * (lm2.data[i] - m) + m))
@@ -206,6 +213,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         let mut opened2 = Mat::default();
         opencv::imgproc::morphology_ex_def(&cv::mask_to_mat(&cut, w, h)?, &mut opened2, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?).map_err(cv_err)?;
         shoulder = cv::mat_u8(&opened2)?;
+        drop(opened2);
         for i in 0..w * h {
             if shoulder[i] != 0 {
                 mask[i] = 1;
@@ -213,6 +221,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         }
         shoulder_max = lm2;
     }
+    drop(thr_px);
     let mask = mask;
     let dt = distance(&mask, w, h)?;
     // Marker surface: the distance transform weighted by brightness relative
@@ -234,8 +243,11 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
             })
             .collect(),
     };
+    drop(local_max);
+    drop(shoulder_max);
     let markers = find_markers(&surf, &dt, &mask, p.r_min);
     let mut labels = watershed(&surf, &mask, &markers);
+    drop(surf);
     let n = if p.pairs { split_elongated(&mut labels, markers.len(), w, h, p.r_min)? } else { markers.len() };
     // Region statistics in one pass over the labels: centroid sums, area,
     // inscribed radius, the brightest pixel (the first in raster order
@@ -271,6 +283,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
             }
         }
     }
+    drop(dt);
     // Contrast with the surroundings: the brightest pixel of a region against
     // the median of a 2-pixel ring just outside it (pixels of no region). A
     // soma stands out from what surrounds it by at least 30% of its height
@@ -288,6 +301,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // above the saddle between them (the same test as against the
     // background), and then is measured against itself.
     let basin: Vec<f32> = peak_at.iter().map(|&i| basin_plane[i]).collect();
+    drop(basin_plane);
     let flank = |l: usize| -> bool { l > 0 && peak[l] < 0.5 * (basin[l] - m) + m };
     let ring_lab = super::graph::territory(&labels, w, h, 2);
     let mut ring: Vec<Vec<f32>> = vec![Vec::new(); n + 1];
@@ -296,6 +310,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
             ring[ring_lab[i] as usize].push(s.data[i]);
         }
     }
+    drop(ring_lab);
     let stands_out = |l: usize| -> bool {
         if ring[l].is_empty() {
             return true;
@@ -311,7 +326,6 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // a quarter of the local maximum, where the profile meets the
     // background, after the same opening as the core: neurites leaving a
     // soma, or crossing at a blob too small to be one, add no extent.
-    let ext_raw = above(0.25);
     let ext_area = {
         let mut opened = Mat::default();
         opencv::imgproc::morphology_ex_def(&cv::mask_to_mat(&ext_raw, w, h)?, &mut opened, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?)
@@ -566,10 +580,10 @@ pub fn basin_plane(s: &Gray, thr: f32, dynamic: f32) -> Vec<f32> {
     // several times faster than comparing through the image. The keys are
     // made in index order, so a stable sort by the value alone orders them
     // as a sort of the whole key would.
-    let mut order: Vec<u64> = (0..w * h)
-        .filter(|&i| s.data[i] > thr)
-        .map(|i| (u64::from(!cv::total_order_bits(s.data[i])) << 32) | i as u64)
-        .collect();
+    // Counted first, so the keys are made in one block of their exact size
+    // rather than one grown (and copied) by doubling.
+    let mut order: Vec<u64> = Vec::with_capacity(s.data.iter().filter(|&&v| v > thr).count());
+    order.extend((0..w * h).filter(|&i| s.data[i] > thr).map(|i| (u64::from(!cv::total_order_bits(s.data[i])) << 32) | i as u64));
     radix_sort_high(&mut order);
     const NONE: u32 = u32::MAX;
     // Basin of each flooded pixel (as first joined), parent links between
@@ -1135,6 +1149,7 @@ pub fn watershed(dt: &Gray, mask: &[u8], markers: &[(usize, usize)]) -> Vec<u32>
         }
     }
     let seeds: Vec<usize> = markers.iter().map(|&(x, y)| y * w + x).filter(|&i| shared[region[i] as usize - 1]).collect();
+    drop(region);
     // Ties go to the earliest queued, so the order of the queue is total and
     // any priority queue floods alike. Each pixel is queued at most once
     // (and each marker), so on any image the loader accepts the sequence
