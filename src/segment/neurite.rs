@@ -15,10 +15,17 @@ use opencv::prelude::*;
 /// bright blob has l1 ~ l2 and scores about zero, which keeps somata and
 /// debris out of the neurite mask.
 pub fn ridge(z: &Gray, scales_px: &[f64]) -> Result<Gray> {
-    let mut best = Gray::new(z.w, z.h);
+    let (w, h) = (z.w, z.h);
+    let mut best = Gray::new(w, h);
     let src = cv::to_mat(z)?;
-    // One set of planes serves every scale: OpenCV writes each scale's
-    // result over the last one's instead of allocating fresh planes.
+    // One smoothed plane serves every scale: OpenCV writes each scale's
+    // result over the last one's instead of allocating a fresh plane. The
+    // derivatives are taken a strip of rows at a time, into planes of the
+    // strip's size: a filter on a strip of a larger plane reads the rows
+    // beyond the strip from that plane (the border rule applies only at
+    // the plane's own edges), so each derivative is the one of the whole
+    // plane, without three whole planes of them.
+    const STRIP: usize = 128;
     let (mut g, mut xx, mut yy, mut xy) = (Mat::default(), Mat::default(), Mat::default(), Mat::default());
     for &s in scales_px {
         if s > 0.0 {
@@ -26,28 +33,32 @@ pub fn ridge(z: &Gray, scales_px: &[f64]) -> Result<Gray> {
         } else {
             src.copy_to(&mut g).map_err(cv_err)?;
         }
-        let d = |out: &mut Mat, dx: i32, dy: i32| -> Result<()> {
-            // Sobel's 3x3 second derivative carries a smoothing weight of 4.
-            opencv::imgproc::sobel(&g, out, opencv::core::CV_32F, dx, dy, 3, 0.25, 0.0, opencv::core::BORDER_REFLECT).map_err(cv_err)
-        };
-        d(&mut xx, 2, 0)?;
-        d(&mut yy, 0, 2)?;
-        d(&mut xy, 1, 1)?;
         let s2 = (s * s) as f32;
-        // Read the derivative planes in place rather than copying them out.
-        let (xx, yy, xy) = (
-            xx.data_typed::<f32>().map_err(cv_err)?,
-            yy.data_typed::<f32>().map_err(cv_err)?,
-            xy.data_typed::<f32>().map_err(cv_err)?,
-        );
-        for (((o, &a), &b), &c) in best.data.iter_mut().zip(xx).zip(yy).zip(xy) {
-            let mean = 0.5 * (a + b);
-            let rad = (0.25 * (a - b) * (a - b) + c * c).sqrt();
-            let l1 = mean + rad;
-            let l2 = mean - rad;
-            let r = s2 * (-l2 - l1.abs()).max(0.0);
-            // A select rather than a conditional store, so the loop vectorises.
-            *o = if r > *o { r } else { *o };
+        for y0 in (0..h).step_by(STRIP) {
+            let rows = STRIP.min(h - y0);
+            let strip = Mat::roi(&g, opencv::core::Rect::new(0, y0 as i32, w as i32, rows as i32)).map_err(cv_err)?;
+            let d = |out: &mut Mat, dx: i32, dy: i32| -> Result<()> {
+                // Sobel's 3x3 second derivative carries a smoothing weight of 4.
+                opencv::imgproc::sobel(&strip, out, opencv::core::CV_32F, dx, dy, 3, 0.25, 0.0, opencv::core::BORDER_REFLECT).map_err(cv_err)
+            };
+            d(&mut xx, 2, 0)?;
+            d(&mut yy, 0, 2)?;
+            d(&mut xy, 1, 1)?;
+            // Read the derivative planes in place rather than copying them out.
+            let (xx, yy, xy) = (
+                xx.data_typed::<f32>().map_err(cv_err)?,
+                yy.data_typed::<f32>().map_err(cv_err)?,
+                xy.data_typed::<f32>().map_err(cv_err)?,
+            );
+            for (((o, &a), &b), &c) in best.data[y0 * w..(y0 + rows) * w].iter_mut().zip(xx).zip(yy).zip(xy) {
+                let mean = 0.5 * (a + b);
+                let rad = (0.25 * (a - b) * (a - b) + c * c).sqrt();
+                let l1 = mean + rad;
+                let l2 = mean - rad;
+                let r = s2 * (-l2 - l1.abs()).max(0.0);
+                // A select rather than a conditional store, so the loop vectorises.
+                *o = if r > *o { r } else { *o };
+            }
         }
     }
     Ok(best)

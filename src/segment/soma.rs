@@ -103,7 +103,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         let src = cv::to_mat(g)?;
         cv::into_plane(w, h, |dst| opencv::imgproc::dilate_def(&src, dst, &window).map_err(cv_err))
     };
-    let local_max = window_max(&s)?;
+    let mut local_max = window_max(&s)?;
     // The image-wide noise figure is an upper bound: where dense neurite
     // mesh covers much of the field its texture inflates the spread, and
     // dim somata in the sparser parts fall below a threshold they clear
@@ -111,6 +111,10 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // raised, to the level measured in blocks of the image.
     let thr_px = local_threshold(&s, p.noise_window.round().max(8.0) as usize, p.threshold_z as f32, 0.25 * sd, thr);
     let thr_min = thr_px.iter().fold(thr, |a, &b| a.min(b));
+    // Every later use of the threshold plane is the one test of a pixel
+    // against it: kept as a byte per pixel, the plane itself goes.
+    let over: Vec<bool> = s.data.iter().zip(&thr_px).map(|(&v, &t)| v > t).collect();
+    drop(thr_px);
     // Peak of every pixel's intensity basin (see [`basin_plane`]), for the
     // flank test below and the shoulder cut.
     let basin_plane = basin_plane(&s, thr_min, p.threshold_z as f32 * sd.max(1e-6));
@@ -120,8 +124,8 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         s.data
             .iter()
             .zip(&local_max.data)
-            .zip(&thr_px)
-            .map(|((&v, &lm), &thr)| u8::from(v > thr && v >= frac * (lm - m) + m))
+            .zip(&over)
+            .map(|((&v, &lm), &over)| u8::from(over && v >= frac * (lm - m) + m))
             .collect()
     };
     let mask = above(0.5);
@@ -188,8 +192,9 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // apart from the first's), and the rest is cut at half the local
     // maximum of the pixels outside that margin, and opened alike. Its
     // regions are measured for the marker surface against that maximum.
+    // Past this cut the local maximum is read only by the marker surface,
+    // so the second cut's maximum is written over it at that cut's regions.
     let mut shoulder: Vec<u8> = Vec::new();
-    let mut shoulder_max = Gray::new(0, 0);
     if p.shoulders {
         for i in 0..w * h {
             if mask[i] != 0 && s.data[i] < 0.5 * (basin_plane[i] - m) + m {
@@ -208,7 +213,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         drop(outside);
         // Bright substrate measured above its own median stays as it was.
         let cut: Vec<u8> = (0..w * h)
-            .map(|i| u8::from(near[i] == 0 && !inbig.get(i).copied().unwrap_or(false) && s.data[i] > thr_px[i] && s.data[i] >= 0.5 * (lm2.data[i] - m) + m))
+            .map(|i| u8::from(near[i] == 0 && !inbig.get(i).copied().unwrap_or(false) && over[i] && s.data[i] >= 0.5 * (lm2.data[i] - m) + m))
             .collect();
         let mut opened2 = Mat::default();
         opencv::imgproc::morphology_ex_def(&cv::mask_to_mat(&cut, w, h)?, &mut opened2, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?).map_err(cv_err)?;
@@ -217,11 +222,11 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         for i in 0..w * h {
             if shoulder[i] != 0 {
                 mask[i] = 1;
+                local_max.data[i] = lm2.data[i];
             }
         }
-        shoulder_max = lm2;
     }
-    drop(thr_px);
+    drop(over);
     let mask = mask;
     let dt = distance(&mask, w, h)?;
     // Marker surface: the distance transform weighted by brightness relative
@@ -236,15 +241,10 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
             .iter()
             .zip(&s.data)
             .zip(&local_max.data)
-            .enumerate()
-            .map(|(i, ((&d, &v), &lm))| {
-                let lm = if !shoulder.is_empty() && shoulder[i] != 0 { shoulder_max.data[i] } else { lm };
-                d * ((v - m) / (lm - m).max(1e-6)).clamp(0.0, 1.0)
-            })
+            .map(|((&d, &v), &lm)| d * ((v - m) / (lm - m).max(1e-6)).clamp(0.0, 1.0))
             .collect(),
     };
     drop(local_max);
-    drop(shoulder_max);
     let markers = find_markers(&surf, &dt, &mask, p.r_min);
     let mut labels = watershed(&surf, &mask, &markers);
     drop(surf);
@@ -333,16 +333,23 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         let ext = cv::mat_u8(&opened)?;
         let grow = (0.5 * p.r_min).ceil().max(1.0) as u32;
         let mut area_ext = area.clone();
-        let mut lab = labels.clone();
-        grow4(w, h, (0..w * h).filter(|&i| labels[i] != 0), grow, |i, j| {
-            if lab[j] == 0 && ext[j] != 0 {
-                lab[j] = lab[i];
-                area_ext[lab[i] as usize] += 1;
+        // Grown in the label plane itself, the pixels taken listed and
+        // cleared again afterwards, rather than in a copy of the plane.
+        let seeds: Vec<usize> = (0..w * h).filter(|&i| labels[i] != 0).collect();
+        let mut taken = Vec::new();
+        grow4(w, h, seeds, grow, |i, j| {
+            if labels[j] == 0 && ext[j] != 0 {
+                labels[j] = labels[i];
+                area_ext[labels[i] as usize] += 1;
+                taken.push(j);
                 true
             } else {
                 false
             }
         });
+        for j in taken {
+            labels[j] = 0;
+        }
         area_ext
     };
     let a_min = std::f64::consts::PI * p.r_min * p.r_min;
