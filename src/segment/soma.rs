@@ -103,7 +103,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         let src = cv::to_mat(g)?;
         cv::into_plane(w, h, |dst| opencv::imgproc::dilate_def(&src, dst, &window).map_err(cv_err))
     };
-    let local_max = window_max(&s)?;
+    let mut local_max = window_max(&s)?;
     // The image-wide noise figure is an upper bound: where dense neurite
     // mesh covers much of the field its texture inflates the spread, and
     // dim somata in the sparser parts fall below a threshold they clear
@@ -111,6 +111,10 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // raised, to the level measured in blocks of the image.
     let thr_px = local_threshold(&s, p.noise_window.round().max(8.0) as usize, p.threshold_z as f32, 0.25 * sd, thr);
     let thr_min = thr_px.iter().fold(thr, |a, &b| a.min(b));
+    // Every later use of the threshold plane is the one test of a pixel
+    // against it: kept as a byte per pixel, the plane itself goes.
+    let over: Vec<bool> = s.data.iter().zip(&thr_px).map(|(&v, &t)| v > t).collect();
+    drop(thr_px);
     // Peak of every pixel's intensity basin (see [`basin_plane`]), for the
     // flank test below and the shoulder cut.
     let basin_plane = basin_plane(&s, thr_min, p.threshold_z as f32 * sd.max(1e-6));
@@ -120,11 +124,14 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         s.data
             .iter()
             .zip(&local_max.data)
-            .zip(&thr_px)
-            .map(|((&v, &lm), &thr)| u8::from(v > thr && v >= frac * (lm - m) + m))
+            .zip(&over)
+            .map(|((&v, &lm), &over)| u8::from(over && v >= frac * (lm - m) + m))
             .collect()
     };
     let mask = above(0.5);
+    // The extent mask (see below) is cut now, so the planes it is cut
+    // from can go as soon as their other uses are past.
+    let ext_raw = above(0.25);
     // A region far larger than any soma is bright substrate (a stripe, a
     // glial carpet) that the background window could not follow, perhaps
     // with somata on it: its median becomes the local background and the
@@ -172,6 +179,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     let r_open = (0.75 * p.r_min).ceil().max(1.0) as i32;
     opencv::imgproc::morphology_ex_def(&mm, &mut opened, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?).map_err(cv_err)?;
     let mut mask = cv::mat_u8(&opened)?;
+    drop(opened);
     // Shoulders: a dim soma touching a bright one has no dip between them
     // (it is a plateau on the bright one's flank, one intensity basin), so
     // the half-maximum cut against the bright neighbour leaves only a
@@ -184,8 +192,9 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // apart from the first's), and the rest is cut at half the local
     // maximum of the pixels outside that margin, and opened alike. Its
     // regions are measured for the marker surface against that maximum.
+    // Past this cut the local maximum is read only by the marker surface,
+    // so the second cut's maximum is written over it at that cut's regions.
     let mut shoulder: Vec<u8> = Vec::new();
-    let mut shoulder_max = Gray::new(0, 0);
     if p.shoulders {
         for i in 0..w * h {
             if mask[i] != 0 && s.data[i] < 0.5 * (basin_plane[i] - m) + m {
@@ -194,25 +203,30 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         }
         let k3 = opencv::imgproc::get_structuring_element(opencv::imgproc::MORPH_RECT, opencv::core::Size::new(3, 3), opencv::core::Point::new(-1, -1))
             .map_err(cv_err)?;
-        let mut near = Mat::default();
-        opencv::imgproc::dilate_def(&cv::mask_to_mat(&mask, w, h)?, &mut near, &k3).map_err(cv_err)?;
-        let near = cv::mat_u8(&near)?;
+        let near = {
+            let mut near = Mat::default();
+            opencv::imgproc::dilate_def(&cv::mask_to_mat(&mask, w, h)?, &mut near, &k3).map_err(cv_err)?;
+            cv::mat_u8(&near)?
+        };
         let outside = Gray { w, h, data: s.data.iter().zip(&near).map(|(&v, &n)| if n != 0 { m } else { v }).collect() };
         let lm2 = window_max(&outside)?;
+        drop(outside);
         // Bright substrate measured above its own median stays as it was.
         let cut: Vec<u8> = (0..w * h)
-            .map(|i| u8::from(near[i] == 0 && !inbig.get(i).copied().unwrap_or(false) && s.data[i] > thr_px[i] && s.data[i] >= 0.5 * (lm2.data[i] - m) + m))
+            .map(|i| u8::from(near[i] == 0 && !inbig.get(i).copied().unwrap_or(false) && over[i] && s.data[i] >= 0.5 * (lm2.data[i] - m) + m))
             .collect();
         let mut opened2 = Mat::default();
         opencv::imgproc::morphology_ex_def(&cv::mask_to_mat(&cut, w, h)?, &mut opened2, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?).map_err(cv_err)?;
         shoulder = cv::mat_u8(&opened2)?;
+        drop(opened2);
         for i in 0..w * h {
             if shoulder[i] != 0 {
                 mask[i] = 1;
+                local_max.data[i] = lm2.data[i];
             }
         }
-        shoulder_max = lm2;
     }
+    drop(over);
     let mask = mask;
     let dt = distance(&mask, w, h)?;
     // Marker surface: the distance transform weighted by brightness relative
@@ -227,15 +241,13 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
             .iter()
             .zip(&s.data)
             .zip(&local_max.data)
-            .enumerate()
-            .map(|(i, ((&d, &v), &lm))| {
-                let lm = if !shoulder.is_empty() && shoulder[i] != 0 { shoulder_max.data[i] } else { lm };
-                d * ((v - m) / (lm - m).max(1e-6)).clamp(0.0, 1.0)
-            })
+            .map(|((&d, &v), &lm)| d * ((v - m) / (lm - m).max(1e-6)).clamp(0.0, 1.0))
             .collect(),
     };
+    drop(local_max);
     let markers = find_markers(&surf, &dt, &mask, p.r_min);
     let mut labels = watershed(&surf, &mask, &markers);
+    drop(surf);
     let n = if p.pairs { split_elongated(&mut labels, markers.len(), w, h, p.r_min)? } else { markers.len() };
     // Region statistics in one pass over the labels: centroid sums, area,
     // inscribed radius, the brightest pixel (the first in raster order
@@ -271,6 +283,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
             }
         }
     }
+    drop(dt);
     // Contrast with the surroundings: the brightest pixel of a region against
     // the median of a 2-pixel ring just outside it (pixels of no region). A
     // soma stands out from what surrounds it by at least 30% of its height
@@ -288,6 +301,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // above the saddle between them (the same test as against the
     // background), and then is measured against itself.
     let basin: Vec<f32> = peak_at.iter().map(|&i| basin_plane[i]).collect();
+    drop(basin_plane);
     let flank = |l: usize| -> bool { l > 0 && peak[l] < 0.5 * (basin[l] - m) + m };
     let ring_lab = super::graph::territory(&labels, w, h, 2);
     let mut ring: Vec<Vec<f32>> = vec![Vec::new(); n + 1];
@@ -296,6 +310,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
             ring[ring_lab[i] as usize].push(s.data[i]);
         }
     }
+    drop(ring_lab);
     let stands_out = |l: usize| -> bool {
         if ring[l].is_empty() {
             return true;
@@ -311,7 +326,6 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // a quarter of the local maximum, where the profile meets the
     // background, after the same opening as the core: neurites leaving a
     // soma, or crossing at a blob too small to be one, add no extent.
-    let ext_raw = above(0.25);
     let ext_area = {
         let mut opened = Mat::default();
         opencv::imgproc::morphology_ex_def(&cv::mask_to_mat(&ext_raw, w, h)?, &mut opened, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?)
@@ -319,16 +333,23 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         let ext = cv::mat_u8(&opened)?;
         let grow = (0.5 * p.r_min).ceil().max(1.0) as u32;
         let mut area_ext = area.clone();
-        let mut lab = labels.clone();
-        grow4(w, h, (0..w * h).filter(|&i| labels[i] != 0), grow, |i, j| {
-            if lab[j] == 0 && ext[j] != 0 {
-                lab[j] = lab[i];
-                area_ext[lab[i] as usize] += 1;
+        // Grown in the label plane itself, the pixels taken listed and
+        // cleared again afterwards, rather than in a copy of the plane.
+        let seeds: Vec<usize> = (0..w * h).filter(|&i| labels[i] != 0).collect();
+        let mut taken = Vec::new();
+        grow4(w, h, seeds, grow, |i, j| {
+            if labels[j] == 0 && ext[j] != 0 {
+                labels[j] = labels[i];
+                area_ext[labels[i] as usize] += 1;
+                taken.push(j);
                 true
             } else {
                 false
             }
         });
+        for j in taken {
+            labels[j] = 0;
+        }
         area_ext
     };
     let a_min = std::f64::consts::PI * p.r_min * p.r_min;
@@ -566,10 +587,10 @@ pub fn basin_plane(s: &Gray, thr: f32, dynamic: f32) -> Vec<f32> {
     // several times faster than comparing through the image. The keys are
     // made in index order, so a stable sort by the value alone orders them
     // as a sort of the whole key would.
-    let mut order: Vec<u64> = (0..w * h)
-        .filter(|&i| s.data[i] > thr)
-        .map(|i| (u64::from(!cv::total_order_bits(s.data[i])) << 32) | i as u64)
-        .collect();
+    // Counted first, so the keys are made in one block of their exact size
+    // rather than one grown (and copied) by doubling.
+    let mut order: Vec<u64> = Vec::with_capacity(s.data.iter().filter(|&&v| v > thr).count());
+    order.extend((0..w * h).filter(|&i| s.data[i] > thr).map(|i| (u64::from(!cv::total_order_bits(s.data[i])) << 32) | i as u64));
     radix_sort_high(&mut order);
     const NONE: u32 = u32::MAX;
     // Basin of each flooded pixel (as first joined), parent links between
@@ -1135,6 +1156,7 @@ pub fn watershed(dt: &Gray, mask: &[u8], markers: &[(usize, usize)]) -> Vec<u32>
         }
     }
     let seeds: Vec<usize> = markers.iter().map(|&(x, y)| y * w + x).filter(|&i| shared[region[i] as usize - 1]).collect();
+    drop(region);
     // Ties go to the earliest queued, so the order of the queue is total and
     // any priority queue floods alike. Each pixel is queued at most once
     // (and each marker), so on any image the loader accepts the sequence
