@@ -421,11 +421,11 @@ pub fn vpass4(src: &[f32], rows: Rows, n: usize, outs: [&mut [f32]; 4], g: &[f32
         unsafe { vpass4_avx2(src, rows, n, outs, g, colmax) };
         return;
     }
-    // Elsewhere the single-row pass, row by row. (AVX-512 CPUs take the
-    // AVX2 block too: on an Intel Xeon with AVX-512 it made the batched
-    // propagator 1.6x faster than the single-row pass in 64-lane AVX-512
-    // chunks, `selfwire bench sim`; an older AVX-512 machine had measured
-    // two rows sharing loads at 0.96x.)
+    // Elsewhere the single-row pass, row by row. (On an Intel Xeon with
+    // AVX-512 the four-row blocks, AVX2 or AVX-512, made the batched
+    // propagator 1.6x and more faster than the single-row pass in 64-lane
+    // AVX-512 chunks, `selfwire bench sim`; an older AVX-512 machine had
+    // measured two rows sharing loads at 0.96x.)
     let mut colmax = colmax;
     for (r, out) in outs.into_iter().enumerate() {
         let inputs: Vec<&[f32]> = (r..r + 2 * h + 1).map(|d| &src[rows.at(d)..rows.at(d) + n]).collect();
@@ -666,44 +666,43 @@ unsafe fn hpass8_body<const WIDE: bool>(rows: [&[f32]; 8], p: usize, nx: usize, 
             e += 1;
         }
     }
-    // Eight output columns at a time in AVX-512 registers, two a register
-    // (the last eight end at the row's end).
+    // Eight output columns at a time in AVX-512 registers, two a register,
+    // or four at a time in AVX2 (the last block ends at the row's end).
     let mut q0 = 0;
-    while WIDE {
-        let q = q0.min(n - 8);
-        assert!(ext.len() >= 8 * (q + 2 * h + 8));
-        // SAFETY: columns q ..= q + 2h + 7 of eight floats lie in ext
-        // (asserted), columns q .. q + 8 <= n in res.
-        unsafe {
-            let a = eight_columns(ext.as_ptr().add(8 * q), g);
-            for (k, a) in a.into_iter().enumerate() {
-                _mm512_storeu_ps(res.as_mut_ptr().add(16 * k + 8 * q), a);
+    if WIDE {
+        loop {
+            let q = q0.min(n - 8);
+            assert!(ext.len() >= 8 * (q + 2 * h + 8));
+            // SAFETY: columns q ..= q + 2h + 7 of eight floats lie in ext
+            // (asserted), columns q .. q + 8 <= n in res.
+            unsafe {
+                let a = eight_columns(ext.as_ptr().add(8 * q), g);
+                for (k, a) in a.into_iter().enumerate() {
+                    _mm512_storeu_ps(res.as_mut_ptr().add(16 * k + 8 * q), a);
+                }
             }
-        }
-        if q + 8 >= n {
-            break;
-        }
-        q0 += 8;
-    }
-    // Four output columns at a time (the last four end at the row's end).
-    loop {
-        if WIDE {
-            break;
-        }
-        let q = q0.min(n - 4);
-        assert!(ext.len() >= 8 * (q + 2 * h + 4));
-        // SAFETY: columns q ..= q + 2h + 3 of eight floats lie in ext (asserted).
-        let [a0, a1, a2, a3] = unsafe { four_outputs(ext.as_ptr().add(8 * q), &|d| 8 * d, g) };
-        // SAFETY: columns q .. q + 4 < n of res.
-        unsafe {
-            for (k, a) in [a0, a1, a2, a3].into_iter().enumerate() {
-                _mm256_storeu_ps(res.as_mut_ptr().add(8 * (q + k)), a);
+            if q + 8 >= n {
+                break;
             }
+            q0 += 8;
         }
-        if q + 4 >= n {
-            break;
+    } else {
+        loop {
+            let q = q0.min(n - 4);
+            assert!(ext.len() >= 8 * (q + 2 * h + 4));
+            // SAFETY: columns q ..= q + 2h + 3 of eight floats lie in ext (asserted).
+            let [a0, a1, a2, a3] = unsafe { four_outputs(ext.as_ptr().add(8 * q), &|d| 8 * d, g) };
+            // SAFETY: columns q .. q + 4 < n of res.
+            unsafe {
+                for (k, a) in [a0, a1, a2, a3].into_iter().enumerate() {
+                    _mm256_storeu_ps(res.as_mut_ptr().add(8 * (q + k)), a);
+                }
+            }
+            if q + 4 >= n {
+                break;
+            }
+            q0 += 4;
         }
-        q0 += 4;
     }
     // Back to rows, eight columns a block (the last block ends at the end).
     let mut c0 = 0;
