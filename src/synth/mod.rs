@@ -339,6 +339,20 @@ pub fn grow_neurites(culture: Culture, spec: &SceneSpec, r: &mut ChaCha8Rng) -> 
 /// soma's edge, or the nearest point of the other cell's neurites.
 pub fn drawn_neurites(culture: &Culture, rep: &Replicate) -> Vec<Vec<[f64; 2]>> {
     let alive = |w: &WalkerRecord| w.fate != Fate::Degenerated && w.path_um.len() >= 2;
+    // Each walker's (first) synapse, and each soma's drawn walkers, looked
+    // up rather than searched for per walker.
+    let mut synapse = vec![None; rep.walkers.len()];
+    for c in &rep.connections {
+        if let Some(slot @ None) = synapse.get_mut(c.walker) {
+            *slot = Some(c);
+        }
+    }
+    let mut of_soma: std::collections::BTreeMap<u32, Vec<usize>> = Default::default();
+    for (j, o) in rep.walkers.iter().enumerate() {
+        if alive(o) {
+            of_soma.entry(o.soma).or_default().push(j);
+        }
+    }
     let mut nr = Vec::new();
     for (i, w) in rep.walkers.iter().enumerate() {
         if !alive(w) {
@@ -346,19 +360,18 @@ pub fn drawn_neurites(culture: &Culture, rep: &Replicate) -> Vec<Vec<[f64; 2]>> 
         }
         let mut path = w.path_um.clone();
         let tip = path[path.len() - 1];
-        let target = rep.connections.iter().find(|c| c.walker == i).and_then(|c| match c.contact {
+        let target = synapse[i].and_then(|c| match c.contact {
             Contact::Soma => culture.somata.iter().find(|s| s.id == c.to).map(|s| {
                 let (dx, dy) = (tip[0] - s.x_um, tip[1] - s.y_um);
                 let d = dx.hypot(dy).max(1e-9);
                 let r = (s.radius_um - 1.0).max(0.0).min(d);
                 [s.x_um + dx / d * r, s.y_um + dy / d * r]
             }),
-            Contact::Neurite => rep
-                .walkers
+            Contact::Neurite => of_soma
+                .get(&c.to)?
                 .iter()
-                .enumerate()
-                .filter(|&(j, o)| j != i && o.soma == c.to && alive(o))
-                .flat_map(|(_, o)| o.path_um.windows(2).map(|s| nearest_on_segment(tip, s[0], s[1])))
+                .filter(|&&j| j != i)
+                .flat_map(|&j| rep.walkers[j].path_um.windows(2).map(|s| nearest_on_segment(tip, s[0], s[1])))
                 .min_by(|a, b| dist(*a, tip).total_cmp(&dist(*b, tip))),
         });
         if let Some(q) = target.filter(|q| dist(*q, tip) > 0.5) {
