@@ -306,6 +306,44 @@ mod tests {
         assert!(r.at(40, 15) > 5.0 * r.at(40, 42).max(1e-3), "{} {}", r.at(40, 15), r.at(40, 42));
     }
 
+    /// The derivatives taken by strips of rows are those of the whole plane:
+    /// the ridge of an image taller than several strips (the last one
+    /// partial) equals, bit for bit, the one from whole-plane derivatives.
+    #[test]
+    fn ridge_by_strips_is_the_whole_plane_ridge() {
+        let (w, h) = (70, 301);
+        let mut z = Gray::new(w, h);
+        let mut v = 12345u32;
+        for p in z.data.iter_mut() {
+            v = v.wrapping_mul(1664525).wrapping_add(1013904223);
+            *p = (v >> 8) as f32 / (1u32 << 24) as f32;
+        }
+        let scales = [1.0, 2.5];
+        let got = ridge(&z, &scales).unwrap();
+        let src = cv::to_mat(&z).unwrap();
+        let mut want = vec![0.0f32; w * h];
+        for &s in &scales {
+            let mut g = Mat::default();
+            opencv::imgproc::gaussian_blur(&src, &mut g, opencv::core::Size::new(0, 0), s, s, opencv::core::BORDER_REFLECT).unwrap();
+            let d = |dx: i32, dy: i32| {
+                let mut out = Mat::default();
+                opencv::imgproc::sobel(&g, &mut out, opencv::core::CV_32F, dx, dy, 3, 0.25, 0.0, opencv::core::BORDER_REFLECT).unwrap();
+                out.data_typed::<f32>().unwrap().to_vec()
+            };
+            let (xx, yy, xy) = (d(2, 0), d(0, 2), d(1, 1));
+            let s2 = (s * s) as f32;
+            for i in 0..w * h {
+                let (a, b, c) = (xx[i], yy[i], xy[i]);
+                let mean = 0.5 * (a + b);
+                let rad = (0.25 * (a - b) * (a - b) + c * c).sqrt();
+                let r = s2 * (-(mean - rad) - (mean + rad).abs()).max(0.0);
+                want[i] = if r > want[i] { r } else { want[i] };
+            }
+        }
+        assert!(got.data.iter().zip(&want).all(|(x, y)| x.to_bits() == y.to_bits()));
+        assert!(want.iter().any(|&r| r > 0.0));
+    }
+
     #[test]
     fn thinning_gives_one_pixel_line_and_prune_drops_spur() {
         let (w, h) = (60, 30);
