@@ -60,9 +60,7 @@ pub fn dir_for(output: &Path) -> PathBuf {
 /// Hex SHA-256 of the canonical JSON of `job` (serde_json writes object keys
 /// in a fixed order and floats in their shortest exact form).
 pub fn fingerprint(job: &serde_json::Value) -> String {
-    use sha2::Digest;
-    let bytes = serde_json::to_vec(job).unwrap_or_default();
-    sha2::Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect()
+    crate::segment::sha256_hex(&serde_json::to_vec(job).unwrap_or_default())
 }
 
 /// Hex SHA-256 of each file's content, in order.

@@ -29,6 +29,9 @@ pub struct BenchReport {
     pub somata_truth: usize,
     /// Best wall time of `segment_file` (decode included), seconds.
     pub selfwire_seconds: f64,
+    /// The best repeat's stages, seconds, in pipeline order: decoding and
+    /// the file's checksum (`load`), then [`super::Segmentation::timings`].
+    pub selfwire_stages: Vec<(&'static str, f64)>,
     pub selfwire_soma_f1: f64,
     pub selfwire_connection_f1: f64,
     pub peer: Option<PeerResult>,
@@ -61,11 +64,17 @@ pub fn run(dir: &Path, seed: u64, repeats: usize, peer: Option<&[String]>) -> Re
         params: Params::default(),
     };
     let mut best = f64::INFINITY;
+    let mut stages = Vec::new();
     let mut seg = None;
     for _ in 0..repeats.max(1) {
         let t = std::time::Instant::now();
         let s = super::segment_file(&job)?;
-        best = best.min(t.elapsed().as_secs_f64());
+        let dt = t.elapsed().as_secs_f64();
+        if dt < best {
+            best = dt;
+            let staged: f64 = s.timings.iter().map(|(_, v)| v).sum();
+            stages = std::iter::once(("load", dt - staged)).chain(s.timings.iter().copied()).collect();
+        }
         seg = Some(s);
     }
     opencv::core::set_num_threads(threads).map_err(super::cv::cv_err)?;
@@ -99,6 +108,7 @@ pub fn run(dir: &Path, seed: u64, repeats: usize, peer: Option<&[String]>) -> Re
         image_px: [img.w, img.h],
         somata_truth: scene.culture.somata.len(),
         selfwire_seconds: best,
+        selfwire_stages: stages,
         selfwire_soma_f1: scores.somata.f1,
         selfwire_connection_f1: scores.connections.map_or(0.0, |c| c.f1),
         speed_ratio: peer.as_ref().map(|p| p.seconds / best),

@@ -472,9 +472,8 @@ pub fn resolve_pixel_size(image: &Path, from_file: Option<(f64, &'static str)>, 
 
 /// Hex SHA-256 of the file's bytes.
 pub fn sha256_hex(bytes: &[u8]) -> String {
-    use sha2::Digest;
-    let d = sha2::Sha256::digest(bytes);
-    d.iter().map(|b| format!("{b:02x}")).collect()
+    let d = ring::digest::digest(&ring::digest::SHA256, bytes);
+    d.as_ref().iter().map(|b| format!("{b:02x}")).collect()
 }
 
 /// Checked inputs of a segmentation run from a file.
