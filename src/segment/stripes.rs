@@ -101,10 +101,15 @@ pub fn detect(flat: &Gray, exclude: Option<&[u8]>, um_per_px: f64, p: StripePx) 
     let mut spec = Mat::default();
     core::dft(&src, &mut spec, core::DFT_COMPLEX_OUTPUT, 0).map_err(cv_err)?;
     let c = spec.data_typed::<core::Vec2f>().map_err(cv_err)?;
+    // Frequencies are read within one period of the spectrum's range
+    // (u in [-pw/2 - 1, pw/2], v in [-1, ph/2 + 1]): one wrap each way
+    // stands for the remainder, whose division was a third of the search.
+    let wrap = |k: i64, n: usize| -> usize {
+        let n = n as i64;
+        (if k < 0 { k + n } else if k >= n { k - n } else { k }) as usize
+    };
     let power = |u: i64, v: i64| -> f64 {
-        let x = u.rem_euclid(pw as i64) as usize;
-        let y = v.rem_euclid(ph as i64) as usize;
-        let z = c[y * pw + x];
+        let z = c[wrap(v, ph) * pw + wrap(u, pw)];
         (z[0] as f64).powi(2) + (z[1] as f64).powi(2)
     };
     // Ring index: radial frequency in units of the larger padded edge.
@@ -243,12 +248,27 @@ fn dtft_argmax(g: &[f32], w: usize, h: usize, fxs: &[f64], fys: &[f64]) -> (f64,
 /// `rows[f * h + y]`.
 fn row_sums(g: &[f32], w: usize, h: usize, tables: &[f64], nf: usize, rows: &mut [(f64, f64)]) {
     #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU supports AVX-512F (checked); the body is safe code.
+        unsafe { row_sums_avx512(g, w, h, tables, nf, rows) };
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2 (checked); the body is safe code.
         unsafe { row_sums_avx2(g, w, h, tables, nf, rows) };
         return;
     }
     row_sums_body(g, w, h, tables, nf, rows);
+}
+
+/// [`row_sums_body`] in 8-lane vectors: one register holds a group's
+/// cosine or sine sums. The same sums as the other widths (see
+/// [`row_sums_avx2`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn row_sums_avx512(g: &[f32], w: usize, h: usize, tables: &[f64], nf: usize, rows: &mut [(f64, f64)]) {
+    row_sums_body(g, w, h, tables, nf, rows)
 }
 
 /// [`row_sums_body`] in 4-lane vectors. Without FMA enabled each term is
@@ -278,27 +298,96 @@ fn row_sums_body(g: &[f32], w: usize, h: usize, tables: &[f64], nf: usize, rows:
     }
 }
 
+/// Bins of the profile [`width_phase`] folds the image into.
+const NB: usize = 90;
+
+/// What [`fold_body`] reads.
+struct Fold<'a> {
+    flat: &'a Gray,
+    exclude: Option<&'a [u8]>,
+    um: f64,
+    n: [f64; 2],
+    period: f64,
+    step: usize,
+}
+
+/// `s.rem_euclid(p)` for `p > 0`, without the division loop of `fmod`:
+/// the quotient `k = floor(s / p)` is the true one or one above it, and
+/// `s - k p` in one rounding (a fused multiply-add) is then the true
+/// remainder, exact, or that minus `p`, exact as well (Sterbenz: the true
+/// remainder is then within an ulp of `p`); one correction gives the true
+/// remainder. For negative `s` both this and `rem_euclid` round the true
+/// remainder once. The only differences are a zero's sign and `p` itself
+/// in place of 0, which give the same bin in [`bin_of`].
+#[inline(always)]
+fn euclid_rem(s: f64, p: f64) -> f64 {
+    let k = (s / p).floor();
+    let r = (-k).mul_add(p, s);
+    if r < 0.0 {
+        r + p
+    } else if r >= p {
+        r - p
+    } else {
+        r
+    }
+}
+
+/// Profile bin of a position `s` along the normal, period `p`.
+#[inline(always)]
+fn bin_of(s: f64, p: f64) -> usize {
+    ((euclid_rem(s, p) / p) * NB as f64) as usize % NB
+}
+
+/// [`fold_body`] with fused multiply-adds and SSE4.1 rounding inlined
+/// (the portable build calls libm for both; the results are the same,
+/// each being correctly rounded).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "fma,sse4.1")]
+unsafe fn fold_fma(f: &Fold, sum: &mut [f64; NB], cnt: &mut [u64; NB]) {
+    fold_body(f, sum, cnt)
+}
+
+/// Sum and count the image's pixels (every `step`-th each way, excluded
+/// ones left out) per bin of their position along the normal.
+#[inline(always)]
+fn fold_body(f: &Fold, sum: &mut [f64; NB], cnt: &mut [u64; NB]) {
+    let w = f.flat.w;
+    for y in (0..f.flat.h).step_by(f.step) {
+        for x in (0..w).step_by(f.step) {
+            let i = y * w + x;
+            if f.exclude.is_some_and(|m| m[i] != 0) {
+                continue;
+            }
+            let s = ((x as f64 + 0.5) * f.n[0] + (y as f64 + 0.5) * f.n[1]) * f.um;
+            let b = bin_of(s, f.period);
+            sum[b] += f.flat.data[i] as f64;
+            cnt[b] += 1;
+        }
+    }
+}
+
 /// Width and phase from the image folded modulo the period along the
 /// normal: the stripe is the longest run brighter than the profile's mid level.
 fn width_phase(flat: &Gray, exclude: Option<&[u8]>, um: f64, angle: f64, period: f64) -> (f64, f64) {
-    const NB: usize = 90;
     let n = Stripes { angle_deg: angle, period_um: period, width_um: period, phase_um: 0.0 }.normal();
     let mut sum = [0f64; NB];
     let mut cnt = [0u64; NB];
     // Every other pixel on large images: a million samples over 90 bins
     // are plenty, and this loop would otherwise dominate the stage.
     let step = if flat.w * flat.h > 1 << 20 { 2 } else { 1 };
-    for y in (0..flat.h).step_by(step) {
-        for x in (0..flat.w).step_by(step) {
-            let i = y * flat.w + x;
-            if exclude.is_some_and(|m| m[i] != 0) {
-                continue;
-            }
-            let s = ((x as f64 + 0.5) * n[0] + (y as f64 + 0.5) * n[1]) * um;
-            let b = ((s.rem_euclid(period) / period) * NB as f64) as usize % NB;
-            sum[b] += flat.data[i] as f64;
-            cnt[b] += 1;
-        }
+    let fold = Fold { flat, exclude, um, n, period, step };
+    #[cfg(target_arch = "x86_64")]
+    let done = if std::arch::is_x86_feature_detected!("fma") && std::arch::is_x86_feature_detected!("sse4.1") {
+        // SAFETY: the CPU supports FMA and SSE4.1 (checked); the body is safe code.
+        unsafe { fold_fma(&fold, &mut sum, &mut cnt) };
+        true
+    } else {
+        false
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let done = false;
+    if !done {
+        fold_body(&fold, &mut sum, &mut cnt);
     }
     let raw: Vec<f64> = (0..NB).map(|b| if cnt[b] > 0 { sum[b] / cnt[b] as f64 } else { f64::NAN }).collect();
     let mean = raw.iter().filter(|v| v.is_finite()).sum::<f64>() / raw.iter().filter(|v| v.is_finite()).count().max(1) as f64;
@@ -395,5 +484,85 @@ mod tests {
         let g = striped(300, 300, st, 0.0, 7);
         let d = detect(&g, None, 1.0, StripePx { min_period_px: 8.0, min_snr: 60.0 }).unwrap();
         assert!(d.is_none_or(|d| d.snr < 60.0), "{d:?}");
+    }
+
+    /// The remainder without `fmod` falls in the bin `rem_euclid` gives,
+    /// near multiples of the period (where the quotient rounds up), at
+    /// zero and for negative positions included.
+    #[test]
+    fn euclid_rem_bins_as_rem_euclid() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let old = |s: f64, p: f64| ((s.rem_euclid(p) / p) * NB as f64) as usize % NB;
+        for _ in 0..200_000 {
+            let p: f64 = rng.random_range(1.0..500.0);
+            let k = rng.random_range(-5000i64..5000) as f64;
+            let s = match rng.random_range(0..4) {
+                0 => rng.random_range(-3.0e5..3.0e5),
+                // At and beside a multiple of the period, to the last ulps.
+                1 => k * p,
+                2 => f64::from_bits((k * p).to_bits().wrapping_add(rng.random_range(0..4))),
+                _ => f64::from_bits((k * p).to_bits().wrapping_sub(rng.random_range(0..4))),
+            };
+            if !s.is_finite() {
+                continue; // below the bits of 0.0 lie NaNs
+            }
+            assert_eq!(bin_of(s, p), old(s, p), "s {s:e} p {p:e}");
+            let (a, b) = (euclid_rem(s, p), s.rem_euclid(p));
+            assert!(a == b || (a == 0.0 && (b == 0.0 || b == p)), "s {s:e} p {p:e}: {a:e} against {b:e}");
+        }
+    }
+
+    /// Every instantiation of the fold and of the row sums this CPU runs
+    /// gives the portable body's sums, bit for bit.
+    #[test]
+    fn vector_paths_equal_the_portable_bodies() {
+        let st = Stripes { angle_deg: 63.0, period_um: 23.0, width_um: 9.0, phase_um: 2.0 };
+        let g = striped(257, 131, st, 0.5, 9);
+        let ex: Vec<u8> = (0..g.data.len()).map(|i| u8::from(i % 7 == 0)).collect();
+        let n = st.normal();
+        for (exclude, step) in [(None, 1), (Some(&ex[..]), 2)] {
+            let f = Fold { flat: &g, exclude, um: 1.3, n, period: 23.0, step };
+            let (mut s0, mut c0) = ([0f64; NB], [0u64; NB]);
+            fold_body(&f, &mut s0, &mut c0);
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("fma") && std::arch::is_x86_feature_detected!("sse4.1") {
+                let (mut s1, mut c1) = ([0f64; NB], [0u64; NB]);
+                unsafe { fold_fma(&f, &mut s1, &mut c1) };
+                assert_eq!(c0, c1);
+                assert_eq!(s0.map(f64::to_bits), s1.map(f64::to_bits));
+            }
+            assert_eq!(c0.iter().sum::<u64>(), (0..g.h).step_by(step).flat_map(|y| (0..g.w).step_by(step).map(move |x| y * g.w + x)).filter(|&i| exclude.is_none_or(|m| m[i] == 0)).count() as u64);
+        }
+        let fxs: Vec<f64> = (0..19).map(|k| 0.01 + 0.003 * k as f64).collect();
+        let tables = {
+            let groups = fxs.len().div_ceil(GROUP);
+            let mut t = vec![0f64; groups * g.w * 2 * GROUP];
+            for (j, &fx) in fxs.iter().enumerate() {
+                for x in 0..g.w {
+                    let a = -2.0 * PI * fx * x as f64;
+                    t[(j / GROUP) * g.w * 2 * GROUP + x * 2 * GROUP + j % GROUP] = a.cos();
+                    t[(j / GROUP) * g.w * 2 * GROUP + x * 2 * GROUP + GROUP + j % GROUP] = a.sin();
+                }
+            }
+            t
+        };
+        let bits = |r: &[(f64, f64)]| -> Vec<(u64, u64)> { r.iter().map(|&(a, b)| (a.to_bits(), b.to_bits())).collect() };
+        let mut r0 = vec![(0f64, 0f64); fxs.len() * g.h];
+        row_sums_body(&g.data, g.w, g.h, &tables, fxs.len(), &mut r0);
+        #[cfg(target_arch = "x86_64")]
+        for (feature, run) in [
+            ("avx2", row_sums_avx2 as unsafe fn(&[f32], usize, usize, &[f64], usize, &mut [(f64, f64)])),
+            ("avx512f", row_sums_avx512),
+        ] {
+            if std::arch::is_x86_feature_detected!("avx2") && (feature == "avx2" || std::arch::is_x86_feature_detected!("avx512f")) {
+                let mut r1 = vec![(0f64, 0f64); fxs.len() * g.h];
+                unsafe { run(&g.data, g.w, g.h, &tables, fxs.len(), &mut r1) };
+                assert_eq!(bits(&r0), bits(&r1), "{feature}");
+            }
+        }
+        let mut r2 = vec![(0f64, 0f64); fxs.len() * g.h];
+        row_sums(&g.data, g.w, g.h, &tables, fxs.len(), &mut r2);
+        assert_eq!(bits(&r0), bits(&r2));
     }
 }
