@@ -56,12 +56,13 @@ pub fn detect(flat: &Gray, exclude: Option<&[u8]>, um_per_px: f64, p: StripePx) 
         match exclude {
             Some(m) => {
                 let mrow = &m[y * w..y * w + sw * f];
+                // Without a branch: an excluded pixel adds 0 (which leaves
+                // a sum as it is) and counts 0.
                 for (((s, c), px), mx) in bs.iter_mut().zip(bc.iter_mut()).zip(row.chunks_exact(f)).zip(mrow.chunks_exact(f)) {
                     for (&v, &e) in px.iter().zip(mx) {
-                        if e == 0 {
-                            *s += v as f64;
-                            *c += 1;
-                        }
+                        let keep = e == 0;
+                        *s += if keep { v as f64 } else { 0.0 };
+                        *c += u32::from(keep);
                     }
                 }
             }
@@ -114,32 +115,59 @@ pub fn detect(flat: &Gray, exclude: Option<&[u8]>, um_per_px: f64, p: StripePx) 
     };
     // Ring index: radial frequency in units of the larger padded edge.
     let scale = pw.max(ph) as f64;
-    let ring = |u: i64, v: i64| -> usize {
-        let fx = u as f64 / pw as f64;
-        let fy = v as f64 / ph as f64;
-        ((fx * fx + fy * fy).sqrt() * scale).round() as usize
-    };
     let (hu, hv) = (pw as i64 / 2, ph as i64 / 2);
-    let nr = ring(hu, hv) + 2;
-    let mut rings: Vec<Vec<f32>> = vec![Vec::new(); nr];
+    let ring_of = |fx: f64, fy: f64| -> usize { ((fx * fx + fy * fy).sqrt() * scale).round() as usize };
+    let nr = ring_of(hu as f64 / pw as f64, hv as f64 / ph as f64) + 2;
+    // The half plane searched (v in 0..=hv, u in -hu..hu, without v = 0,
+    // u <= 0), in that order: each frequency's ring, power and period
+    // (in downsampled pixels) are made once, from the same expressions the
+    // ring medians and the search read.
+    let fxs: Vec<f64> = (-hu..hu).map(|u| u as f64 / pw as f64).collect();
+    let cells = (hv as usize + 1) * fxs.len();
+    let mut ring = vec![0u32; cells];
+    let mut pow = vec![0f64; cells];
+    let mut per = vec![0f64; cells];
+    let mut count = vec![0usize; nr];
+    let searched = |v: i64, u: i64| v > 0 || u > 0;
     for v in 0..=hv {
-        for u in -hu..hu {
-            if v == 0 && u <= 0 {
+        let fy = v as f64 / ph as f64;
+        for (k, u) in (-hu..hu).enumerate() {
+            if !searched(v, u) {
                 continue;
             }
-            rings[ring(u, v)].push(power(u, v) as f32);
+            let fx = fxs[k];
+            let i = v as usize * fxs.len() + k;
+            let r = ring_of(fx, fy);
+            ring[i] = r as u32;
+            pow[i] = power(u, v);
+            per[i] = 1.0 / (fx * fx + fy * fy).sqrt();
+            count[r] += 1;
         }
     }
-    let ring_med: Vec<f64> = rings.iter().map(|r| cv::median(r) as f64).collect();
+    // Each ring's powers in one block of a flat array, for its median.
+    let mut start: Vec<usize> = Vec::with_capacity(nr + 1);
+    start.push(0);
+    for &c in &count {
+        start.push(start.last().copied().unwrap_or(0) + c);
+    }
+    let mut flat_rings = vec![0f32; start[nr]];
+    let mut fill = start.clone();
+    for v in 0..=hv {
+        for (k, u) in (-hu..hu).enumerate() {
+            if searched(v, u) {
+                let i = v as usize * fxs.len() + k;
+                let r = ring[i] as usize;
+                flat_rings[fill[r]] = pow[i] as f32;
+                fill[r] += 1;
+            }
+        }
+    }
+    let ring_med: Vec<f64> = (0..nr).map(|r| cv::median(&flat_rings[start[r]..start[r + 1]]) as f64).collect();
+    drop(flat_rings);
     // Periods in downsampled pixels allowed: at least min_period, at most a
     // third of the smaller edge (three periods must be seen).
     let min_p = p.min_period_px / f as f64;
     let max_p = sw.min(sh) as f64 / 3.0;
-    let period_of = |u: f64, v: f64| 1.0 / ((u / pw as f64).powi(2) + (v / ph as f64).powi(2)).sqrt();
-    let snr_at = |u: i64, v: i64| -> f64 {
-        let r = ring(u, v);
-        power(u, v) / ring_med[r].max(1e-30)
-    };
     let is_peak = |u: i64, v: i64| -> bool {
         let pv = power(u, v);
         for dv in -1..=1 {
@@ -159,17 +187,14 @@ pub fn detect(flat: &Gray, exclude: Option<&[u8]>, um_per_px: f64, p: StripePx) 
     let mut best: Option<(f64, f64, i64, i64)> = None; // (power, snr, u, v)
     let mut best_ratio: Option<(f64, i64, i64)> = None;
     for v in 0..=hv {
-        for u in -hu..hu {
-            if v == 0 && u <= 0 {
+        for (k, u) in (-hu..hu).enumerate() {
+            let i = v as usize * fxs.len() + k;
+            if !searched(v, u) || per[i] < min_p || per[i] > max_p {
                 continue;
             }
-            let per = period_of(u as f64, v as f64);
-            if per < min_p || per > max_p {
-                continue;
-            }
-            let s = snr_at(u, v);
-            if s >= p.min_snr && best.is_none_or(|b| power(u, v) > b.0) && is_peak(u, v) {
-                best = Some((power(u, v), s, u, v));
+            let s = pow[i] / ring_med[ring[i] as usize].max(1e-30);
+            if s >= p.min_snr && best.is_none_or(|b| pow[i] > b.0) && is_peak(u, v) {
+                best = Some((pow[i], s, u, v));
             }
             if best_ratio.is_none_or(|b| s > b.0) && is_peak(u, v) {
                 best_ratio = Some((s, u, v));
@@ -283,7 +308,30 @@ unsafe fn row_sums_avx2(g: &[f32], w: usize, h: usize, tables: &[f64], nf: usize
 #[inline(always)]
 fn row_sums_body(g: &[f32], w: usize, h: usize, tables: &[f64], nf: usize, rows: &mut [(f64, f64)]) {
     for (c, tab) in tables.chunks_exact(w * 2 * GROUP).enumerate() {
-        for y in 0..h {
+        // ROWS rows at a time: each sum is still one chain of additions in
+        // x order, but the rows' chains are independent, so the additions'
+        // latency overlaps instead of bounding the loop (one row's chains
+        // are only as many as its sums' vector registers).
+        let mut y = 0;
+        while y + ROWS <= h {
+            let mut acc = [[0f64; 2 * GROUP]; ROWS];
+            let lines: [&[f32]; ROWS] = std::array::from_fn(|r| &g[(y + r) * w..(y + r + 1) * w]);
+            for (x, t) in tab.chunks_exact(2 * GROUP).enumerate() {
+                for (a, line) in acc.iter_mut().zip(&lines) {
+                    let v = line[x] as f64;
+                    for (a, &t) in a.iter_mut().zip(t) {
+                        *a += v * t;
+                    }
+                }
+            }
+            for (r, a) in acc.iter().enumerate() {
+                for t in 0..GROUP.min(nf - c * GROUP) {
+                    rows[(c * GROUP + t) * h + y + r] = (a[t], a[GROUP + t]);
+                }
+            }
+            y += ROWS;
+        }
+        for y in y..h {
             let mut acc = [0f64; 2 * GROUP];
             for (&v, t) in g[y * w..(y + 1) * w].iter().zip(tab.chunks_exact(2 * GROUP)) {
                 let v = v as f64;
@@ -297,6 +345,9 @@ fn row_sums_body(g: &[f32], w: usize, h: usize, tables: &[f64], nf: usize, rows:
         }
     }
 }
+
+/// Rows [`row_sums_body`] sums side by side.
+const ROWS: usize = 4;
 
 /// Bins of the profile [`width_phase`] folds the image into.
 const NB: usize = 90;
@@ -550,6 +601,19 @@ mod tests {
         let bits = |r: &[(f64, f64)]| -> Vec<(u64, u64)> { r.iter().map(|&(a, b)| (a.to_bits(), b.to_bits())).collect() };
         let mut r0 = vec![(0f64, 0f64); fxs.len() * g.h];
         row_sums_body(&g.data, g.w, g.h, &tables, fxs.len(), &mut r0);
+        // The body's rows side by side give each sum as one chain in x
+        // order (131 rows: the last three are the one-row tail).
+        for (j, &fx) in fxs.iter().enumerate() {
+            for y in 0..g.h {
+                let (mut re, mut im) = (0f64, 0f64);
+                for x in 0..g.w {
+                    let v = g.data[y * g.w + x] as f64;
+                    re += v * tables[(j / GROUP) * g.w * 2 * GROUP + x * 2 * GROUP + j % GROUP];
+                    im += v * tables[(j / GROUP) * g.w * 2 * GROUP + x * 2 * GROUP + GROUP + j % GROUP];
+                }
+                assert_eq!((re.to_bits(), im.to_bits()), (r0[j * g.h + y].0.to_bits(), r0[j * g.h + y].1.to_bits()), "fx {fx} y {y}");
+            }
+        }
         #[cfg(target_arch = "x86_64")]
         for (feature, run) in [
             ("avx2", row_sums_avx2 as unsafe fn(&[f32], usize, usize, &[f64], usize, &mut [(f64, f64)])),
