@@ -14,54 +14,123 @@ use opencv::prelude::*;
 /// are the Hessian eigenvalues. A bright line has l2 << 0 and l1 ~ 0; a
 /// bright blob has l1 ~ l2 and scores about zero, which keeps somata and
 /// debris out of the neurite mask.
+///
+/// Each scale is OpenCV's Gaussian blur, then the Hessian of the blurred
+/// plane by Sobel's 3 x 3 stencils (second differences smoothed across by
+/// [1 2 1] / 4, the cross term by central differences / 4; reflected
+/// edges, as OpenCV's `BORDER_REFLECT`) taken and scored in one pass
+/// ([`hessian_max`]): OpenCV's three Sobel filters and the pass reading
+/// their planes cost three times as much (each filter copies its source
+/// rows into a buffer of its own), and no derivative plane is stored.
 pub fn ridge(z: &Gray, scales_px: &[f64]) -> Result<Gray> {
     let (w, h) = (z.w, z.h);
     let mut best = Gray::new(w, h);
+    if w == 0 || h == 0 {
+        return Ok(best);
+    }
     let src = cv::to_mat(z)?;
     // One smoothed plane serves every scale: OpenCV writes each scale's
-    // result over the last one's instead of allocating a fresh plane. The
-    // derivatives are taken a strip of rows at a time, into planes of the
-    // strip's size: a filter on a strip of a larger plane reads the rows
-    // beyond the strip from that plane (the border rule applies only at
-    // the plane's own edges), so each derivative is the one of the whole
-    // plane, without three whole planes of them.
-    const STRIP: usize = 128;
-    let (mut g, mut xx, mut yy, mut xy) = (Mat::default(), Mat::default(), Mat::default(), Mat::default());
+    // result over the last one's instead of allocating a fresh plane.
+    let mut g = Mat::default();
+    let mut rows = HessianRows::new(w);
     for &s in scales_px {
         if s > 0.0 {
             opencv::imgproc::gaussian_blur(&src, &mut g, opencv::core::Size::new(0, 0), s, s, opencv::core::BORDER_REFLECT).map_err(cv_err)?;
         } else {
             src.copy_to(&mut g).map_err(cv_err)?;
         }
-        let s2 = (s * s) as f32;
-        for y0 in (0..h).step_by(STRIP) {
-            let rows = STRIP.min(h - y0);
-            let strip = Mat::roi(&g, opencv::core::Rect::new(0, y0 as i32, w as i32, rows as i32)).map_err(cv_err)?;
-            let d = |out: &mut Mat, dx: i32, dy: i32| -> Result<()> {
-                // Sobel's 3x3 second derivative carries a smoothing weight of 4.
-                opencv::imgproc::sobel(&strip, out, opencv::core::CV_32F, dx, dy, 3, 0.25, 0.0, opencv::core::BORDER_REFLECT).map_err(cv_err)
-            };
-            d(&mut xx, 2, 0)?;
-            d(&mut yy, 0, 2)?;
-            d(&mut xy, 1, 1)?;
-            // Read the derivative planes in place rather than copying them out.
-            let (xx, yy, xy) = (
-                xx.data_typed::<f32>().map_err(cv_err)?,
-                yy.data_typed::<f32>().map_err(cv_err)?,
-                xy.data_typed::<f32>().map_err(cv_err)?,
-            );
-            for (((o, &a), &b), &c) in best.data[y0 * w..(y0 + rows) * w].iter_mut().zip(xx).zip(yy).zip(xy) {
-                let mean = 0.5 * (a + b);
-                let rad = (0.25 * (a - b) * (a - b) + c * c).sqrt();
-                let l1 = mean + rad;
-                let l2 = mean - rad;
-                let r = s2 * (-l2 - l1.abs()).max(0.0);
-                // A select rather than a conditional store, so the loop vectorises.
-                *o = if r > *o { r } else { *o };
-            }
-        }
+        hessian_max(g.data_typed::<f32>().map_err(cv_err)?, w, h, (s * s) as f32, &mut best.data, &mut rows);
     }
     Ok(best)
+}
+
+/// Scratch rows of [`hessian_max`]: per column of the current row, the
+/// vertical [1 2 1] sum, second difference and first difference of the
+/// rows above and below, with one reflected column at either end.
+pub struct HessianRows {
+    smooth: Vec<f32>,
+    second: Vec<f32>,
+    first: Vec<f32>,
+}
+
+impl HessianRows {
+    pub fn new(w: usize) -> Self {
+        HessianRows { smooth: vec![0.0; w + 2], second: vec![0.0; w + 2], first: vec![0.0; w + 2] }
+    }
+}
+
+/// `best = max(best, s2 * (-l2 - |l1|)+)` over the `w` x `h` plane `g`,
+/// with the Hessian eigenvalues l2 <= l1 from the 3 x 3 Sobel stencils
+/// (see [`ridge`]). The vector instantiations run the same operations in
+/// the same order (Rust does not fuse multiplies and adds), so every CPU
+/// gives the same bits; a test checks them against the portable body.
+pub fn hessian_max(g: &[f32], w: usize, h: usize, s2: f32, best: &mut [f32], rows: &mut HessianRows) {
+    assert!(g.len() >= w * h && best.len() >= w * h && rows.smooth.len() >= w + 2);
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports AVX-512F (checked); the body is safe code.
+            return unsafe { hessian_max_avx512(g, w, h, s2, best, rows) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked); the body is safe code.
+            return unsafe { hessian_max_avx2(g, w, h, s2, best, rows) };
+        }
+    }
+    hessian_max_body(g, w, h, s2, best, rows)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn hessian_max_avx512(g: &[f32], w: usize, h: usize, s2: f32, best: &mut [f32], rows: &mut HessianRows) {
+    hessian_max_body(g, w, h, s2, best, rows)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn hessian_max_avx2(g: &[f32], w: usize, h: usize, s2: f32, best: &mut [f32], rows: &mut HessianRows) {
+    hessian_max_body(g, w, h, s2, best, rows)
+}
+
+#[inline(always)]
+fn hessian_max_body(g: &[f32], w: usize, h: usize, s2_scale: f32, best: &mut [f32], rows: &mut HessianRows) {
+    let HessianRows { smooth, second, first } = rows;
+    let (smooth, second, first) = (&mut smooth[..w + 2], &mut second[..w + 2], &mut first[..w + 2]);
+    for y in 0..h {
+        // Rows -1 and h reflect to rows 0 and h - 1.
+        let up = &g[y.saturating_sub(1) * w..][..w];
+        let mid = &g[y * w..][..w];
+        let dn = &g[(y + 1).min(h - 1) * w..][..w];
+        for ((((s, e), d), (&u, &m)), &n) in smooth[1..w + 1].iter_mut().zip(&mut second[1..w + 1]).zip(&mut first[1..w + 1]).zip(up.iter().zip(mid)).zip(dn) {
+            *s = u + 2.0 * m + n;
+            *e = u - 2.0 * m + n;
+            *d = n - u;
+        }
+        for r in [&mut *smooth, &mut *second, &mut *first] {
+            r[0] = r[1];
+            r[w + 1] = r[w];
+        }
+        let out = &mut best[y * w..][..w];
+        // Each column's three neighbours as slices of the row's length, so
+        // the loop runs without bounds checks and vectorises.
+        let (s0, s1, s2) = (&smooth[..w], &smooth[1..w + 1], &smooth[2..w + 2]);
+        let (e0, e1, e2) = (&second[..w], &second[1..w + 1], &second[2..w + 2]);
+        let (d0, d2) = (&first[..w], &first[2..w + 2]);
+        for (x, o) in out.iter_mut().enumerate() {
+            // xx: the second difference along x of the smoothed column sums;
+            // yy: the vertical second differences smoothed along x; xy.
+            let a = 0.25 * (s0[x] - 2.0 * s1[x] + s2[x]);
+            let b = 0.25 * (e0[x] + 2.0 * e1[x] + e2[x]);
+            let c = 0.25 * (d2[x] - d0[x]);
+            let mean = 0.5 * (a + b);
+            let rad = (0.25 * (a - b) * (a - b) + c * c).sqrt();
+            let l1 = mean + rad;
+            let l2 = mean - rad;
+            let r = s2_scale * (-l2 - l1.abs()).max(0.0);
+            // A select rather than a conditional store, so the loop vectorises.
+            *o = if r > *o { r } else { *o };
+        }
+    }
 }
 
 /// Hysteresis: keep 8-connected components of `r > low` that contain a pixel
@@ -306,25 +375,32 @@ mod tests {
         assert!(r.at(40, 15) > 5.0 * r.at(40, 42).max(1e-3), "{} {}", r.at(40, 15), r.at(40, 42));
     }
 
-    /// The derivatives taken by strips of rows are those of the whole plane:
-    /// the ridge of an image taller than several strips (the last one
-    /// partial) equals, bit for bit, the one from whole-plane derivatives.
+    /// The one-pass Hessian is OpenCV's: on a noise image taller and wider
+    /// than a vector's lanes, the ridge from the Gaussian blur and
+    /// OpenCV's three Sobel filters (scale 1/4, reflected edges) agrees
+    /// with it to float rounding at every pixel, edges included (a wrong
+    /// stencil or edge rule would be off by the values' own size), and the
+    /// vector instantiations give the portable body's bits.
     #[test]
-    fn ridge_by_strips_is_the_whole_plane_ridge() {
-        let (w, h) = (70, 301);
+    fn one_pass_hessian_is_opencvs_sobel_hessian() {
+        let (w, h) = (70, 41);
         let mut z = Gray::new(w, h);
         let mut v = 12345u32;
         for p in z.data.iter_mut() {
             v = v.wrapping_mul(1664525).wrapping_add(1013904223);
             *p = (v >> 8) as f32 / (1u32 << 24) as f32;
         }
-        let scales = [1.0, 2.5];
+        let scales = [0.0, 1.0, 2.5];
         let got = ridge(&z, &scales).unwrap();
         let src = cv::to_mat(&z).unwrap();
         let mut want = vec![0.0f32; w * h];
         for &s in &scales {
             let mut g = Mat::default();
-            opencv::imgproc::gaussian_blur(&src, &mut g, opencv::core::Size::new(0, 0), s, s, opencv::core::BORDER_REFLECT).unwrap();
+            if s > 0.0 {
+                opencv::imgproc::gaussian_blur(&src, &mut g, opencv::core::Size::new(0, 0), s, s, opencv::core::BORDER_REFLECT).unwrap();
+            } else {
+                src.copy_to(&mut g).unwrap();
+            }
             let d = |dx: i32, dy: i32| {
                 let mut out = Mat::default();
                 opencv::imgproc::sobel(&g, &mut out, opencv::core::CV_32F, dx, dy, 3, 0.25, 0.0, opencv::core::BORDER_REFLECT).unwrap();
@@ -339,9 +415,33 @@ mod tests {
                 let r = s2 * (-(mean - rad) - (mean + rad).abs()).max(0.0);
                 want[i] = if r > want[i] { r } else { want[i] };
             }
+            // The portable body and every instantiation this CPU runs.
+            let gd = g.data_typed::<f32>().unwrap();
+            let mut base = vec![0.5f32 * s2; w * h];
+            let mut rows = HessianRows::new(w);
+            let mut plain = base.clone();
+            hessian_max_body(gd, w, h, s2, &mut plain, &mut rows);
+            #[cfg(target_arch = "x86_64")]
+            for (ok, f) in [
+                (std::arch::is_x86_feature_detected!("avx2"), hessian_max_avx2 as unsafe fn(&[f32], usize, usize, f32, &mut [f32], &mut HessianRows)),
+                (std::arch::is_x86_feature_detected!("avx512f"), hessian_max_avx512),
+            ] {
+                if ok {
+                    let mut out = base.clone();
+                    unsafe { f(gd, w, h, s2, &mut out, &mut rows) };
+                    assert!(out.iter().zip(&plain).all(|(a, b)| a.to_bits() == b.to_bits()));
+                }
+            }
+            hessian_max(gd, w, h, s2, &mut base, &mut rows);
+            assert!(base.iter().zip(&plain).all(|(a, b)| a.to_bits() == b.to_bits()));
         }
-        assert!(got.data.iter().zip(&want).all(|(x, y)| x.to_bits() == y.to_bits()));
-        assert!(want.iter().any(|&r| r > 0.0));
+        let top = want.iter().fold(0.0f32, |a, &b| a.max(b));
+        assert!(top > 0.0);
+        for (i, (a, b)) in got.data.iter().zip(&want).enumerate() {
+            // -l2 - |l1| is -(xx + yy) or the discriminant's root, both sums
+            // in which a few ulps of derivatives of order one can cancel.
+            assert!((a - b).abs() <= 1e-4 * top, "pixel ({}, {}): {a} against {b} (largest {top})", i % w, i / w);
+        }
     }
 
     #[test]
