@@ -3,7 +3,7 @@
 
 use super::load::Gray;
 use crate::error::{Error, Result};
-use opencv::boxed_ref::{BoxedRef, BoxedRefMut};
+use opencv::boxed_ref::BoxedRef;
 use opencv::core::{self, Mat, Size};
 use opencv::prelude::*;
 
@@ -19,22 +19,41 @@ pub fn to_mat(g: &Gray) -> Result<BoxedRef<'_, Mat>> {
 }
 
 /// A `w` x `h` plane filled by `f`, which is given a CV_32F `Mat` header
-/// over the plane's pixels, so OpenCV writes its result in place instead of
+/// over the plane's memory, so OpenCV writes its result in place instead of
 /// into a buffer of its own that would then be copied out. Should OpenCV
 /// reallocate the output anyway, its result is copied back.
-pub fn into_plane(w: usize, h: usize, f: impl FnOnce(&mut BoxedRefMut<Mat>) -> Result<()>) -> Result<Gray> {
-    let mut out = Gray::new(w, h);
-    let ptr = out.data.as_ptr();
+///
+/// The plane is not zeroed first (16 MB at 2048 x 2048, several times per
+/// image): `f` must be an OpenCV operation that writes every pixel of an
+/// output of its size and type (filters, morphology, resizing, distance
+/// transforms), which reuses a given output of the right size and type
+/// rather than reallocating it.
+pub fn into_plane(w: usize, h: usize, f: impl FnOnce(&mut Mat) -> Result<()>) -> Result<Gray> {
+    let n = w * h;
+    let (rows, cols) = (i32::try_from(h).map_err(|_| Error::Usage(format!("plane of {h} rows")))?, i32::try_from(w).map_err(|_| Error::Usage(format!("plane of {w} columns")))?);
+    let mut data: Vec<f32> = Vec::with_capacity(n);
+    let ptr = data.as_mut_ptr();
     let moved = {
-        let mut dst = Mat::new_rows_cols_with_data_mut(h as i32, w as i32, &mut out.data).map_err(cv_err)?;
+        // SAFETY: the header covers `rows * cols = n` floats of `data`'s
+        // capacity, which outlives it (the header is dropped at the end of
+        // this block); nothing reads them before OpenCV writes them.
+        let mut dst = unsafe { Mat::new_rows_cols_with_data_unsafe_def(rows, cols, core::CV_32F, ptr.cast()) }.map_err(cv_err)?;
         f(&mut dst)?;
-        if dst.data() as *const f32 != ptr || dst.rows() != h as i32 || dst.cols() != w as i32 {
+        if dst.data() as *const f32 != ptr as *const f32 || dst.rows() != rows || dst.cols() != cols || dst.typ() != core::CV_32F {
             Some(from_mat(&dst)?)
         } else {
             None
         }
     };
-    Ok(moved.unwrap_or(out))
+    match moved {
+        Some(g) => Ok(g),
+        None => {
+            // SAFETY: OpenCV wrote its output, all `n` pixels, into the
+            // header's memory (the pointer, size and type are unchanged).
+            unsafe { data.set_len(n) };
+            Ok(Gray { w, h, data })
+        }
+    }
 }
 
 /// Copy a CV_32F `Mat` back into a plane.

@@ -163,20 +163,19 @@ pub fn prepare(img: &Gray, modality: Modality, bg_radius_px: f64) -> Result<Prep
     // Flat-field: transmitted-light images are multiplied by the illumination,
     // so divide; fluorescence sits on an additive background, so subtract.
     let divide = modality != Modality::Fluorescence;
-    let mut corr = Gray::new(img.w, img.h);
     let (_, bg_level) = {
         let (m, _) = cv::robust_stats(&bg.data);
         (m, m)
     };
     let floor = (bg_level.abs() * 0.05).max(1e-4);
     // The branch on the modality is taken once, outside the loops, so each
-    // loop vectorises.
-    let pixels = corr.data.iter_mut().zip(&den.data).zip(&bg.data);
-    if divide {
-        pixels.for_each(|((c, &d), &b)| *c = d / b.max(floor) - 1.0);
-    } else {
-        pixels.for_each(|((c, &d), &b)| *c = d - b);
-    }
+    // loop vectorises; the plane is made by them, not zeroed first.
+    let pixels = den.data.iter().zip(&bg.data);
+    let mut corr = Gray {
+        w: img.w,
+        h: img.h,
+        data: if divide { pixels.map(|(&d, &b)| d / b.max(floor) - 1.0).collect() } else { pixels.map(|(&d, &b)| d - b).collect() },
+    };
     drop(bg);
     let (m, s) = cv::robust_stats(&corr.data);
     let s = s.max(1e-6);
@@ -191,15 +190,19 @@ pub fn prepare(img: &Gray, modality: Modality, bg_radius_px: f64) -> Result<Prep
     // expression per pixel.
     let us: Vec<f64> = (0..img.w).map(|x| x as f64 / img.w as f64 - 0.5).collect();
     let terms_x: Vec<[f64; 3]> = us.iter().map(|&u| [c[1] * u, c[3] * u * u, c[4] * u]).collect();
-    let mut flat = Gray::new(img.w, img.h);
+    let mut flat = Gray { w: img.w, h: img.h, data: Vec::with_capacity(img.w * img.h) };
     for y in 0..img.h {
         let v = y as f64 / img.h as f64 - 0.5;
         let (cv, cvv) = (c[2] * v, c[5] * v * v);
         let row = y * img.w..(y + 1) * img.w;
-        for ((o, &d), t) in flat.data[row.clone()].iter_mut().zip(&den.data[row]).zip(&terms_x) {
+        flat.data.extend(den.data[row].iter().zip(&terms_x).map(|(&d, t)| {
             let q = (c[0] + t[0] + cv + t[1] + t[2] * v + cvv) as f32;
-            *o = if divide { d / q.max(floor) - 1.0 } else { d - q };
-        }
+            if divide {
+                d / q.max(floor) - 1.0
+            } else {
+                d - q
+            }
+        }));
     }
     Ok(Prepared { z: corr, flat, modality })
 }

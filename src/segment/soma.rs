@@ -553,16 +553,14 @@ pub fn local_threshold(s: &Gray, win: usize, z: f32, sd_floor: f32, thr_max: f32
     // changes once per block: it is made once per pair, and each pixel row
     // only blends the two.
     let along_x = |by: usize| -> Vec<f32> { xs.iter().map(|&(x0, x1, fx)| bt[by * bw + x0] * (1.0 - fx) + bt[by * bw + x1] * fx).collect() };
-    let mut out = vec![0f32; w * h];
+    let mut out = Vec::with_capacity(w * h);
     let (mut pair, mut a, mut b) = ((usize::MAX, usize::MAX), Vec::new(), Vec::new());
     for y in 0..h {
         let (y0, y1, fy) = coord(y, bh);
         if (y0, y1) != pair {
             (pair, a, b) = ((y0, y1), along_x(y0), along_x(y1));
         }
-        for ((o, &a), &b) in out[y * w..(y + 1) * w].iter_mut().zip(&a).zip(&b) {
-            *o = (a * (1.0 - fy) + b * fy).min(thr_max);
-        }
+        out.extend(a.iter().zip(&b).map(|(&a, &b)| (a * (1.0 - fy) + b * fy).min(thr_max)));
     }
     out
 }
