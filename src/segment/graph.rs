@@ -331,36 +331,49 @@ pub fn dissolve_crossed_somata(g: &mut Graph, small: &[bool], centre: &[[f32; 2]
 /// a few pixels apart) reads as one crossing.
 pub fn build(sk_in: &[u8], w: usize, h: usize, terr: &[u32], merge_px: f32, straight_deg: f64, k: usize) -> Graph {
     let mut sk = sk_in.to_vec();
-    for i in 0..w * h {
-        if terr[i] != 0 {
-            sk[i] = 0;
+    // The skeleton's pixels outside the territory, in index order: the
+    // passes below visit only these (a skeleton is a percent or two of the
+    // image), in the order a scan of the whole plane would meet them.
+    // Blocks of 64 pixels without skeleton are passed over whole.
+    let mut pix: Vec<usize> = Vec::new();
+    for (c, chunk) in sk_in[..w * h].chunks(64).enumerate() {
+        if chunk.iter().fold(0u8, |a, &v| a | v) == 0 {
+            continue;
+        }
+        for (k, &v) in chunk.iter().enumerate() {
+            let i = c * 64 + k;
+            if v != 0 {
+                if terr[i] != 0 {
+                    sk[i] = 0;
+                } else {
+                    pix.push(i);
+                }
+            }
         }
     }
     let inside = |x: i64, y: i64| x > 0 && y > 0 && x < w as i64 - 1 && y < h as i64 - 1;
     let mut attached = vec![0u32; w * h];
     let mut is_node = vec![false; w * h];
-    for y in 1..h.saturating_sub(1) {
-        for x in 1..w.saturating_sub(1) {
-            let i = y * w + x;
-            if sk[i] == 0 {
-                continue;
-            }
-            for (dx, dy) in OFFS {
-                let j = ((y as i64 + dy) as usize) * w + (x as i64 + dx) as usize;
-                if terr[j] != 0 {
-                    attached[i] = terr[j];
-                    break;
-                }
-            }
-            is_node[i] = attached[i] != 0 || crossing(&sk, w, x, y) != 2;
+    for &i in &pix {
+        let (x, y) = (i % w, i / w);
+        if x == 0 || y == 0 || x + 1 >= w || y + 1 >= h {
+            continue;
         }
+        for (dx, dy) in OFFS {
+            let j = ((y as i64 + dy) as usize) * w + (x as i64 + dx) as usize;
+            if terr[j] != 0 {
+                attached[i] = terr[j];
+                break;
+            }
+        }
+        is_node[i] = attached[i] != 0 || crossing(&sk, w, x, y) != 2;
     }
     // Node clusters.
     // Cluster ids in 32 bits (fewer than the pixels, which the loader
     // keeps far below 2^32): half the plane of a usize per pixel.
     let mut cluster = vec![u32::MAX; w * h];
     let mut nodes: Vec<Node> = Vec::new();
-    for i in 0..w * h {
+    for &i in &pix {
         if !is_node[i] || cluster[i] != u32::MAX {
             continue;
         }
@@ -395,7 +408,7 @@ pub fn build(sk_in: &[u8], w: usize, h: usize, terr: &[u32], merge_px: f32, stra
     let mut used = vec![false; w * h];
     let mut edges = Vec::new();
     let pt = |p: usize| [(p % w) as f32 + 0.5, (p / w) as f32 + 0.5];
-    for s in 0..w * h {
+    for &s in &pix {
         if !is_node[s] {
             continue;
         }
