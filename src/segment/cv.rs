@@ -115,6 +115,21 @@ pub fn prefetch<T>(v: &T) {
     let _ = v;
 }
 
+/// Indices of the non-zero bytes of `m`, in increasing order. Blocks of
+/// 64 bytes without one are passed over whole (an OR of the block, which
+/// vectorises): the masks scanned this way (skeletons, neurite masks) are
+/// a few percent of an image.
+pub fn nonzero_indices(m: &[u8]) -> Vec<usize> {
+    let mut out = Vec::new();
+    for (c, chunk) in m.chunks(64).enumerate() {
+        if chunk.iter().fold(0u8, |a, &v| a | v) == 0 {
+            continue;
+        }
+        out.extend(chunk.iter().enumerate().filter(|(_, &v)| v != 0).map(|(k, _)| c * 64 + k));
+    }
+    out
+}
+
 /// The bits of `v` as an unsigned integer ordered as `f32::total_cmp` orders
 /// the values: sorting and selecting on these compares plain integers.
 #[inline]
@@ -172,6 +187,19 @@ mod tests {
                 assert_eq!(total_order_bits(a).cmp(&total_order_bits(b)), a.total_cmp(&b), "{a} {b}");
             }
         }
+    }
+
+    /// The block-skipping scan lists exactly the non-zero bytes, in order,
+    /// across block edges and a partial last block.
+    #[test]
+    fn nonzero_indices_are_the_set_bytes() {
+        let mut m = vec![0u8; 64 * 5 + 17];
+        for i in [0usize, 63, 64, 200, 201, 319, 320, 336] {
+            m[i] = (i % 7 + 1) as u8;
+        }
+        let want: Vec<usize> = (0..m.len()).filter(|&i| m[i] != 0).collect();
+        assert_eq!(nonzero_indices(&m), want);
+        assert!(nonzero_indices(&[0; 100]).is_empty());
     }
 
     /// The median is the middle element of a full sort, ties and signed zeros included.

@@ -334,23 +334,14 @@ pub fn build(sk_in: &[u8], w: usize, h: usize, terr: &[u32], merge_px: f32, stra
     // The skeleton's pixels outside the territory, in index order: the
     // passes below visit only these (a skeleton is a percent or two of the
     // image), in the order a scan of the whole plane would meet them.
-    // Blocks of 64 pixels without skeleton are passed over whole.
-    let mut pix: Vec<usize> = Vec::new();
-    for (c, chunk) in sk_in[..w * h].chunks(64).enumerate() {
-        if chunk.iter().fold(0u8, |a, &v| a | v) == 0 {
-            continue;
+    let mut pix = super::cv::nonzero_indices(&sk_in[..w * h]);
+    pix.retain(|&i| {
+        let keep = terr[i] == 0;
+        if !keep {
+            sk[i] = 0;
         }
-        for (k, &v) in chunk.iter().enumerate() {
-            let i = c * 64 + k;
-            if v != 0 {
-                if terr[i] != 0 {
-                    sk[i] = 0;
-                } else {
-                    pix.push(i);
-                }
-            }
-        }
-    }
+        keep
+    });
     let inside = |x: i64, y: i64| x > 0 && y > 0 && x < w as i64 - 1 && y < h as i64 - 1;
     let mut attached = vec![0u32; w * h];
     let mut is_node = vec![false; w * h];

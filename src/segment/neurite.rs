@@ -234,7 +234,7 @@ pub fn thin(mask: &[u8], w: usize, h: usize) -> Vec<u8> {
         m[y * w] = 0;
         m[y * w + w - 1] = 0;
     }
-    let mut active: Vec<usize> = (0..w * h).filter(|&i| m[i] != 0).collect();
+    let mut active = cv::nonzero_indices(&m);
     let mut del = Vec::new();
     loop {
         let mut changed = false;

@@ -260,25 +260,34 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     let mut peak_at = vec![0usize; n + 1];
     let mut touches = vec![false; n + 1];
     for y in 0..h {
-        for x in 0..w {
-            let i = y * w + x;
-            let l = labels[i] as usize;
-            if l == 0 {
+        // Runs of 16 background pixels are passed over whole (an OR of
+        // their labels, which vectorises): somata cover a few percent of
+        // the image. The pixels of regions are met in raster order still.
+        for x0 in (0..w).step_by(16) {
+            let run = &labels[y * w + x0..y * w + (x0 + 16).min(w)];
+            if run.iter().fold(0u32, |a, &l| a | l) == 0 {
                 continue;
             }
-            inscribed[l] = inscribed[l].max(dt.data[i]);
-            sx[l] += x as f64 + 0.5;
-            sy[l] += y as f64 + 0.5;
-            area[l] += 1;
-            if s.data[i] > peak[l] {
-                peak[l] = s.data[i];
-                peak_at[l] = i;
-            }
-            for j in [(x + 1 < w).then(|| i + 1), (y + 1 < h).then(|| i + w)].into_iter().flatten() {
-                let k = labels[j] as usize;
-                if k != 0 && k != l {
-                    touches[l] = true;
-                    touches[k] = true;
+            for x in x0..(x0 + 16).min(w) {
+                let i = y * w + x;
+                let l = labels[i] as usize;
+                if l == 0 {
+                    continue;
+                }
+                inscribed[l] = inscribed[l].max(dt.data[i]);
+                sx[l] += x as f64 + 0.5;
+                sy[l] += y as f64 + 0.5;
+                area[l] += 1;
+                if s.data[i] > peak[l] {
+                    peak[l] = s.data[i];
+                    peak_at[l] = i;
+                }
+                for j in [(x + 1 < w).then(|| i + 1), (y + 1 < h).then(|| i + w)].into_iter().flatten() {
+                    let k = labels[j] as usize;
+                    if k != 0 && k != l {
+                        touches[l] = true;
+                        touches[k] = true;
+                    }
                 }
             }
         }
