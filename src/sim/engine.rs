@@ -146,6 +146,9 @@ struct Walker {
     /// `(cos, sin)` of the 12 directions relative to `heading` (see
     /// [`directions`]): recomputed only when the heading changes.
     dirs: [[f64; 2]; 12],
+    /// What it reads and weighs that depends only on its position and
+    /// heading (see [`Still`]): recomputed only when it moves.
+    still: Still,
     counters: [u16; 12],
     energy: f64,
     length: f64,
@@ -196,7 +199,7 @@ fn sense(prep: &Prepared, a_dyn: &Field, own: &[(f64, f64, [f64; 2])], w: &Walke
     let (p, dom) = (&prep.p, &prep.dom);
     let a0 = p.a0_um;
     let (lx, ly) = (w.pos[0] / a0, w.pos[1] / a0);
-    let (a_stat, ga_stat) = field::sample(dom, &prep.a_static, lx, ly);
+    let Still { a_stat, ga_stat, r, gr, .. } = w.still;
     let (a_dyn, ga_dyn) = a_dyn.sample_cached(dom, lx, ly, cache);
     // Growth cones ignore their own soma's attractant (self-avoidance, as for
     // the trigger): its share, estimated with the free-space Green's
@@ -212,7 +215,6 @@ fn sense(prep: &Prepared, a_dyn: &Field, own: &[(f64, f64, [f64; 2])], w: &Walke
             own_g[1] -= c * dy / (2.0 * p.d_a * tau);
         }
     }
-    let (r, gr) = field::sample(dom, &prep.r_static, lx, ly);
     Sensed {
         a: (a_stat + a_dyn - own_a).max(0.0),
         ga: [(ga_stat[0] + ga_dyn[0]) / a0 - own_g[0], (ga_stat[1] + ga_dyn[1]) / a0 - own_g[1]],
@@ -230,6 +232,65 @@ fn directions(heading: f64) -> [[f64; 2]; 12] {
         let th = heading + n as f64 * PI / 6.0;
         [th.cos(), th.sin()]
     })
+}
+
+/// The part of a walker's turn that depends only on where it stands and
+/// where it heads, computed exactly as the turn did, so keeping it between
+/// moves changes no bit. A walker moves once every `n_c` draws or more, and
+/// these were a quarter of its turn: two bilinear samples of the static
+/// fields, and per direction the bounds and barrier test of its end, the
+/// stripe tests (a `sin`/`cos` and a `rem_euclid` each) and the P0 weight.
+#[derive(Debug, Clone, Copy)]
+struct Still {
+    /// The static A sample and its gradient per site.
+    a_stat: f64,
+    ga_stat: [f64; 2],
+    /// The static R sample and its gradient per site.
+    r: f64,
+    gr: [f64; 2],
+    /// Bit n set: direction n ends inside the culture on an open cell.
+    open: u16,
+    /// P0 of each open direction with the stripe factors (0 elsewhere).
+    base: [f64; 12],
+}
+
+impl Still {
+    fn new(prep: &Prepared, p0: &[f64; 12], pos: [f64; 2], heading: f64, dirs: &[[f64; 2]; 12]) -> Self {
+        let p = &prep.p;
+        let (dom, a0) = (&prep.dom, p.a0_um);
+        let (lx, ly) = (pos[0] / a0, pos[1] / a0);
+        let (a_stat, ga_stat) = field::sample(dom, &prep.a_static, lx, ly);
+        let (r, gr) = field::sample(dom, &prep.r_static, lx, ly);
+        let [w_um, h_um] = prep.culture.size_um;
+        let stripes = prep.culture.stripes;
+        let axis = stripes.map(|st| st.angle_deg.to_radians());
+        let on_stripe = stripes.map(|s| s.contains(pos[0], pos[1])).unwrap_or(false);
+        let (mut open, mut base) = (0u16, [0.0f64; 12]);
+        for n in 0..12 {
+            let th = heading + n as f64 * PI / 6.0;
+            let [c, s] = dirs[n];
+            let end = [pos[0] + p.step_um * c, pos[1] + p.step_um * s];
+            if end[0] < 0.0 || end[1] < 0.0 || end[0] > w_um || end[1] > h_um {
+                continue;
+            }
+            let (ei, ej) = (((end[0] / a0) as usize).min(dom.nx - 1), ((end[1] / a0) as usize).min(dom.ny - 1));
+            if !dom.is_open(ei, ej) {
+                continue;
+            }
+            let mut b = p0[n];
+            if let (Some(st), Some(ax)) = (stripes, axis) {
+                if on_stripe && along_axis(th, ax) {
+                    b *= p.stripe_factor;
+                }
+                if p.off_stripe_factor < 1.0 && !st.contains(end[0], end[1]) {
+                    b *= p.off_stripe_factor;
+                }
+            }
+            open |= 1 << n;
+            base[n] = b;
+        }
+        Still { a_stat, ga_stat, r, gr, open, base }
+    }
 }
 
 /// Growing walkers (or somata) from which sensing runs in parallel.
@@ -376,12 +437,8 @@ struct Decision {
 
 /// [`Decision`] of walker `w` whose soma has made `connections`, sensing
 /// `here`; `bursting` when its soma bursts.
-fn decide(prep: &Prepared, p0: &[f64; 12], w: &Walker, connections: u32, here: Sensed, bursting: bool) -> Decision {
+fn decide(prep: &Prepared, w: &Walker, connections: u32, here: Sensed, bursting: bool) -> Decision {
     let p = &prep.p;
-    let (dom, a0) = (&prep.dom, p.a0_um);
-    let [w_um, h_um] = prep.culture.size_um;
-    let stripes = prep.culture.stripes;
-    let axis = stripes.map(|st| st.angle_deg.to_radians());
     let a_here = here.a;
     let gamma = p.feeding(w.ordinal, connections);
     // K(A) = k_abs k_a / (k_a + A): uptake saturates like the receptors.
@@ -402,7 +459,6 @@ fn decide(prep: &Prepared, p0: &[f64; 12], w: &Walker, connections: u32, here: S
     let (r_val, gr, ga) = (here.r, here.gr, here.ga);
     let s_r = p.k_r / (p.k_r + r_val).powi(2);
     let s_a = p.k_a / (p.k_a + a_here).powi(2);
-    let on_stripe = stripes.map(|s| s.contains(w.pos[0], w.pos[1])).unwrap_or(false);
     let chemo = p.chemotaxis != 0.0;
     let mut prob = [0.0f64; 12];
     let mut total = 0.0;
@@ -411,25 +467,11 @@ fn decide(prep: &Prepared, p0: &[f64; 12], w: &Walker, connections: u32, here: S
     let mut plain = [0.0f64; 12];
     let mut plain_total = 0.0;
     for n in 0..12 {
-        let th = w.heading + n as f64 * PI / 6.0;
+        if w.still.open & (1 << n) == 0 {
+            continue;
+        }
         let [c, s] = w.dirs[n];
-        let end = [w.pos[0] + p.step_um * c, w.pos[1] + p.step_um * s];
-        if end[0] < 0.0 || end[1] < 0.0 || end[0] > w_um || end[1] > h_um {
-            continue;
-        }
-        let (ei, ej) = (((end[0] / a0) as usize).min(dom.nx - 1), ((end[1] / a0) as usize).min(dom.ny - 1));
-        if !dom.is_open(ei, ej) {
-            continue;
-        }
-        let mut base = p0[n];
-        if let (Some(st), Some(ax)) = (stripes, axis) {
-            if on_stripe && along_axis(th, ax) {
-                base *= p.stripe_factor;
-            }
-            if p.off_stripe_factor < 1.0 && !st.contains(end[0], end[1]) {
-                base *= p.off_stripe_factor;
-            }
-        }
+        let base = w.still.base[n];
         plain[n] = base;
         plain_total += base;
         let mut v = base;
@@ -607,6 +649,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                     pos: start,
                     heading: th,
                     dirs: directions(th),
+                    still: Still::new(prep, &p0, start, th, &directions(th)),
                     counters: [0; 12],
                     energy: p.e0 + (p.feeding(st.sent, st.connections) - p.omega) * p.prime_s,
                     length: 0.0,
@@ -646,21 +689,18 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
         debug_assert!(growing.iter().all(|&wi| walkers[wi].fate == Fate::Growing));
         decided.clear();
         if p.q_agc == 0.0 && growing.len() >= PARALLEL_SENSING {
-            let (walkers, somata, a_dyn, p0) = (&walkers, &somata, &a_field, &p0);
+            let (walkers, somata, a_dyn) = (&walkers, &somata, &a_field);
             // Written in place (a collected vector was moved in pieces,
             // 1.3 MB a tick at 10,000 walkers).
             decided.resize(growing.len(), Decision::default());
             let work = |((out, batch), caches): ((&mut [Decision], &[usize]), &mut [ReadCache])| {
                 for (&wi, cache) in batch.iter().zip(caches.iter()) {
                     let (x, y) = (walkers[wi].pos[0] / a0, walkers[wi].pos[1] / a0);
-                    for c in [&prep.a_static[..], &prep.r_static[..]] {
-                        field::prefetch(dom, c, x, y);
-                    }
                     a_dyn.prefetch_sample_cached(dom, x, y, cache);
                 }
                 for ((d, &wi), cache) in out.iter_mut().zip(batch).zip(caches) {
                     let (w, st) = (&walkers[wi], &somata[walkers[wi].soma]);
-                    *d = decide(prep, p0, w, st.connections, sense(prep, a_dyn, &st.a_quanta, w, t, cache), bursting(w.soma));
+                    *d = decide(prep, w, st.connections, sense(prep, a_dyn, &st.a_quanta, w, t, cache), bursting(w.soma));
                 }
             };
             decided
@@ -680,7 +720,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             let w = &walkers[wi];
             let (lx, ly) = (w.pos[0] / a0, w.pos[1] / a0);
             let d = if decided.is_empty() {
-                decide(prep, &p0, w, somata[k].connections, sense(prep, &a_field, &somata[k].a_quanta, w, t, &mut caches[g]), bursting(k))
+                decide(prep, w, somata[k].connections, sense(prep, &a_field, &somata[k].a_quanta, w, t, &mut caches[g]), bursting(k))
             } else {
                 decided[g]
             };
@@ -740,6 +780,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             w.heading = th.rem_euclid(2.0 * PI);
             w.dirs = directions(w.heading);
             w.pos = to;
+            w.still = Still::new(prep, &p0, to, w.heading, &w.dirs);
             w.length += p.step_um;
             w.path.push(to);
             let lc_w = (gamma - p.omega) / p.lambda_e;
