@@ -171,9 +171,9 @@ struct SomaState {
     walker: Option<usize>,
     next_start: f64,
     refractory_until: f64,
-    /// Recent A quanta this soma emitted: (time, amount, position), so its own
-    /// walkers can discount them.
-    a_quanta: Vec<(f64, f64, [f64; 2])>,
+    /// Recent A quanta this soma emitted: (time, amount), all at the soma's
+    /// position, so its own walkers can discount them.
+    a_quanta: Vec<(f64, f64)>,
     /// Time of the oldest entry of `a_quanta` (infinite when empty), so the
     /// expiry check does not have to reach every soma's list each tick (it
     /// was a cache miss per soma per tick, 7% of a 10,000-soma run).
@@ -192,10 +192,16 @@ struct Sensed {
     gr: [f64; 2],
 }
 
+/// Quanta of the own-A discount taken together: their divisions first,
+/// then their `exp` calls back to back, then their sums in order (one
+/// quantum at a time, each `exp` waited on its divisions and the next
+/// quantum's on it: the discount was 12% of a stripes-80 run).
+const OWN_BATCH: usize = 8;
+
 /// What walker `w` senses at time `t` where it stands: A (less its own
-/// soma's share, from that soma's recent quanta `own`) with its gradient,
-/// and R with its gradient, per um.
-fn sense(prep: &Prepared, a_dyn: &Field, own: &[(f64, f64, [f64; 2])], w: &Walker, t: f64, cache: &mut ReadCache) -> Sensed {
+/// soma's share, from that soma's recent quanta `own`, all emitted at its
+/// position) with its gradient, and R with its gradient, per um.
+fn sense(prep: &Prepared, a_dyn: &Field, own: &[(f64, f64)], w: &Walker, t: f64, cache: &mut ReadCache) -> Sensed {
     let (p, dom) = (&prep.p, &prep.dom);
     let a0 = p.a0_um;
     let (lx, ly) = (w.pos[0] / a0, w.pos[1] / a0);
@@ -204,15 +210,32 @@ fn sense(prep: &Prepared, a_dyn: &Field, own: &[(f64, f64, [f64; 2])], w: &Walke
     // Growth cones ignore their own soma's attractant (self-avoidance, as for
     // the trigger): its share, estimated with the free-space Green's
     // function, is taken off the sensed value and gradient.
+    // Each quantum's terms are those of `green` and its gradient, operation
+    // for operation; a quantum not yet a tick old adds nothing.
+    let x = prep.somata[w.soma].pos;
+    let (dx, dy) = (w.pos[0] - x[0], w.pos[1] - x[1]);
+    let (d, lambda, r2) = (p.d_a, p.lambda_a, dx * dx + dy * dy);
     let (mut own_a, mut own_g) = (0.0, [0.0, 0.0]);
-    for &(tq, q, x) in own {
-        let (dx, dy) = (w.pos[0] - x[0], w.pos[1] - x[1]);
-        let tau = t - tq;
-        let c = green(q, p.d_a, p.lambda_a, dx * dx + dy * dy, tau);
-        if tau > 0.0 {
+    for batch in own.chunks(OWN_BATCH) {
+        let (mut taus, mut pre, mut e) = ([0.0f64; OWN_BATCH], [0.0f64; OWN_BATCH], [0.0f64; OWN_BATCH]);
+        let mut m = 0;
+        for &(tq, q) in batch {
+            let tau = t - tq;
+            if tau > 0.0 {
+                taus[m] = tau;
+                pre[m] = q / (4.0 * PI * d * tau);
+                e[m] = -r2 / (4.0 * d * tau) - lambda * tau;
+                m += 1;
+            }
+        }
+        for v in &mut e[..m] {
+            *v = v.exp();
+        }
+        for ((&tau, &pre), &e) in taus[..m].iter().zip(&pre[..m]).zip(&e[..m]) {
+            let c = pre * e;
             own_a += c;
-            own_g[0] -= c * dx / (2.0 * p.d_a * tau);
-            own_g[1] -= c * dy / (2.0 * p.d_a * tau);
+            own_g[0] -= c * dx / (2.0 * d * tau);
+            own_g[1] -= c * dy / (2.0 * d * tau);
         }
     }
     Sensed {
@@ -620,18 +643,18 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                 let fires = if answered.is_empty() { answers(p, site, k, st, t_at(site), t, &t_quanta) } else { answered[k] };
                 if fires {
                     a_field.add_at(dom, site.pos[0] / a0, site.pos[1] / a0, (p.q_as / a2) as f32);
-                    st.a_quanta.push((t, p.q_as, site.pos));
+                    st.a_quanta.push((t, p.q_as));
                     st.a_oldest = st.a_oldest.min(t);
                     st.refractory_until = t + p.tau_a_s;
                 }
             }
             if bursting(k) && p.burst_a_rate > 0.0 {
                 a_field.add_at(dom, site.pos[0] / a0, site.pos[1] / a0, (p.burst_a_rate * tick / a2) as f32);
-                st.a_quanta.push((t, p.burst_a_rate * tick, site.pos));
+                st.a_quanta.push((t, p.burst_a_rate * tick));
                 st.a_oldest = st.a_oldest.min(t);
             }
             if t - st.a_oldest >= a_life {
-                st.a_quanta.retain(|(tq, _, _)| t - tq < a_life);
+                st.a_quanta.retain(|(tq, _)| t - tq < a_life);
                 st.a_oldest = st.a_quanta.first().map_or(f64::INFINITY, |q| q.0);
             }
             if site.normal && st.walker.is_none() && (st.sent as f64) < p.max_neurites && t >= st.next_start {
