@@ -862,10 +862,24 @@ impl Field {
                         (p, q, before, lo.max(0) as usize..hi.min(nx as isize) as usize, after)
                     };
                     let copies = [copy_of(i0, a), copy_of(b, i1)];
-                    // Eight rows at a time where the CPU gains by it (see
-                    // tick::hpass8), reading the plane in place with the
-                    // mirror images; the rest row by row.
+                    // Sixteen rows, then eight, at a time where the CPU
+                    // gains by it (see tick::hpass16 and tick::hpass8),
+                    // reading the plane in place with the mirror images;
+                    // the rest row by row.
                     let mut j = j0;
+                    while j + 16 <= j1 && i1 - i0 >= 8 {
+                        let rows: [&[f32]; 16] = std::array::from_fn(|r| &c[dom.idx(0, j + r)..dom.idx(0, j + r) + nx]);
+                        let mut rest = &mut band[(j - j0) * ts..];
+                        let outs: [&mut [f32]; 16] = std::array::from_fn(|_| {
+                            let (row, tail) = std::mem::take(&mut rest).split_at_mut(ts);
+                            rest = tail;
+                            &mut row[i0..i1]
+                        });
+                        if !tick::hpass16(rows, i0, outs, gx, &mut ext) {
+                            break;
+                        }
+                        j += 16;
+                    }
                     while j + 8 <= j1 && i1 - i0 >= 8 {
                         let rows: [&[f32]; 8] = std::array::from_fn(|r| &c[dom.idx(0, j + r)..dom.idx(0, j + r) + nx]);
                         let mut rest = &mut band[(j - j0) * ts..];

@@ -587,9 +587,13 @@ pub fn hpass8(rows: [&[f32]; 8], p: usize, outs: [&mut [f32]; 8], g: &[f32], scr
         && std::arch::is_x86_feature_detected!("avx2")
         && std::arch::is_x86_feature_detected!("fma")
     {
-        let m = n + 2 * h;
-        scratch.clear();
-        scratch.resize(8 * (m + n), 0.0);
+        // Every float of the scratch is written before it is read, so it
+        // is only grown, never cleared (zeroing it was a memset a call).
+        let need = 8 * (n + 2 * h + n);
+        if scratch.len() < need {
+            scratch.resize(need, 0.0);
+        }
+        let scratch = &mut scratch[..need];
         // SAFETY: the CPU supports AVX2 and FMA, and AVX-512F for the wide
         // path (checked); the lengths were checked above and the scratch
         // holds m + n columns of eight.
@@ -604,6 +608,160 @@ pub fn hpass8(rows: [&[f32]; 8], p: usize, outs: [&mut [f32]; 8], g: &[f32], scr
     }
     let _ = (rows, p, outs, g, scratch, h);
     false
+}
+
+/// [`hpass8`] for sixteen rows at once, on CPUs with AVX-512F, AVX2 and
+/// FMA (`false` elsewhere, or for outputs shorter than eight, and nothing
+/// is written). A column of sixteen rows is one AVX-512 register, 64-byte
+/// aligned in the scratch, so the columns are filtered four at a time
+/// exactly as [`vpass4`] filters rows: two aligned loads a tap for four
+/// outputs. (hpass8's columns of eight take two loads a tap for each pair
+/// of columns, half of them split across cache lines; its filter loop was
+/// load-bound.) The transposes are hpass8's 8 x 8 blocks, two per block of
+/// eight columns. Each output's operations are [`hpass`]'s, in its order,
+/// so the bits are the same.
+pub fn hpass16(rows: [&[f32]; 16], p: usize, outs: [&mut [f32]; 16], g: &[f32], scratch: &mut Vec<f32>) -> bool {
+    let (nx, n, h) = (rows[0].len(), outs[0].len(), g.len() - 1);
+    assert!(rows.iter().all(|r| r.len() == nx) && outs.iter().all(|o| o.len() == n) && p + n <= nx);
+    #[cfg(target_arch = "x86_64")]
+    if n >= 8
+        && std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx2")
+        && std::arch::is_x86_feature_detected!("fma")
+    {
+        // Room for m + n columns of sixteen from a 64-byte boundary; only
+        // grown (every float used is written before it is read).
+        let need = 16 * (n + 2 * h + n) + 16;
+        if scratch.len() < need {
+            scratch.resize(need, 0.0);
+        }
+        let off = scratch.as_ptr().align_offset(64);
+        assert!(off < 16);
+        // SAFETY: the CPU supports AVX-512F, AVX2 and FMA (checked); the
+        // lengths were checked above and the scratch holds m + n columns
+        // of sixteen from a 64-byte boundary.
+        unsafe { hpass16_avx512(rows, p, nx, h, outs, g, &mut scratch[off..off + need - 16]) };
+        return true;
+    }
+    let _ = (rows, p, outs, g, scratch, h);
+    false
+}
+
+/// The body of [`hpass16`].
+///
+/// # Safety
+/// AVX-512F, AVX2 and FMA must be present; every row holds `nx` sites,
+/// every output `n >= 8` with `p + n <= nx`, and `scratch` is
+/// `16 (n + 2h + n)` floats from a 64-byte boundary.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+unsafe fn hpass16_avx512(rows: [&[f32]; 16], p: usize, nx: usize, h: usize, mut outs: [&mut [f32]; 16], g: &[f32], scratch: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let n = outs[0].len();
+    let m = n + 2 * h;
+    let (ext, res) = scratch.split_at_mut(16 * m);
+    // Extended column e (rows 0-7, then 8-15) is source column
+    // reflect(p + e - h).
+    let first_inside = h.saturating_sub(p);
+    let end_inside = (nx + h - p).min(m);
+    let mut e = 0;
+    while e < m {
+        if e >= first_inside && e + 8 <= end_inside {
+            let s = p + e - h;
+            for half in 0..2 {
+                // SAFETY: columns s .. s + 8 lie inside every row; the
+                // eight destination columns inside ext.
+                unsafe {
+                    let v: [__m256; 8] = std::array::from_fn(|r| _mm256_loadu_ps(rows[8 * half + r].as_ptr().add(s)));
+                    for (k, c) in transpose8(v).into_iter().enumerate() {
+                        _mm256_storeu_ps(ext.as_mut_ptr().add(16 * (e + k) + 8 * half), c);
+                    }
+                }
+            }
+            e += 8;
+        } else {
+            let s = reflect(p as isize + e as isize - h as isize, nx);
+            for (r, row) in rows.iter().enumerate() {
+                ext[16 * e + r] = row[s];
+            }
+            e += 1;
+        }
+    }
+    // Four output columns at a time (the last block ends at the row's end).
+    let mut q0 = 0;
+    loop {
+        let q = q0.min(n - 4);
+        assert!(ext.len() >= 16 * (q + 2 * h + 4) && res.len() >= 16 * (q + 4));
+        // SAFETY: columns q ..= q + 2h + 3 of sixteen floats lie in ext,
+        // columns q .. q + 4 in res (asserted).
+        unsafe {
+            let a = four_columns16(ext.as_ptr().add(16 * q), g);
+            for (k, a) in a.into_iter().enumerate() {
+                _mm512_storeu_ps(res.as_mut_ptr().add(16 * (q + k)), a);
+            }
+        }
+        if q + 4 >= n {
+            break;
+        }
+        q0 += 4;
+    }
+    // Back to rows, eight columns a block (the last block ends at the end).
+    let mut c0 = 0;
+    loop {
+        let c = c0.min(n - 8);
+        assert!(res.len() >= 16 * (c + 8));
+        for half in 0..2 {
+            // SAFETY: columns c .. c + 8 <= n of res (asserted) and of
+            // every output.
+            unsafe {
+                let v: [__m256; 8] = std::array::from_fn(|k| _mm256_loadu_ps(res.as_ptr().add(16 * (c + k) + 8 * half)));
+                for (out, row) in outs[8 * half..].iter_mut().zip(transpose8(v)) {
+                    _mm256_storeu_ps(out.as_mut_ptr().add(c), row);
+                }
+            }
+        }
+        if c + 8 >= n {
+            break;
+        }
+        c0 += 8;
+    }
+}
+
+/// [`four_outputs`] in AVX-512 registers over columns of sixteen floats:
+/// input `d` is the register at `base + 16 d`. The same operations per
+/// lane, in the same order, so the same bits.
+///
+/// # Safety
+/// AVX-512F must be present, and sixteen floats readable at `base + 16 d`
+/// for every d in 0 ..= 2h + 3.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn four_columns16(base: *const f32, g: &[f32]) -> [std::arch::x86_64::__m512; 4] {
+    use std::arch::x86_64::*;
+    let h = g.len() - 1;
+    macro_rules! ld {
+        ($d:expr) => {
+            // SAFETY: readable by the caller's contract.
+            unsafe { _mm512_loadu_ps(base.add(16 * ($d))) }
+        };
+    }
+    let g0 = _mm512_set1_ps(g[0]);
+    let (c0, c1, c2, c3) = (ld!(h), ld!(h + 1), ld!(h + 2), ld!(h + 3));
+    let (mut a0, mut a1, mut a2, mut a3) = (_mm512_mul_ps(g0, c0), _mm512_mul_ps(g0, c1), _mm512_mul_ps(g0, c2), _mm512_mul_ps(g0, c3));
+    #[allow(unused_assignments)]
+    let (mut u0, mut u1, mut u2, mut u3) = (c0, c1, c2, c3);
+    #[allow(unused_assignments)]
+    let (mut d0, mut d1, mut d2, mut d3) = (c0, c1, c2, c3);
+    for (k, &gk) in g.iter().enumerate().skip(1) {
+        let gk = _mm512_set1_ps(gk);
+        (u3, u2, u1, u0) = (u2, u1, u0, ld!(h - k));
+        (d0, d1, d2, d3) = (d1, d2, d3, ld!(h + 3 + k));
+        a0 = _mm512_fmadd_ps(gk, _mm512_add_ps(u0, d0), a0);
+        a1 = _mm512_fmadd_ps(gk, _mm512_add_ps(u1, d1), a1);
+        a2 = _mm512_fmadd_ps(gk, _mm512_add_ps(u2, d2), a2);
+        a3 = _mm512_fmadd_ps(gk, _mm512_add_ps(u3, d3), a3);
+    }
+    [a0, a1, a2, a3]
 }
 
 /// [`hpass8`] in AVX2 registers.
@@ -911,6 +1069,52 @@ mod tests {
                         for r in 0..8 {
                             assert!(got[r].iter().zip(&want[r]).all(|(x, y)| x.to_bits() == y.to_bits()), "avx2 sigma2 {sigma2} nx {nx} p {p} n {n} row {r}");
                         }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Sixteen rows at once give the bytes of sixteen single-row passes
+    /// over rows extended by their mirror images, for output ranges
+    /// touching either edge, both or neither, lattices narrower than the
+    /// kernel, and every remainder of the blocks of four and eight columns.
+    #[test]
+    fn sixteen_row_pass_matches_single_rows() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(14);
+        let mut scratch = Vec::new();
+        for sigma2 in [5.22, 20.9] {
+            let k = TickKernel::new(sigma2, 1.0);
+            let h = k.h as isize;
+            for nx in [8usize, 9, 13, 31, 64, 100, 203] {
+                let src: Vec<Vec<f32>> = (0..16).map(|_| (0..nx).map(|_| rng.random::<f32>()).collect()).collect();
+                let mut cases = vec![(0, nx), (0, 8.min(nx)), (nx - 8, 8), (nx / 3, nx - nx / 3), (nx / 4, (nx / 2).max(8).min(nx - nx / 4))];
+                cases.extend((9..=nx.min(23)).map(|n| (nx - n, n)));
+                for (p, n) in cases {
+                    if n < 8 || p + n > nx {
+                        continue;
+                    }
+                    let want: Vec<Vec<f32>> = src
+                        .iter()
+                        .map(|row| {
+                            let ext: Vec<f32> = (p as isize - h..(p + n) as isize + h).map(|i| row[reflect(i, nx)]).collect();
+                            let mut out = vec![0.0f32; n];
+                            hpass_body(&ext, &mut out, &k.gx);
+                            out
+                        })
+                        .collect();
+                    let mut got = vec![vec![0.0f32; n]; 16];
+                    let rows: [&[f32]; 16] = std::array::from_fn(|r| src[r].as_slice());
+                    let outs: [&mut [f32]; 16] = {
+                        let mut it = got.iter_mut();
+                        std::array::from_fn(|_| it.next().unwrap().as_mut_slice())
+                    };
+                    if !hpass16(rows, p, outs, &k.gx, &mut scratch) {
+                        return; // not this CPU's path
+                    }
+                    for r in 0..16 {
+                        assert!(got[r].iter().zip(&want[r]).all(|(x, y)| x.to_bits() == y.to_bits()), "sigma2 {sigma2} nx {nx} p {p} n {n} row {r}");
                     }
                 }
             }
