@@ -498,14 +498,32 @@ unsafe fn vpass4_avx512_at(src: &[f32], at: impl Fn(usize) -> usize, n: usize, m
         let (mut u0, mut u1, mut u2, mut u3) = (c0, c1, c2, c3);
         #[allow(unused_assignments)]
         let (mut d0, mut d1, mut d2, mut d3) = (c0, c1, c2, c3);
-        for (k, &gk) in g.iter().enumerate().skip(1) {
-            let gk = _mm512_set1_ps(gk);
-            (u3, u2, u1, u0) = (u2, u1, u0, ld!(h - k));
-            (d0, d1, d2, d3) = (d1, d2, d3, ld!(h + 3 + k));
-            a0 = _mm512_fmadd_ps(gk, _mm512_add_ps(u0, d0), a0);
-            a1 = _mm512_fmadd_ps(gk, _mm512_add_ps(u1, d1), a1);
-            a2 = _mm512_fmadd_ps(gk, _mm512_add_ps(u2, d2), a2);
-            a3 = _mm512_fmadd_ps(gk, _mm512_add_ps(u3, d3), a3);
+        macro_rules! tap {
+            ($k:expr) => {{
+                let k = $k;
+                let gk = _mm512_set1_ps(g[k]);
+                (u3, u2, u1, u0) = (u2, u1, u0, ld!(h - k));
+                (d0, d1, d2, d3) = (d1, d2, d3, ld!(h + 3 + k));
+                a0 = _mm512_fmadd_ps(gk, _mm512_add_ps(u0, d0), a0);
+                a1 = _mm512_fmadd_ps(gk, _mm512_add_ps(u1, d1), a1);
+                a2 = _mm512_fmadd_ps(gk, _mm512_add_ps(u2, d2), a2);
+                a3 = _mm512_fmadd_ps(gk, _mm512_add_ps(u3, d3), a3);
+            }};
+        }
+        // Four taps an iteration: after four the rotation has replaced
+        // every u and d, so it is register renaming rather than five
+        // register moves a tap (a third of the loop's instructions).
+        let mut k = 1;
+        while k + 3 <= h {
+            tap!(k);
+            tap!(k + 1);
+            tap!(k + 2);
+            tap!(k + 3);
+            k += 4;
+        }
+        while k <= h {
+            tap!(k);
+            k += 1;
         }
         for (out, a) in outs.iter_mut().zip([a0, a1, a2, a3]) {
             // SAFETY: q + 16 <= n = out.len().
@@ -752,14 +770,30 @@ unsafe fn four_columns16(base: *const f32, g: &[f32]) -> [std::arch::x86_64::__m
     let (mut u0, mut u1, mut u2, mut u3) = (c0, c1, c2, c3);
     #[allow(unused_assignments)]
     let (mut d0, mut d1, mut d2, mut d3) = (c0, c1, c2, c3);
-    for (k, &gk) in g.iter().enumerate().skip(1) {
-        let gk = _mm512_set1_ps(gk);
-        (u3, u2, u1, u0) = (u2, u1, u0, ld!(h - k));
-        (d0, d1, d2, d3) = (d1, d2, d3, ld!(h + 3 + k));
-        a0 = _mm512_fmadd_ps(gk, _mm512_add_ps(u0, d0), a0);
-        a1 = _mm512_fmadd_ps(gk, _mm512_add_ps(u1, d1), a1);
-        a2 = _mm512_fmadd_ps(gk, _mm512_add_ps(u2, d2), a2);
-        a3 = _mm512_fmadd_ps(gk, _mm512_add_ps(u3, d3), a3);
+    macro_rules! tap {
+        ($k:expr) => {{
+            let k = $k;
+            let gk = _mm512_set1_ps(g[k]);
+            (u3, u2, u1, u0) = (u2, u1, u0, ld!(h - k));
+            (d0, d1, d2, d3) = (d1, d2, d3, ld!(h + 3 + k));
+            a0 = _mm512_fmadd_ps(gk, _mm512_add_ps(u0, d0), a0);
+            a1 = _mm512_fmadd_ps(gk, _mm512_add_ps(u1, d1), a1);
+            a2 = _mm512_fmadd_ps(gk, _mm512_add_ps(u2, d2), a2);
+            a3 = _mm512_fmadd_ps(gk, _mm512_add_ps(u3, d3), a3);
+        }};
+    }
+    // Four taps an iteration (see vpass4_avx512_at).
+    let mut k = 1;
+    while k + 3 <= h {
+        tap!(k);
+        tap!(k + 1);
+        tap!(k + 2);
+        tap!(k + 3);
+        k += 4;
+    }
+    while k <= h {
+        tap!(k);
+        k += 1;
     }
     [a0, a1, a2, a3]
 }
