@@ -1118,9 +1118,9 @@ mod tests {
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(14);
         let mut scratch = Vec::new();
-        for sigma2 in [5.22, 20.9] {
-            let k = TickKernel::new(sigma2, 1.0);
+        for k in kernels_of_every_tap_remainder(1.0) {
             let h = k.h as isize;
+            let sigma2 = k.variance();
             for nx in [8usize, 9, 13, 31, 64, 100, 203] {
                 let src: Vec<Vec<f32>> = (0..16).map(|_| (0..nx).map(|_| rng.random::<f32>()).collect()).collect();
                 let mut cases = vec![(0, nx), (0, 8.min(nx)), (nx - 8, 8), (nx / 3, nx - nx / 3), (nx / 4, (nx / 2).max(8).min(nx - nx / 4))];
@@ -1155,14 +1155,23 @@ mod tests {
         }
     }
 
+    /// Kernels whose half-widths leave every remainder modulo four: the
+    /// AVX-512 filters take four taps an iteration, then the rest one by one.
+    fn kernels_of_every_tap_remainder(decay: f64) -> Vec<TickKernel> {
+        let ks: Vec<TickKernel> = [1.0, 1.6, 2.3, 3.0, 5.22, 20.9].into_iter().map(|s2| TickKernel::new(s2, decay)).collect();
+        let rem: std::collections::BTreeSet<usize> = ks.iter().map(|k| k.h % 4).collect();
+        assert_eq!(rem.len(), 4, "half-widths {:?}", ks.iter().map(|k| k.h).collect::<Vec<_>>());
+        ks
+    }
+
     /// Four rows at once give the bytes of four single-row passes, and the
     /// same column maxima, at every length, for both row layouts and in
-    /// every instantiation.
+    /// every instantiation, for kernels of every tap remainder.
     #[test]
     fn four_row_pass_matches_single_rows() {
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12);
-        let k = TickKernel::new(20.9, 0.95);
+        for k in kernels_of_every_tap_remainder(0.95) {
         let h = k.h;
         for n in (1..=70usize).chain([129, 200]) {
             let stride = n + 3;
@@ -1203,6 +1212,7 @@ mod tests {
                     assert_eq!(got_max, want_max, "{name} column maxima n={n}");
                 }
             }
+        }
         }
     }
 
