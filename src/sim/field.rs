@@ -118,6 +118,10 @@ pub struct Field {
     tmp: tick::AlignedPlane,
     /// Tiles of `tmp` the last horizontal pass wrote (the rest is zero).
     tmp_tiles: Vec<bool>,
+    /// The horizontal pass's transpose scratch (tick::hpass16, hpass8),
+    /// kept from tick to tick on serial passes: allocated and zero-filled
+    /// for each band it had been 2% of a stripes-80 run.
+    hscratch: Vec<f32>,
     /// Propagation batched over several ticks, if set (see [`Batch`]).
     batch: Option<Batch>,
 }
@@ -261,6 +265,7 @@ impl Field {
             tick: None,
             tmp: tick::AlignedPlane::default(),
             tmp_tiles: Vec::new(),
+            hscratch: Vec::new(),
             batch: None,
         }
     }
@@ -829,7 +834,7 @@ impl Field {
         {
             let (c, gx) = (&self.c, &k.gx);
             let body = self.tmp.as_mut_slice();
-            let work = |(t, band): (usize, &mut [f32])| {
+            let work = |scratch: &mut Vec<f32>, (t, band): (usize, &mut [f32])| {
                 let mut ext = Vec::new();
                 let (j0, j1) = (t * TILE, ((t + 1) * TILE).min(ny));
                 for (s0, s1) in runs(&hx[t * tx..(t + 1) * tx]) {
@@ -875,7 +880,7 @@ impl Field {
                             rest = tail;
                             &mut row[i0..i1]
                         });
-                        if !tick::hpass16(rows, i0, outs, gx, &mut ext) {
+                        if !tick::hpass16(rows, i0, outs, gx, scratch) {
                             break;
                         }
                         j += 16;
@@ -888,7 +893,7 @@ impl Field {
                             rest = tail;
                             &mut row[i0..i1]
                         });
-                        if !tick::hpass8(rows, i0, outs, gx, &mut ext) {
+                        if !tick::hpass8(rows, i0, outs, gx, scratch) {
                             break;
                         }
                         j += 8;
@@ -912,9 +917,10 @@ impl Field {
                 }
             };
             if parallel {
-                body.par_chunks_mut(TILE * ts).enumerate().for_each(work);
+                body.par_chunks_mut(TILE * ts).enumerate().for_each_init(Vec::new, work);
             } else {
-                body.chunks_mut(TILE * ts).enumerate().for_each(work);
+                let scratch = &mut self.hscratch;
+                body.chunks_mut(TILE * ts).enumerate().for_each(|band| work(scratch, band));
             }
         }
         // Vertical pass with the decay, tmp -> next, on the dilated tiles.
