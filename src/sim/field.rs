@@ -1601,13 +1601,51 @@ impl<'a> Cg<'a> {
     }
 
 
+    /// [`Cg::direction_chunk`] in the widest instantiation the CPU runs.
+    fn direction_chunk_best(&self, cj: usize, qc: &mut [f64], r: &[f64], p: &[f64], ecx: &[f64], beta: f64) -> f64 {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked); the body is safe code.
+            return unsafe { self.direction_chunk_avx2(cj, qc, r, p, ecx, beta) };
+        }
+        self.direction_chunk(cj, qc, r, p, ecx, beta)
+    }
+
+    /// [`Cg::direction_chunk`] compiled for AVX2: four f64 lanes a vector
+    /// instead of SSE2's two. The loops only vectorise across columns, and
+    /// nothing is fused or reassociated (Rust never contracts a multiply
+    /// and an add), so the bits are the same; the solve of R's steady
+    /// state was 8% of a one-thread stripes-80 run.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn direction_chunk_avx2(&self, cj: usize, qc: &mut [f64], r: &[f64], p: &[f64], ecx: &[f64], beta: f64) -> f64 {
+        self.direction_chunk(cj, qc, r, p, ecx, beta)
+    }
+
+    /// [`Cg::update_chunk`] in the widest instantiation the CPU runs.
+    fn update_chunk_best(&self, cj: usize, xc: &mut [f64], rc: &mut [f64], p: &[f64], alpha: f64) -> ([f64; 3], Vec<f64>) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked); the body is safe code.
+            return unsafe { self.update_chunk_avx2(cj, xc, rc, p, alpha) };
+        }
+        self.update_chunk(cj, xc, rc, p, alpha)
+    }
+
+    /// [`Cg::update_chunk`] compiled for AVX2 (see [`Cg::direction_chunk_avx2`]).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn update_chunk_avx2(&self, cj: usize, xc: &mut [f64], rc: &mut [f64], p: &[f64], alpha: f64) -> ([f64; 3], Vec<f64>) {
+        self.update_chunk(cj, xc, rc, p, alpha)
+    }
+
     /// Pass 1: `q = z + beta p` and `q.Aq` (ghost rows of `q` stay 0).
     fn direction(&self, r: &[f64], p: &[f64], q: &mut [f64], ecx: &[f64], beta: f64) -> f64 {
         let (s, ny, bs) = (self.dom.stride, self.dom.ny, self.bs);
         let parts: Vec<f64> = q[s..(ny + 1) * s]
             .par_chunks_mut(bs * s)
             .enumerate()
-            .map(|(cj, qc)| self.direction_chunk(cj, qc, r, p, ecx, beta))
+            .map(|(cj, qc)| self.direction_chunk_best(cj, qc, r, p, ecx, beta))
             .collect();
         parts.iter().sum()
     }
@@ -1621,7 +1659,7 @@ impl<'a> Cg<'a> {
             .par_chunks_mut(bs * s)
             .zip(r[s..(ny + 1) * s].par_chunks_mut(bs * s))
             .enumerate()
-            .map(|(cj, (xc, rc))| self.update_chunk(cj, xc, rc, p, alpha))
+            .map(|(cj, (xc, rc))| self.update_chunk_best(cj, xc, rc, p, alpha))
             .collect();
         // The couplings across chunk edges, now that every row of r is new.
         let r: &[f64] = r;
