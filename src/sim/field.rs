@@ -609,26 +609,34 @@ impl Field {
                 }
             }
         }
-        let (pending, in_band) = (&b.pending, &in_band);
+        // Each deposit's column and row profiles over its window (before
+        // mirroring: i[0] - h ..= i[1] + h), once: a deposit reaches two
+        // or three bands, which had each computed them again.
+        let mut flat: Vec<f32> = Vec::new();
+        let mut at: Vec<(usize, usize, usize)> = Vec::with_capacity(b.pending.len());
+        for d in &b.pending {
+            let k = kernel(d);
+            let h = k.h;
+            let mut profile = |g: &[f32], s: [usize; 2], w: [f32; 2]| {
+                let span = s[1] - s[0] + 2 * h + 1;
+                flat.extend((0..span).map(|m| {
+                    let tap = |c: usize| if m >= c && m - c <= 2 * h { g[(m - c).abs_diff(h)] } else { 0.0 };
+                    w[0] * tap(0) + w[1] * tap(s[1] - s[0])
+                }));
+                span
+            };
+            let sx = profile(&k.gx, d.i, d.wx);
+            let sy = profile(&k.gy, d.j, d.wy);
+            at.push((flat.len() - sx - sy, sx, sy));
+        }
+        let (pending, in_band, flat, at) = (&b.pending, &in_band, &flat, &at);
         let work = |(u, band): (usize, &mut [f32])| {
             let rows = u * TILE..((u + 1) * TILE).min(ny);
-            let (mut px, mut py) = (Vec::new(), Vec::new());
             for &e in &in_band[u] {
                 let d = &pending[e as usize];
-                let k = kernel(d);
-                let h = k.h;
-                // The deposit's column and row profiles over its window
-                // (before mirroring): i[0] - h ..= i[1] + h.
-                let profile = |g: &[f32], s: [usize; 2], w: [f32; 2], out: &mut Vec<f32>| {
-                    let span = s[1] - s[0] + 2 * h + 1;
-                    out.clear();
-                    out.extend((0..span).map(|m| {
-                        let tap = |c: usize| if m >= c && m - c <= 2 * h { g[(m - c).abs_diff(h)] } else { 0.0 };
-                        w[0] * tap(0) + w[1] * tap(s[1] - s[0])
-                    }));
-                };
-                profile(&k.gx, d.i, d.wx, &mut px);
-                profile(&k.gy, d.j, d.wy, &mut py);
+                let h = kernel(d).h;
+                let (start, sx, sy) = at[e as usize];
+                let (px, py) = flat[start..start + sx + sy].split_at(sx);
                 let (lo_i, lo_j) = (d.i[0] as isize - h as isize, d.j[0] as isize - h as isize);
                 let inside = lo_i >= 0 && lo_i as usize + px.len() <= nx;
                 for (r, &wy) in py.iter().enumerate() {
@@ -640,8 +648,8 @@ impl Field {
                     let row = (j - rows.start) * stride + 1;
                     let wy = d.amount * wy;
                     if inside {
-                        let at = &mut band[row + lo_i as usize..][..px.len()];
-                        for (c, &g) in at.iter_mut().zip(&px) {
+                        let dst = &mut band[row + lo_i as usize..][..px.len()];
+                        for (c, &g) in dst.iter_mut().zip(px) {
                             *c += wy * g;
                         }
                     } else {
