@@ -2252,7 +2252,34 @@ fn mirrored_tap(g: &[f32], i: usize, s: usize, n: usize) -> f32 {
         // No mirror image within reach.
         return if i.abs_diff(s) <= h { g[i.abs_diff(s)] } else { 0.0 };
     }
-    let h = h as isize;
+    // The positions x = i + d (|d| <= h) that fold onto s are its images
+    // s + 2kn and -1 - s + 2kn (never both: 2s + 1 is odd). They are
+    // visited in increasing x, so the taps are added in the order of a scan
+    // over d (`mirrored_tap_scan`, the same bits), without a reflect per
+    // offset (37 of them per tap near an edge, most of a batched read's
+    // deposit term there).
+    let (lo, hi, p) = (i as isize - h as isize, (i + h) as isize, 2 * n as isize);
+    let first = |r: isize| lo + (r - lo).rem_euclid(p);
+    let (mut a, mut b) = (first(s as isize), first(-1 - s as isize));
+    let mut w = 0.0;
+    loop {
+        let x = a.min(b);
+        if x > hi {
+            return w;
+        }
+        w += g[(x - i as isize).unsigned_abs()];
+        if a < b {
+            a += p;
+        } else {
+            b += p;
+        }
+    }
+}
+
+/// [`mirrored_tap`] by the definition: a scan over the window's offsets.
+#[cfg(test)]
+fn mirrored_tap_scan(g: &[f32], i: usize, s: usize, n: usize) -> f32 {
+    let h = g.len() as isize - 1;
     let mut w = 0.0;
     for d in -h..=h {
         if tick::reflect(i as isize + d, n) == s {
@@ -2269,6 +2296,29 @@ mod tests {
     /// Every vector path of the row kernel writes the same bytes and counts
     /// the same tiles as the scalar reference, at every row length (so every
     /// remainder) and with values around the cutoff.
+    /// The images' walk gives the bits of the scan over offsets, for sites
+    /// near either edge or both, lattices narrower than the kernel and
+    /// kernels of several widths.
+    #[test]
+    fn mirrored_tap_equals_the_scan() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(21);
+        for sigma2 in [1.0, 5.22, 20.9] {
+            let k = TickKernel::new(sigma2, 0.97);
+            for g in [&k.gx, &k.gy] {
+                let g: Vec<f32> = g.iter().map(|&v| v * (1.0 + rng.random::<f32>())).collect();
+                for n in [1usize, 2, 3, 5, 8, 17, 40, 100] {
+                    for i in 0..n {
+                        for s in 0..n {
+                            let (a, b) = (mirrored_tap(&g, i, s, n), mirrored_tap_scan(&g, i, s, n));
+                            assert_eq!(a.to_bits(), b.to_bits(), "sigma2 {sigma2} n {n} i {i} s {s}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+
     #[test]
     fn row_kernel_paths_agree_bit_for_bit() {
         use rand::{Rng, SeedableRng};
