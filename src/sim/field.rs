@@ -1960,6 +1960,10 @@ fn window_sums(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> 
             };
         }
         if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: as above (the mirrored path checks its own span).
+            if let Some(v) = unsafe { window_sums_mirrored_avx512(dom, c, win, g, gv) } {
+                return v;
+            }
             // SAFETY: as above.
             return unsafe { window_sums_gathered_avx512(dom, c, win, g, gv) };
         }
@@ -2137,15 +2141,33 @@ fn window_sums_body<const C: usize>(dom: &Domain, c: &[f32], win: &Window, g: &[
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,fma")]
 unsafe fn window_sums_avx512<const C: usize>(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> [f32; 4] {
+    // SAFETY: as this function's contract (the window's columns are read
+    // from lo_i).
+    let (s0, s1) = unsafe { column_sums_avx512::<C>(dom, c, win.lo_i as usize, win, gv) };
+    window_dots(g, win, &s0, &s1)
+}
+
+/// The vertical sums of [`window_sums_avx512`] over `C` chunks of [`RL`]
+/// columns from plane column `col0` (rows as the window's): for the block's
+/// first row in `.0`, its second in `.1`; chunks past `C` stay zero. Each
+/// lane's sum depends only on its column and the rows, not on the chunk
+/// that holds it.
+///
+/// # Safety
+/// AVX-512F and FMA must be present, and `C * RL` floats from column
+/// `col0` of every row readable in `c`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+unsafe fn column_sums_avx512<const C: usize>(dom: &Domain, c: &[f32], col0: usize, win: &Window, gv: &[f32]) -> ([[f32; RL]; 4], [[f32; RL]; 4]) {
     use std::arch::x86_64::*;
-    let w = g.len();
+    let w = gv.len();
     // Accumulators as named registers, four chunks each at most (64 lanes,
     // kernels of h <= 31), and no call inside the loop: an array of them,
     // or a row copy, kept them in memory, each row waiting on a store.
     let z = _mm512_setzero_ps();
     let (mut a0, mut a1, mut a2, mut a3) = (z, z, z, z);
     let (mut b0, mut b1, mut b2, mut b3) = (z, z, z, z);
-    let base = c.as_ptr().wrapping_add(win.lo_i as usize);
+    let base = c.as_ptr().wrapping_add(col0);
     for r in 0..w + win.dj {
         let y = tick::reflect(win.lo_j + r as isize, win.ny);
         // SAFETY: the caller checked that C * RL lanes from column lo_i of
@@ -2177,7 +2199,7 @@ unsafe fn window_sums_avx512<const C: usize>(dom: &Domain, c: &[f32], win: &Wind
             fma4!(gv[r - win.dj], b0, b1, b2, b3);
         }
     }
-    let (mut s0, mut s1) = ([[0.0f32; RL]; C], [[0.0f32; RL]; C]);
+    let (mut s0, mut s1) = ([[0.0f32; RL]; 4], [[0.0f32; RL]; 4]);
     for (q, (va, vb)) in [(a0, b0), (a1, b1), (a2, b2), (a3, b3)].into_iter().take(C).enumerate() {
         // SAFETY: each destination is RL = 16 floats.
         unsafe {
@@ -2185,7 +2207,71 @@ unsafe fn window_sums_avx512<const C: usize>(dom: &Domain, c: &[f32], win: &Wind
             _mm512_storeu_ps(s1[q].as_mut_ptr(), vb);
         }
     }
-    window_dots(g, win, &s0, &s1)
+    (s0, s1)
+}
+
+/// [`window_sums`] for a window past the left or the right edge of the
+/// rows (not both), with AVX-512: a mirror image is the same column
+/// permutation in every row, so the vertical sums are taken in place over
+/// the plane columns the window folds onto (one contiguous span from the
+/// edge, see [`column_sums_avx512`]) and put in window order before the
+/// dot products. Each sum is the one the gathered rows give for its column
+/// (the same fused multiply-adds over the same rows), so are the bits.
+/// `None` for other windows. (Gathering the rows, element by element for
+/// the mirrored part, was 4% of a stripes-80 run: a third of its reads lie
+/// within a kernel's reach of a side.)
+///
+/// # Safety
+/// AVX-512F and FMA must be present.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+unsafe fn window_sums_mirrored_avx512(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> Option<[f32; 4]> {
+    let len = g.len() + win.di;
+    let (lo, nx, l) = (win.lo_i, win.nx as isize, len as isize);
+    let end = lo + l;
+    // Past the left edge, window lane q < m is plane column m - 1 - q and
+    // the rest q - m; past the right edge, lane q < m is lo + q and the
+    // rest nx - 1 - (q - m). The span of plane columns from `first`.
+    let left = lo < 0 && -lo <= nx && end <= nx;
+    let right = lo >= 0 && lo < nx && end > nx && end - nx <= nx;
+    let (first, span, m) = if left {
+        (0, (-lo).max(end), -lo)
+    } else if right {
+        let m = nx - lo;
+        let first = lo.min(nx - (l - m));
+        (first, nx - first, m)
+    } else {
+        return None;
+    };
+    let col = |q: isize| match (left, q < m) {
+        (true, true) => m - 1 - q,
+        (true, false) => q - m,
+        (false, true) => lo + q,
+        (false, false) => nx - 1 - (q - m),
+    };
+    let span = span as usize;
+    let chunks = span.div_ceil(RL);
+    if chunks > 4 || dom.idx(0, win.ny - 1) + first as usize + chunks * RL > c.len() {
+        return None;
+    }
+    let col0 = first as usize;
+    // SAFETY: chunks * RL floats from column col0 of every row lie in c
+    // (checked for the last row); the CPU has AVX-512F and FMA.
+    let (p0, p1) = unsafe {
+        match chunks {
+            1 => column_sums_avx512::<1>(dom, c, col0, win, gv),
+            2 => column_sums_avx512::<2>(dom, c, col0, win, gv),
+            3 => column_sums_avx512::<3>(dom, c, col0, win, gv),
+            _ => column_sums_avx512::<4>(dom, c, col0, win, gv),
+        }
+    };
+    let (mut s0, mut s1) = ([[0.0f32; RL]; 4], [[0.0f32; RL]; 4]);
+    for q in 0..len {
+        let k = (col(q as isize) - first) as usize;
+        s0[q / RL][q % RL] = p0[k / RL][k % RL];
+        s1[q / RL][q % RL] = p1[k / RL][k % RL];
+    }
+    Some(window_dots(g, win, &s0, &s1))
 }
 
 /// [`window_sums_body`] read in place with the column sums in AVX2
@@ -2498,6 +2584,8 @@ mod tests {
     fn read_window_paths_agree_bit_for_bit() {
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        // Windows the in-place mirrored path took (past one side).
+        let mut mirrored = 0;
         for (nx, ny) in [(150usize, 97usize), (40, 23), (9, 7)] {
             let dom = Domain::new(nx, ny, |_, _| false);
             let mut c = vec![0.0f32; dom.open.len()];
@@ -2521,8 +2609,20 @@ mod tests {
                         let avx2 = unsafe { window_sums_avx2(&dom, &c, &win, &g, &gv) };
                         assert_eq!(avx2.map(f32::to_bits), slow.map(f32::to_bits), "avx2: {nx} x {ny}, {a} ticks, block at ({i0}, {j0})");
                     }
+                    #[cfg(target_arch = "x86_64")]
+                    if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
+                        // SAFETY: AVX-512F and FMA are present (checked).
+                        if let Some(v) = unsafe { window_sums_mirrored_avx512(&dom, &c, &win, &g, &gv) } {
+                            assert_eq!(v.map(f32::to_bits), slow.map(f32::to_bits), "mirrored: {nx} x {ny}, {a} ticks, block at ({i0}, {j0})");
+                            mirrored += 1;
+                        }
+                    }
                 }
             }
+        }
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
+            assert!(mirrored > 100, "only {mirrored} windows took the mirrored path");
         }
     }
 
