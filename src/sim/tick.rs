@@ -682,27 +682,44 @@ unsafe fn hpass16_avx512(rows: [&[f32]; 16], p: usize, nx: usize, h: usize, mut 
     // reflect(p + e - h).
     let first_inside = h.saturating_sub(p);
     let end_inside = (nx + h - p).min(m);
-    let mut e = 0;
-    while e < m {
-        if e >= first_inside && e + 8 <= end_inside {
-            let s = p + e - h;
-            for half in 0..2 {
-                // SAFETY: columns s .. s + 8 lie inside every row; the
-                // eight destination columns inside ext.
-                unsafe {
-                    let v: [__m256; 8] = std::array::from_fn(|r| _mm256_loadu_ps(rows[8 * half + r].as_ptr().add(s)));
-                    for (k, c) in transpose8(v).into_iter().enumerate() {
-                        _mm256_storeu_ps(ext.as_mut_ptr().add(16 * (e + k) + 8 * half), c);
-                    }
+    // The columns inside the rows: blocks of eight transposed, the rest one
+    // by one.
+    let gather = |ext: &mut [f32], e: usize| {
+        let s = reflect(p as isize + e as isize - h as isize, nx);
+        for (r, row) in rows.iter().enumerate() {
+            ext[16 * e + r] = row[s];
+        }
+    };
+    let mut e = first_inside;
+    while e + 8 <= end_inside {
+        let s = p + e - h;
+        for half in 0..2 {
+            // SAFETY: columns s .. s + 8 lie inside every row; the eight
+            // destination columns inside ext.
+            unsafe {
+                let v: [__m256; 8] = std::array::from_fn(|r| _mm256_loadu_ps(rows[8 * half + r].as_ptr().add(s)));
+                for (k, c) in transpose8(v).into_iter().enumerate() {
+                    _mm256_storeu_ps(ext.as_mut_ptr().add(16 * (e + k) + 8 * half), c);
                 }
             }
-            e += 8;
+        }
+        e += 8;
+    }
+    for e in e..end_inside {
+        gather(ext, e);
+    }
+    // The mirror images past the ends: a copy of the inside column they
+    // fold onto, one register (gathering them, sixteen scalar moves each,
+    // was a fifth of the function at 200 sites), or gathered where that
+    // column is not in the scratch.
+    for e in (0..first_inside).chain(end_inside..m) {
+        let es = reflect(p as isize + e as isize - h as isize, nx) as isize + h as isize - p as isize;
+        if (first_inside as isize..end_inside as isize).contains(&es) {
+            // SAFETY: columns es and e of sixteen floats lie in ext
+            // (es < end_inside <= m, e < m).
+            unsafe { _mm512_storeu_ps(ext.as_mut_ptr().add(16 * e), _mm512_loadu_ps(ext.as_ptr().add(16 * es as usize))) };
         } else {
-            let s = reflect(p as isize + e as isize - h as isize, nx);
-            for (r, row) in rows.iter().enumerate() {
-                ext[16 * e + r] = row[s];
-            }
-            e += 1;
+            gather(ext, e);
         }
     }
     // Four output columns at a time (the last block ends at the row's end).
