@@ -118,6 +118,10 @@ pub struct Field {
     tmp: tick::AlignedPlane,
     /// Tiles of `tmp` the last horizontal pass wrote (the rest is zero).
     tmp_tiles: Vec<bool>,
+    /// The horizontal pass's transpose scratch (tick::hpass16, hpass8),
+    /// kept from tick to tick on serial passes: allocated and zero-filled
+    /// for each band it had been 2% of a stripes-80 run.
+    hscratch: Vec<f32>,
     /// Propagation batched over several ticks, if set (see [`Batch`]).
     batch: Option<Batch>,
 }
@@ -261,6 +265,7 @@ impl Field {
             tick: None,
             tmp: tick::AlignedPlane::default(),
             tmp_tiles: Vec::new(),
+            hscratch: Vec::new(),
             batch: None,
         }
     }
@@ -604,26 +609,34 @@ impl Field {
                 }
             }
         }
-        let (pending, in_band) = (&b.pending, &in_band);
+        // Each deposit's column and row profiles over its window (before
+        // mirroring: i[0] - h ..= i[1] + h), once: a deposit reaches two
+        // or three bands, which had each computed them again.
+        let mut flat: Vec<f32> = Vec::new();
+        let mut at: Vec<(usize, usize, usize)> = Vec::with_capacity(b.pending.len());
+        for d in &b.pending {
+            let k = kernel(d);
+            let h = k.h;
+            let mut profile = |g: &[f32], s: [usize; 2], w: [f32; 2]| {
+                let span = s[1] - s[0] + 2 * h + 1;
+                flat.extend((0..span).map(|m| {
+                    let tap = |c: usize| if m >= c && m - c <= 2 * h { g[(m - c).abs_diff(h)] } else { 0.0 };
+                    w[0] * tap(0) + w[1] * tap(s[1] - s[0])
+                }));
+                span
+            };
+            let sx = profile(&k.gx, d.i, d.wx);
+            let sy = profile(&k.gy, d.j, d.wy);
+            at.push((flat.len() - sx - sy, sx, sy));
+        }
+        let (pending, in_band, flat, at) = (&b.pending, &in_band, &flat, &at);
         let work = |(u, band): (usize, &mut [f32])| {
             let rows = u * TILE..((u + 1) * TILE).min(ny);
-            let (mut px, mut py) = (Vec::new(), Vec::new());
             for &e in &in_band[u] {
                 let d = &pending[e as usize];
-                let k = kernel(d);
-                let h = k.h;
-                // The deposit's column and row profiles over its window
-                // (before mirroring): i[0] - h ..= i[1] + h.
-                let profile = |g: &[f32], s: [usize; 2], w: [f32; 2], out: &mut Vec<f32>| {
-                    let span = s[1] - s[0] + 2 * h + 1;
-                    out.clear();
-                    out.extend((0..span).map(|m| {
-                        let tap = |c: usize| if m >= c && m - c <= 2 * h { g[(m - c).abs_diff(h)] } else { 0.0 };
-                        w[0] * tap(0) + w[1] * tap(s[1] - s[0])
-                    }));
-                };
-                profile(&k.gx, d.i, d.wx, &mut px);
-                profile(&k.gy, d.j, d.wy, &mut py);
+                let h = kernel(d).h;
+                let (start, sx, sy) = at[e as usize];
+                let (px, py) = flat[start..start + sx + sy].split_at(sx);
                 let (lo_i, lo_j) = (d.i[0] as isize - h as isize, d.j[0] as isize - h as isize);
                 let inside = lo_i >= 0 && lo_i as usize + px.len() <= nx;
                 for (r, &wy) in py.iter().enumerate() {
@@ -635,8 +648,8 @@ impl Field {
                     let row = (j - rows.start) * stride + 1;
                     let wy = d.amount * wy;
                     if inside {
-                        let at = &mut band[row + lo_i as usize..][..px.len()];
-                        for (c, &g) in at.iter_mut().zip(&px) {
+                        let dst = &mut band[row + lo_i as usize..][..px.len()];
+                        for (c, &g) in dst.iter_mut().zip(px) {
                             *c += wy * g;
                         }
                     } else {
@@ -829,7 +842,7 @@ impl Field {
         {
             let (c, gx) = (&self.c, &k.gx);
             let body = self.tmp.as_mut_slice();
-            let work = |(t, band): (usize, &mut [f32])| {
+            let work = |scratch: &mut Vec<f32>, (t, band): (usize, &mut [f32])| {
                 let mut ext = Vec::new();
                 let (j0, j1) = (t * TILE, ((t + 1) * TILE).min(ny));
                 for (s0, s1) in runs(&hx[t * tx..(t + 1) * tx]) {
@@ -862,10 +875,24 @@ impl Field {
                         (p, q, before, lo.max(0) as usize..hi.min(nx as isize) as usize, after)
                     };
                     let copies = [copy_of(i0, a), copy_of(b, i1)];
-                    // Eight rows at a time where the CPU gains by it (see
-                    // tick::hpass8), reading the plane in place with the
-                    // mirror images; the rest row by row.
+                    // Sixteen rows, then eight, at a time where the CPU
+                    // gains by it (see tick::hpass16 and tick::hpass8),
+                    // reading the plane in place with the mirror images;
+                    // the rest row by row.
                     let mut j = j0;
+                    while j + 16 <= j1 && i1 - i0 >= 8 {
+                        let rows: [&[f32]; 16] = std::array::from_fn(|r| &c[dom.idx(0, j + r)..dom.idx(0, j + r) + nx]);
+                        let mut rest = &mut band[(j - j0) * ts..];
+                        let outs: [&mut [f32]; 16] = std::array::from_fn(|_| {
+                            let (row, tail) = std::mem::take(&mut rest).split_at_mut(ts);
+                            rest = tail;
+                            &mut row[i0..i1]
+                        });
+                        if !tick::hpass16(rows, i0, outs, gx, scratch) {
+                            break;
+                        }
+                        j += 16;
+                    }
                     while j + 8 <= j1 && i1 - i0 >= 8 {
                         let rows: [&[f32]; 8] = std::array::from_fn(|r| &c[dom.idx(0, j + r)..dom.idx(0, j + r) + nx]);
                         let mut rest = &mut band[(j - j0) * ts..];
@@ -874,7 +901,7 @@ impl Field {
                             rest = tail;
                             &mut row[i0..i1]
                         });
-                        if !tick::hpass8(rows, i0, outs, gx, &mut ext) {
+                        if !tick::hpass8(rows, i0, outs, gx, scratch) {
                             break;
                         }
                         j += 8;
@@ -898,9 +925,10 @@ impl Field {
                 }
             };
             if parallel {
-                body.par_chunks_mut(TILE * ts).enumerate().for_each(work);
+                body.par_chunks_mut(TILE * ts).enumerate().for_each_init(Vec::new, work);
             } else {
-                body.chunks_mut(TILE * ts).enumerate().for_each(work);
+                let scratch = &mut self.hscratch;
+                body.chunks_mut(TILE * ts).enumerate().for_each(|band| work(scratch, band));
             }
         }
         // Vertical pass with the decay, tmp -> next, on the dilated tiles.
@@ -1581,13 +1609,51 @@ impl<'a> Cg<'a> {
     }
 
 
+    /// [`Cg::direction_chunk`] in the widest instantiation the CPU runs.
+    fn direction_chunk_best(&self, cj: usize, qc: &mut [f64], r: &[f64], p: &[f64], ecx: &[f64], beta: f64) -> f64 {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked); the body is safe code.
+            return unsafe { self.direction_chunk_avx2(cj, qc, r, p, ecx, beta) };
+        }
+        self.direction_chunk(cj, qc, r, p, ecx, beta)
+    }
+
+    /// [`Cg::direction_chunk`] compiled for AVX2: four f64 lanes a vector
+    /// instead of SSE2's two. The loops only vectorise across columns, and
+    /// nothing is fused or reassociated (Rust never contracts a multiply
+    /// and an add), so the bits are the same; the solve of R's steady
+    /// state was 8% of a one-thread stripes-80 run.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn direction_chunk_avx2(&self, cj: usize, qc: &mut [f64], r: &[f64], p: &[f64], ecx: &[f64], beta: f64) -> f64 {
+        self.direction_chunk(cj, qc, r, p, ecx, beta)
+    }
+
+    /// [`Cg::update_chunk`] in the widest instantiation the CPU runs.
+    fn update_chunk_best(&self, cj: usize, xc: &mut [f64], rc: &mut [f64], p: &[f64], alpha: f64) -> ([f64; 3], Vec<f64>) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked); the body is safe code.
+            return unsafe { self.update_chunk_avx2(cj, xc, rc, p, alpha) };
+        }
+        self.update_chunk(cj, xc, rc, p, alpha)
+    }
+
+    /// [`Cg::update_chunk`] compiled for AVX2 (see [`Cg::direction_chunk_avx2`]).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn update_chunk_avx2(&self, cj: usize, xc: &mut [f64], rc: &mut [f64], p: &[f64], alpha: f64) -> ([f64; 3], Vec<f64>) {
+        self.update_chunk(cj, xc, rc, p, alpha)
+    }
+
     /// Pass 1: `q = z + beta p` and `q.Aq` (ghost rows of `q` stay 0).
     fn direction(&self, r: &[f64], p: &[f64], q: &mut [f64], ecx: &[f64], beta: f64) -> f64 {
         let (s, ny, bs) = (self.dom.stride, self.dom.ny, self.bs);
         let parts: Vec<f64> = q[s..(ny + 1) * s]
             .par_chunks_mut(bs * s)
             .enumerate()
-            .map(|(cj, qc)| self.direction_chunk(cj, qc, r, p, ecx, beta))
+            .map(|(cj, qc)| self.direction_chunk_best(cj, qc, r, p, ecx, beta))
             .collect();
         parts.iter().sum()
     }
@@ -1601,7 +1667,7 @@ impl<'a> Cg<'a> {
             .par_chunks_mut(bs * s)
             .zip(r[s..(ny + 1) * s].par_chunks_mut(bs * s))
             .enumerate()
-            .map(|(cj, (xc, rc))| self.update_chunk(cj, xc, rc, p, alpha))
+            .map(|(cj, (xc, rc))| self.update_chunk_best(cj, xc, rc, p, alpha))
             .collect();
         // The couplings across chunk edges, now that every row of r is new.
         let r: &[f64] = r;
@@ -1894,6 +1960,10 @@ fn window_sums(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> 
             };
         }
         if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: as above (the mirrored path checks its own span).
+            if let Some(v) = unsafe { window_sums_mirrored_avx512(dom, c, win, g, gv) } {
+                return v;
+            }
             // SAFETY: as above.
             return unsafe { window_sums_gathered_avx512(dom, c, win, g, gv) };
         }
@@ -2071,15 +2141,33 @@ fn window_sums_body<const C: usize>(dom: &Domain, c: &[f32], win: &Window, g: &[
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,fma")]
 unsafe fn window_sums_avx512<const C: usize>(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> [f32; 4] {
+    // SAFETY: as this function's contract (the window's columns are read
+    // from lo_i).
+    let (s0, s1) = unsafe { column_sums_avx512::<C>(dom, c, win.lo_i as usize, win, gv) };
+    window_dots(g, win, &s0, &s1)
+}
+
+/// The vertical sums of [`window_sums_avx512`] over `C` chunks of [`RL`]
+/// columns from plane column `col0` (rows as the window's): for the block's
+/// first row in `.0`, its second in `.1`; chunks past `C` stay zero. Each
+/// lane's sum depends only on its column and the rows, not on the chunk
+/// that holds it.
+///
+/// # Safety
+/// AVX-512F and FMA must be present, and `C * RL` floats from column
+/// `col0` of every row readable in `c`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+unsafe fn column_sums_avx512<const C: usize>(dom: &Domain, c: &[f32], col0: usize, win: &Window, gv: &[f32]) -> ([[f32; RL]; 4], [[f32; RL]; 4]) {
     use std::arch::x86_64::*;
-    let w = g.len();
+    let w = gv.len();
     // Accumulators as named registers, four chunks each at most (64 lanes,
     // kernels of h <= 31), and no call inside the loop: an array of them,
     // or a row copy, kept them in memory, each row waiting on a store.
     let z = _mm512_setzero_ps();
     let (mut a0, mut a1, mut a2, mut a3) = (z, z, z, z);
     let (mut b0, mut b1, mut b2, mut b3) = (z, z, z, z);
-    let base = c.as_ptr().wrapping_add(win.lo_i as usize);
+    let base = c.as_ptr().wrapping_add(col0);
     for r in 0..w + win.dj {
         let y = tick::reflect(win.lo_j + r as isize, win.ny);
         // SAFETY: the caller checked that C * RL lanes from column lo_i of
@@ -2111,7 +2199,7 @@ unsafe fn window_sums_avx512<const C: usize>(dom: &Domain, c: &[f32], win: &Wind
             fma4!(gv[r - win.dj], b0, b1, b2, b3);
         }
     }
-    let (mut s0, mut s1) = ([[0.0f32; RL]; C], [[0.0f32; RL]; C]);
+    let (mut s0, mut s1) = ([[0.0f32; RL]; 4], [[0.0f32; RL]; 4]);
     for (q, (va, vb)) in [(a0, b0), (a1, b1), (a2, b2), (a3, b3)].into_iter().take(C).enumerate() {
         // SAFETY: each destination is RL = 16 floats.
         unsafe {
@@ -2119,7 +2207,71 @@ unsafe fn window_sums_avx512<const C: usize>(dom: &Domain, c: &[f32], win: &Wind
             _mm512_storeu_ps(s1[q].as_mut_ptr(), vb);
         }
     }
-    window_dots(g, win, &s0, &s1)
+    (s0, s1)
+}
+
+/// [`window_sums`] for a window past the left or the right edge of the
+/// rows (not both), with AVX-512: a mirror image is the same column
+/// permutation in every row, so the vertical sums are taken in place over
+/// the plane columns the window folds onto (one contiguous span from the
+/// edge, see [`column_sums_avx512`]) and put in window order before the
+/// dot products. Each sum is the one the gathered rows give for its column
+/// (the same fused multiply-adds over the same rows), so are the bits.
+/// `None` for other windows. (Gathering the rows, element by element for
+/// the mirrored part, was 4% of a stripes-80 run: a third of its reads lie
+/// within a kernel's reach of a side.)
+///
+/// # Safety
+/// AVX-512F and FMA must be present.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+unsafe fn window_sums_mirrored_avx512(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> Option<[f32; 4]> {
+    let len = g.len() + win.di;
+    let (lo, nx, l) = (win.lo_i, win.nx as isize, len as isize);
+    let end = lo + l;
+    // Past the left edge, window lane q < m is plane column m - 1 - q and
+    // the rest q - m; past the right edge, lane q < m is lo + q and the
+    // rest nx - 1 - (q - m). The span of plane columns from `first`.
+    let left = lo < 0 && -lo <= nx && end <= nx;
+    let right = lo >= 0 && lo < nx && end > nx && end - nx <= nx;
+    let (first, span, m) = if left {
+        (0, (-lo).max(end), -lo)
+    } else if right {
+        let m = nx - lo;
+        let first = lo.min(nx - (l - m));
+        (first, nx - first, m)
+    } else {
+        return None;
+    };
+    let col = |q: isize| match (left, q < m) {
+        (true, true) => m - 1 - q,
+        (true, false) => q - m,
+        (false, true) => lo + q,
+        (false, false) => nx - 1 - (q - m),
+    };
+    let span = span as usize;
+    let chunks = span.div_ceil(RL);
+    if chunks > 4 || dom.idx(0, win.ny - 1) + first as usize + chunks * RL > c.len() {
+        return None;
+    }
+    let col0 = first as usize;
+    // SAFETY: chunks * RL floats from column col0 of every row lie in c
+    // (checked for the last row); the CPU has AVX-512F and FMA.
+    let (p0, p1) = unsafe {
+        match chunks {
+            1 => column_sums_avx512::<1>(dom, c, col0, win, gv),
+            2 => column_sums_avx512::<2>(dom, c, col0, win, gv),
+            3 => column_sums_avx512::<3>(dom, c, col0, win, gv),
+            _ => column_sums_avx512::<4>(dom, c, col0, win, gv),
+        }
+    };
+    let (mut s0, mut s1) = ([[0.0f32; RL]; 4], [[0.0f32; RL]; 4]);
+    for q in 0..len {
+        let k = (col(q as isize) - first) as usize;
+        s0[q / RL][q % RL] = p0[k / RL][k % RL];
+        s1[q / RL][q % RL] = p1[k / RL][k % RL];
+    }
+    Some(window_dots(g, win, &s0, &s1))
 }
 
 /// [`window_sums_body`] read in place with the column sums in AVX2
@@ -2186,7 +2338,34 @@ fn mirrored_tap(g: &[f32], i: usize, s: usize, n: usize) -> f32 {
         // No mirror image within reach.
         return if i.abs_diff(s) <= h { g[i.abs_diff(s)] } else { 0.0 };
     }
-    let h = h as isize;
+    // The positions x = i + d (|d| <= h) that fold onto s are its images
+    // s + 2kn and -1 - s + 2kn (never both: 2s + 1 is odd). They are
+    // visited in increasing x, so the taps are added in the order of a scan
+    // over d (`mirrored_tap_scan`, the same bits), without a reflect per
+    // offset (37 of them per tap near an edge, most of a batched read's
+    // deposit term there).
+    let (lo, hi, p) = (i as isize - h as isize, (i + h) as isize, 2 * n as isize);
+    let first = |r: isize| lo + (r - lo).rem_euclid(p);
+    let (mut a, mut b) = (first(s as isize), first(-1 - s as isize));
+    let mut w = 0.0;
+    loop {
+        let x = a.min(b);
+        if x > hi {
+            return w;
+        }
+        w += g[(x - i as isize).unsigned_abs()];
+        if a < b {
+            a += p;
+        } else {
+            b += p;
+        }
+    }
+}
+
+/// [`mirrored_tap`] by the definition: a scan over the window's offsets.
+#[cfg(test)]
+fn mirrored_tap_scan(g: &[f32], i: usize, s: usize, n: usize) -> f32 {
+    let h = g.len() as isize - 1;
     let mut w = 0.0;
     for d in -h..=h {
         if tick::reflect(i as isize + d, n) == s {
@@ -2203,6 +2382,29 @@ mod tests {
     /// Every vector path of the row kernel writes the same bytes and counts
     /// the same tiles as the scalar reference, at every row length (so every
     /// remainder) and with values around the cutoff.
+    /// The images' walk gives the bits of the scan over offsets, for sites
+    /// near either edge or both, lattices narrower than the kernel and
+    /// kernels of several widths.
+    #[test]
+    fn mirrored_tap_equals_the_scan() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(21);
+        for sigma2 in [1.0, 5.22, 20.9] {
+            let k = TickKernel::new(sigma2, 0.97);
+            for g in [&k.gx, &k.gy] {
+                let g: Vec<f32> = g.iter().map(|&v| v * (1.0 + rng.random::<f32>())).collect();
+                for n in [1usize, 2, 3, 5, 8, 17, 40, 100] {
+                    for i in 0..n {
+                        for s in 0..n {
+                            let (a, b) = (mirrored_tap(&g, i, s, n), mirrored_tap_scan(&g, i, s, n));
+                            assert_eq!(a.to_bits(), b.to_bits(), "sigma2 {sigma2} n {n} i {i} s {s}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+
     #[test]
     fn row_kernel_paths_agree_bit_for_bit() {
         use rand::{Rng, SeedableRng};
@@ -2382,6 +2584,8 @@ mod tests {
     fn read_window_paths_agree_bit_for_bit() {
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        // Windows the in-place mirrored path took (past one side).
+        let mut mirrored = 0;
         for (nx, ny) in [(150usize, 97usize), (40, 23), (9, 7)] {
             let dom = Domain::new(nx, ny, |_, _| false);
             let mut c = vec![0.0f32; dom.open.len()];
@@ -2405,8 +2609,20 @@ mod tests {
                         let avx2 = unsafe { window_sums_avx2(&dom, &c, &win, &g, &gv) };
                         assert_eq!(avx2.map(f32::to_bits), slow.map(f32::to_bits), "avx2: {nx} x {ny}, {a} ticks, block at ({i0}, {j0})");
                     }
+                    #[cfg(target_arch = "x86_64")]
+                    if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
+                        // SAFETY: AVX-512F and FMA are present (checked).
+                        if let Some(v) = unsafe { window_sums_mirrored_avx512(&dom, &c, &win, &g, &gv) } {
+                            assert_eq!(v.map(f32::to_bits), slow.map(f32::to_bits), "mirrored: {nx} x {ny}, {a} ticks, block at ({i0}, {j0})");
+                            mirrored += 1;
+                        }
+                    }
                 }
             }
+        }
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
+            assert!(mirrored > 100, "only {mirrored} windows took the mirrored path");
         }
     }
 
