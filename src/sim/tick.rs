@@ -468,31 +468,18 @@ unsafe fn vpass4_avx512(src: &[f32], rows: Rows, n: usize, outs: [&mut [f32]; 4]
     }
 }
 
-/// The loop of [`vpass4_avx512`] with the row starts `at(d)`.
-///
-/// # Safety
-/// AVX-512F must be present; `at(d) + n <= src.len()` for every
-/// d in 0 ..= 2h + 3, `n >= 16`, and each output and `colmax` hold n sites.
+/// The filter of [`four_outputs`] in AVX-512 registers, shared by the
+/// vertical pass and the sixteen-row horizontal one: four outputs, input
+/// `d` loaded by the caller's macro `$ld!(d)`, taps `$g` (centre first);
+/// evaluates to the four sums. The same operations per lane, in the same
+/// order, as the portable body.
 #[cfg(target_arch = "x86_64")]
-#[inline(always)]
-unsafe fn vpass4_avx512_at(src: &[f32], at: impl Fn(usize) -> usize, n: usize, mut outs: [&mut [f32]; 4], g: &[f32], mut colmax: Option<&mut [f32]>) {
-    use std::arch::x86_64::*;
-    let p = src.as_ptr();
-    let h = g.len() - 1;
-    let mut q0 = 0;
-    loop {
-        // The last block ends at the row's end (see vpass_body).
-        let q = q0.min(n - 16);
-        let base = p.wrapping_add(q);
-        macro_rules! ld {
-            ($d:expr) => {
-                // SAFETY: row d holds n sites from at(d), and q + 16 <= n.
-                unsafe { _mm512_loadu_ps(base.add(at($d))) }
-            };
-        }
-        // four_outputs in sixteen lanes.
+macro_rules! taps4_avx512 {
+    ($ld:ident, $g:expr) => {{
+        let g: &[f32] = $g;
+        let h = g.len() - 1;
         let g0 = _mm512_set1_ps(g[0]);
-        let (c0, c1, c2, c3) = (ld!(h), ld!(h + 1), ld!(h + 2), ld!(h + 3));
+        let (c0, c1, c2, c3) = ($ld!(h), $ld!(h + 1), $ld!(h + 2), $ld!(h + 3));
         let (mut a0, mut a1, mut a2, mut a3) = (_mm512_mul_ps(g0, c0), _mm512_mul_ps(g0, c1), _mm512_mul_ps(g0, c2), _mm512_mul_ps(g0, c3));
         #[allow(unused_assignments)]
         let (mut u0, mut u1, mut u2, mut u3) = (c0, c1, c2, c3);
@@ -502,8 +489,8 @@ unsafe fn vpass4_avx512_at(src: &[f32], at: impl Fn(usize) -> usize, n: usize, m
             ($k:expr) => {{
                 let k = $k;
                 let gk = _mm512_set1_ps(g[k]);
-                (u3, u2, u1, u0) = (u2, u1, u0, ld!(h - k));
-                (d0, d1, d2, d3) = (d1, d2, d3, ld!(h + 3 + k));
+                (u3, u2, u1, u0) = (u2, u1, u0, $ld!(h - k));
+                (d0, d1, d2, d3) = (d1, d2, d3, $ld!(h + 3 + k));
                 a0 = _mm512_fmadd_ps(gk, _mm512_add_ps(u0, d0), a0);
                 a1 = _mm512_fmadd_ps(gk, _mm512_add_ps(u1, d1), a1);
                 a2 = _mm512_fmadd_ps(gk, _mm512_add_ps(u2, d2), a2);
@@ -525,6 +512,33 @@ unsafe fn vpass4_avx512_at(src: &[f32], at: impl Fn(usize) -> usize, n: usize, m
             tap!(k);
             k += 1;
         }
+        [a0, a1, a2, a3]
+    }};
+}
+
+/// The loop of [`vpass4_avx512`] with the row starts `at(d)`.
+///
+/// # Safety
+/// AVX-512F must be present; `at(d) + n <= src.len()` for every
+/// d in 0 ..= 2h + 3, `n >= 16`, and each output and `colmax` hold n sites.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn vpass4_avx512_at(src: &[f32], at: impl Fn(usize) -> usize, n: usize, mut outs: [&mut [f32]; 4], g: &[f32], mut colmax: Option<&mut [f32]>) {
+    use std::arch::x86_64::*;
+    let p = src.as_ptr();
+    let mut q0 = 0;
+    loop {
+        // The last block ends at the row's end (see vpass_body).
+        let q = q0.min(n - 16);
+        let base = p.wrapping_add(q);
+        macro_rules! ld {
+            ($d:expr) => {
+                // SAFETY: row d holds n sites from at(d), and q + 16 <= n.
+                unsafe { _mm512_loadu_ps(base.add(at($d))) }
+            };
+        }
+        // four_outputs in sixteen lanes.
+        let [a0, a1, a2, a3] = taps4_avx512!(ld, g);
         for (out, a) in outs.iter_mut().zip([a0, a1, a2, a3]) {
             // SAFETY: q + 16 <= n = out.len().
             unsafe { _mm512_storeu_ps(out.as_mut_ptr().add(q), a) };
@@ -773,46 +787,13 @@ unsafe fn hpass16_avx512(rows: [&[f32]; 16], p: usize, nx: usize, h: usize, mut 
 #[inline(always)]
 unsafe fn four_columns16(base: *const f32, g: &[f32]) -> [std::arch::x86_64::__m512; 4] {
     use std::arch::x86_64::*;
-    let h = g.len() - 1;
     macro_rules! ld {
         ($d:expr) => {
             // SAFETY: readable by the caller's contract.
             unsafe { _mm512_loadu_ps(base.add(16 * ($d))) }
         };
     }
-    let g0 = _mm512_set1_ps(g[0]);
-    let (c0, c1, c2, c3) = (ld!(h), ld!(h + 1), ld!(h + 2), ld!(h + 3));
-    let (mut a0, mut a1, mut a2, mut a3) = (_mm512_mul_ps(g0, c0), _mm512_mul_ps(g0, c1), _mm512_mul_ps(g0, c2), _mm512_mul_ps(g0, c3));
-    #[allow(unused_assignments)]
-    let (mut u0, mut u1, mut u2, mut u3) = (c0, c1, c2, c3);
-    #[allow(unused_assignments)]
-    let (mut d0, mut d1, mut d2, mut d3) = (c0, c1, c2, c3);
-    macro_rules! tap {
-        ($k:expr) => {{
-            let k = $k;
-            let gk = _mm512_set1_ps(g[k]);
-            (u3, u2, u1, u0) = (u2, u1, u0, ld!(h - k));
-            (d0, d1, d2, d3) = (d1, d2, d3, ld!(h + 3 + k));
-            a0 = _mm512_fmadd_ps(gk, _mm512_add_ps(u0, d0), a0);
-            a1 = _mm512_fmadd_ps(gk, _mm512_add_ps(u1, d1), a1);
-            a2 = _mm512_fmadd_ps(gk, _mm512_add_ps(u2, d2), a2);
-            a3 = _mm512_fmadd_ps(gk, _mm512_add_ps(u3, d3), a3);
-        }};
-    }
-    // Four taps an iteration (see vpass4_avx512_at).
-    let mut k = 1;
-    while k + 3 <= h {
-        tap!(k);
-        tap!(k + 1);
-        tap!(k + 2);
-        tap!(k + 3);
-        k += 4;
-    }
-    while k <= h {
-        tap!(k);
-        k += 1;
-    }
-    [a0, a1, a2, a3]
+    taps4_avx512!(ld, g)
 }
 
 /// [`hpass8`] in AVX2 registers.
