@@ -6,6 +6,7 @@
 //! emission order), so a replicate depends only on its seed and stream.
 
 use super::contact::{NeuriteGrid, SomaIndex};
+use super::expo;
 use super::field::{self, Domain, Field, ReadCache};
 use super::params::Params;
 use super::tick::{self, TickKernel};
@@ -16,7 +17,7 @@ use rand::Rng;
 use rayon::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use std::f64::consts::PI;
+use std::f64::consts::{FRAC_1_PI, PI};
 
 /// A culture mapped onto the lattice, shared (read-only) by all replicates.
 pub struct Prepared {
@@ -192,10 +193,7 @@ struct Sensed {
     gr: [f64; 2],
 }
 
-/// Quanta of the own-A discount taken together: their divisions first,
-/// then their `exp` calls back to back, then their sums in order (one
-/// quantum at a time, each `exp` waited on its divisions and the next
-/// quantum's on it: the discount was 12% of a stripes-80 run).
+/// Quanta of the own-A discount taken together (see [`own_discount`]).
 const OWN_BATCH: usize = 8;
 
 /// What walker `w` senses at time `t` where it stands: A (less its own
@@ -209,41 +207,110 @@ fn sense(prep: &Prepared, a_dyn: &Field, own: &[(f64, f64)], w: &Walker, t: f64,
     let (a_dyn, ga_dyn) = a_dyn.sample_cached(dom, lx, ly, cache);
     // Growth cones ignore their own soma's attractant (self-avoidance, as for
     // the trigger): its share, estimated with the free-space Green's
-    // function, is taken off the sensed value and gradient.
-    // Each quantum's terms are those of `green` and its gradient, operation
-    // for operation; a quantum not yet a tick old adds nothing.
+    // function, is taken off the sensed value and gradient (see
+    // `own_discount`).
     let x = prep.somata[w.soma].pos;
     let (dx, dy) = (w.pos[0] - x[0], w.pos[1] - x[1]);
-    let (d, lambda, r2) = (p.d_a, p.lambda_a, dx * dx + dy * dy);
-    let (mut own_a, mut own_g) = (0.0, [0.0, 0.0]);
-    for batch in own.chunks(OWN_BATCH) {
-        let (mut taus, mut pre, mut e) = ([0.0f64; OWN_BATCH], [0.0f64; OWN_BATCH], [0.0f64; OWN_BATCH]);
-        let mut m = 0;
-        for &(tq, q) in batch {
-            let tau = t - tq;
-            if tau > 0.0 {
-                taus[m] = tau;
-                pre[m] = q / (4.0 * PI * d * tau);
-                e[m] = -r2 / (4.0 * d * tau) - lambda * tau;
-                m += 1;
-            }
-        }
-        for v in &mut e[..m] {
-            *v = v.exp();
-        }
-        for ((&tau, &pre), &e) in taus[..m].iter().zip(&pre[..m]).zip(&e[..m]) {
-            let c = pre * e;
-            own_a += c;
-            own_g[0] -= c * dx / (2.0 * d * tau);
-            own_g[1] -= c * dy / (2.0 * d * tau);
-        }
-    }
+    let (own_a, own_g) = own_discount(own, t, p.d_a, p.lambda_a, dx, dy);
     Sensed {
         a: (a_stat + a_dyn - own_a).max(0.0),
         ga: [(ga_stat[0] + ga_dyn[0]) / a0 - own_g[0], (ga_stat[1] + ga_dyn[1]) / a0 - own_g[1]],
         r,
         gr: [gr[0] / a0, gr[1] / a0],
     }
+}
+
+/// The own-A discount of [`sense`]: the free-space concentration and its
+/// gradient at offset (`dx`, `dy`) um from the soma, at time `t`, of the
+/// soma's recent quanta `own` (time, amount), with diffusion `d` and decay
+/// `lambda`. A quantum not yet a tick old adds nothing.
+///
+/// Each quantum's terms are those of `green` and its gradient, with one
+/// division, `u = 1 / (4 D tau)`, and [`expo::exp`] (the same to the last
+/// few bits). The quanta are taken eight at a time into eight running sums
+/// per term, added up in a fixed tree at the end: with AVX-512 one lane per
+/// sum, the same bits as the portable lanes. (A walker's soma has about 19
+/// recent quanta; summed one after the other, their libm `exp`s and four
+/// divisions each were 8% of a stripes-80 run.)
+fn own_discount(own: &[(f64, f64)], t: f64, d: f64, lambda: f64, dx: f64, dy: f64) -> (f64, [f64; 2]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU has AVX-512F (checked just above).
+        return unsafe { own_discount_avx512(own, t, d, lambda, dx, dy) };
+    }
+    own_discount_portable(own, t, d, lambda, dx, dy)
+}
+
+/// Eight quanta of `own` from `start`: times and amounts, the missing ones
+/// emitted at `t` (so not yet a tick old: they add nothing).
+#[inline(always)]
+fn own_batch(own: &[(f64, f64)], start: usize, t: f64) -> ([f64; OWN_BATCH], [f64; OWN_BATCH]) {
+    let (mut tq, mut q) = ([t; OWN_BATCH], [0.0; OWN_BATCH]);
+    for (l, &(a, b)) in own[start..].iter().take(OWN_BATCH).enumerate() {
+        (tq[l], q[l]) = (a, b);
+    }
+    (tq, q)
+}
+
+/// The running sums' fixed tree.
+#[inline(always)]
+fn tree8(v: [f64; 8]) -> f64 {
+    ((v[0] + v[1]) + (v[2] + v[3])) + ((v[4] + v[5]) + (v[6] + v[7]))
+}
+
+/// [`own_discount`] lane by lane.
+fn own_discount_portable(own: &[(f64, f64)], t: f64, d: f64, lambda: f64, dx: f64, dy: f64) -> (f64, [f64; 2]) {
+    let r2 = dx * dx + dy * dy;
+    let (mut sa, mut sx, mut sy) = ([0.0f64; OWN_BATCH], [0.0f64; OWN_BATCH], [0.0f64; OWN_BATCH]);
+    for start in (0..own.len()).step_by(OWN_BATCH) {
+        let (tq, q) = own_batch(own, start, t);
+        for l in 0..OWN_BATCH {
+            let tau = t - tq[l];
+            let u = 1.0 / (4.0 * d * tau);
+            let e = -r2 * u - lambda * tau;
+            let c = q[l] * FRAC_1_PI * u * expo::exp(e);
+            if tau > 0.0 {
+                sa[l] += c;
+                sx[l] -= c * (2.0 * dx) * u;
+                sy[l] -= c * (2.0 * dy) * u;
+            }
+        }
+    }
+    (tree8(sa), [tree8(sx), tree8(sy)])
+}
+
+/// [`own_discount_portable`] with AVX-512, the same operations lane for lane.
+///
+/// # Safety
+/// AVX-512F must be present.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn own_discount_avx512(own: &[(f64, f64)], t: f64, d: f64, lambda: f64, dx: f64, dy: f64) -> (f64, [f64; 2]) {
+    use std::arch::x86_64::*;
+    let set = _mm512_set1_pd;
+    let r2 = dx * dx + dy * dy;
+    let (mut sa, mut sx, mut sy) = (_mm512_setzero_pd(), _mm512_setzero_pd(), _mm512_setzero_pd());
+    for start in (0..own.len()).step_by(OWN_BATCH) {
+        let (tq, q) = own_batch(own, start, t);
+        // SAFETY: each array holds OWN_BATCH = 8 doubles.
+        let (tq, q) = unsafe { (_mm512_loadu_pd(tq.as_ptr()), _mm512_loadu_pd(q.as_ptr())) };
+        let tau = _mm512_sub_pd(set(t), tq);
+        let u = _mm512_div_pd(set(1.0), _mm512_mul_pd(set(4.0 * d), tau));
+        let e = _mm512_sub_pd(_mm512_mul_pd(set(-r2), u), _mm512_mul_pd(set(lambda), tau));
+        // SAFETY: AVX-512F is present (this function's contract).
+        let c = _mm512_mul_pd(_mm512_mul_pd(_mm512_mul_pd(q, set(FRAC_1_PI)), u), unsafe { expo::exp8(e) });
+        let live = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(tau, _mm512_setzero_pd());
+        sa = _mm512_mask_add_pd(sa, live, sa, c);
+        sx = _mm512_mask_sub_pd(sx, live, sx, _mm512_mul_pd(_mm512_mul_pd(c, set(2.0 * dx)), u));
+        sy = _mm512_mask_sub_pd(sy, live, sy, _mm512_mul_pd(_mm512_mul_pd(c, set(2.0 * dy)), u));
+    }
+    let lanes = |v: __m512d| {
+        let mut o = [0.0f64; 8];
+        // SAFETY: o holds 8 doubles.
+        unsafe { _mm512_storeu_pd(o.as_mut_ptr(), v) };
+        o
+    };
+    (tree8(lanes(sa)), [tree8(lanes(sx)), tree8(lanes(sy))])
 }
 
 /// `(cos, sin)` of `heading + n pi / 6` for the 12 directions n a walker
@@ -904,4 +971,49 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
 
 fn round2(v: f64) -> f64 {
     (v * 100.0).round() / 100.0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// The batched own-A discount is `green` and its gradient summed over
+    /// the quanta (up to the last bits of `exp`), skips quanta not yet
+    /// emitted, and its AVX-512 lanes give the portable lanes' bits.
+    #[test]
+    fn own_discount_is_the_sum_of_green_terms() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let (d, lambda) = (10.0, 0.001);
+        for n in [0usize, 1, 7, 8, 9, 23] {
+            let t = 50_000.0;
+            let own: Vec<(f64, f64)> = (0..n).map(|k| (if k == 3 { t } else { t - rng.random_range(1.0..8000.0) }, 1e5)).collect();
+            let (dx, dy) = (rng.random_range(-200.0..200.0), rng.random_range(-200.0..200.0));
+            let (a, g) = own_discount(&own, t, d, lambda, dx, dy);
+            let r2 = dx * dx + dy * dy;
+            let (mut ea, mut eg) = (0.0, [0.0, 0.0]);
+            for &(tq, q) in &own {
+                let tau = t - tq;
+                let c = green(q, d, lambda, r2, tau);
+                ea += c;
+                if tau > 0.0 {
+                    eg[0] -= c * dx / (2.0 * d * tau);
+                    eg[1] -= c * dy / (2.0 * d * tau);
+                }
+            }
+            let close = |u: f64, v: f64| (u - v).abs() <= 1e-13 * (u.abs() + v.abs()) + 1e-300;
+            assert!(close(a, ea) && close(g[0], eg[0]) && close(g[1], eg[1]), "{n} quanta: {a} {g:?} vs {ea} {eg:?}");
+            if n > 0 {
+                assert!(a > 0.0);
+            }
+            let slow = own_discount_portable(&own, t, d, lambda, dx, dy);
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: AVX-512F is present (checked).
+                let fast = unsafe { own_discount_avx512(&own, t, d, lambda, dx, dy) };
+                let bits = |(a, g): (f64, [f64; 2])| [a, g[0], g[1]].map(f64::to_bits);
+                assert_eq!(bits(fast), bits(slow), "{n} quanta");
+            }
+        }
+    }
 }

@@ -2227,6 +2227,12 @@ unsafe fn column_sums_avx512<const C: usize>(dom: &Domain, c: &[f32], col0: usiz
 #[target_feature(enable = "avx512f,fma")]
 unsafe fn window_sums_mirrored_avx512(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> Option<[f32; 4]> {
     let len = g.len() + win.di;
+    // The window itself must fit the four chunks the sums are put in (a
+    // batch of 14 default ticks or more has windows of 66 columns and
+    // more, and indexed past them).
+    if len > 4 * RL {
+        return None;
+    }
     let (lo, nx, l) = (win.lo_i, win.nx as isize, len as isize);
     let end = lo + l;
     // Past the left edge, window lane q < m is plane column m - 1 - q and
@@ -2594,7 +2600,9 @@ mod tests {
                     c[dom.idx(i, j)] = rng.random_range(0.0..2.0);
                 }
             }
-            for a in [1usize, 2, 3, 4, 6] {
+            // Up to 16 ticks, the widest batch the parameters allow (its
+            // windows of 74 columns overran the mirrored path's four chunks).
+            for a in [1usize, 2, 3, 4, 6, 16] {
                 let k = TickKernel::new(a as f64 * 5.22, 0.97f64.powi(a as i32));
                 let two = |g: &[f32]| (0..=2 * k.h).map(|m| g[m.abs_diff(k.h)]).collect::<Vec<f32>>();
                 let (g, gv) = (two(&k.gx), two(&k.gy));

@@ -20,6 +20,7 @@
 pub mod bench;
 pub mod contact;
 pub mod engine;
+pub mod expo;
 pub mod field;
 pub mod limits;
 pub mod params;
