@@ -1056,28 +1056,16 @@ mod tests {
         let mut scratch = Vec::new();
         for sigma2 in [5.22, 20.9] {
             let k = TickKernel::new(sigma2, 1.0);
-            let h = k.h as isize;
             for nx in [8usize, 9, 13, 31, 64, 100, 203] {
                 let src: Vec<Vec<f32>> = (0..8).map(|_| (0..nx).map(|_| rng.random::<f32>()).collect()).collect();
                 for (p, n) in [(0, nx), (0, 8.min(nx)), (nx - 8, 8), (nx / 3, nx - nx / 3), (nx / 4, (nx / 2).max(8).min(nx - nx / 4))] {
                     if n < 8 || p + n > nx {
                         continue;
                     }
-                    let want: Vec<Vec<f32>> = src
-                        .iter()
-                        .map(|row| {
-                            let ext: Vec<f32> = (p as isize - h..(p + n) as isize + h).map(|i| row[reflect(i, nx)]).collect();
-                            let mut out = vec![0.0f32; n];
-                            hpass_body(&ext, &mut out, &k.gx);
-                            out
-                        })
-                        .collect();
+                    let want = single_row_passes(&src, p, n, &k);
                     let mut got = vec![vec![0.0f32; n]; 8];
                     let rows: [&[f32]; 8] = std::array::from_fn(|r| src[r].as_slice());
-                    let outs: [&mut [f32]; 8] = {
-                        let mut it = got.iter_mut();
-                        std::array::from_fn(|_| it.next().unwrap().as_mut_slice())
-                    };
+                    let outs = rows_mut::<8>(&mut got);
                     if !hpass8(rows, p, outs, &k.gx, &mut scratch) {
                         return; // not this CPU's path
                     }
@@ -1088,10 +1076,7 @@ mod tests {
                     #[cfg(target_arch = "x86_64")]
                     if std::arch::is_x86_feature_detected!("avx512f") {
                         let mut got = vec![vec![0.0f32; n]; 8];
-                        let outs: [&mut [f32]; 8] = {
-                            let mut it = got.iter_mut();
-                            std::array::from_fn(|_| it.next().unwrap().as_mut_slice())
-                        };
+                        let outs = rows_mut::<8>(&mut got);
                         let hu = k.h;
                         scratch.clear();
                         scratch.resize(8 * (2 * n + 2 * hu), 0.0);
@@ -1117,7 +1102,6 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(14);
         let mut scratch = Vec::new();
         for k in kernels_of_every_tap_remainder(1.0) {
-            let h = k.h as isize;
             let sigma2 = k.variance();
             for nx in [8usize, 9, 13, 31, 64, 100, 203] {
                 let src: Vec<Vec<f32>> = (0..16).map(|_| (0..nx).map(|_| rng.random::<f32>()).collect()).collect();
@@ -1127,21 +1111,10 @@ mod tests {
                     if n < 8 || p + n > nx {
                         continue;
                     }
-                    let want: Vec<Vec<f32>> = src
-                        .iter()
-                        .map(|row| {
-                            let ext: Vec<f32> = (p as isize - h..(p + n) as isize + h).map(|i| row[reflect(i, nx)]).collect();
-                            let mut out = vec![0.0f32; n];
-                            hpass_body(&ext, &mut out, &k.gx);
-                            out
-                        })
-                        .collect();
+                    let want = single_row_passes(&src, p, n, &k);
                     let mut got = vec![vec![0.0f32; n]; 16];
                     let rows: [&[f32]; 16] = std::array::from_fn(|r| src[r].as_slice());
-                    let outs: [&mut [f32]; 16] = {
-                        let mut it = got.iter_mut();
-                        std::array::from_fn(|_| it.next().unwrap().as_mut_slice())
-                    };
+                    let outs = rows_mut::<16>(&mut got);
                     if !hpass16(rows, p, outs, &k.gx, &mut scratch) {
                         return; // not this CPU's path
                     }
@@ -1151,6 +1124,26 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The single-row pass over each row of `src`, extended by its mirror
+    /// images, for outputs `p .. p + n`: what the multi-row passes must give.
+    fn single_row_passes(src: &[Vec<f32>], p: usize, n: usize, k: &TickKernel) -> Vec<Vec<f32>> {
+        let h = k.h as isize;
+        src.iter()
+            .map(|row| {
+                let ext: Vec<f32> = (p as isize - h..(p + n) as isize + h).map(|i| row[reflect(i, row.len())]).collect();
+                let mut out = vec![0.0f32; n];
+                hpass_body(&ext, &mut out, &k.gx);
+                out
+            })
+            .collect()
+    }
+
+    /// The `R` rows of `got` as the output array of a multi-row pass.
+    fn rows_mut<const R: usize>(got: &mut [Vec<f32>]) -> [&mut [f32]; R] {
+        let mut it = got.iter_mut();
+        std::array::from_fn(|_| it.next().expect("R rows").as_mut_slice())
     }
 
     /// Kernels whose half-widths leave every remainder modulo four: the
