@@ -314,14 +314,28 @@ unsafe fn own_discount_avx512(own: &[(f64, f64)], t: f64, d: f64, lambda: f64, d
 }
 
 /// `(cos, sin)` of `heading + n pi / 6` for the 12 directions n a walker
-/// chooses from, computed exactly as the step does, so caching them per
-/// walker changes no bit. A walker moves once every `n_c` draws or more,
-/// so this spares most of the 12 sin/cos pairs a tick would otherwise take.
+/// chooses from: the heading's own `(cos, sin)` rotated by each multiple of
+/// 30 degrees (one `sin_cos` a move instead of twelve; they were 1.5% of a
+/// stripes-80 run). The step moves along these very values, so the cached
+/// directions and the move agree to the bit.
 fn directions(heading: f64) -> [[f64; 2]; 12] {
-    std::array::from_fn(|n| {
-        let th = heading + n as f64 * PI / 6.0;
-        [th.cos(), th.sin()]
-    })
+    const H: f64 = 0.866_025_403_784_438_6; // sqrt(3) / 2, correctly rounded
+    const ROT: [[f64; 2]; 12] = [
+        [1.0, 0.0],
+        [H, 0.5],
+        [0.5, H],
+        [0.0, 1.0],
+        [-0.5, H],
+        [-H, 0.5],
+        [-1.0, 0.0],
+        [-H, -0.5],
+        [-0.5, -H],
+        [0.0, -1.0],
+        [0.5, -H],
+        [H, -0.5],
+    ];
+    let (s, c) = heading.sin_cos();
+    ROT.map(|[rc, rs]| [c * rc - s * rs, s * rc + c * rs])
 }
 
 /// The part of a walker's turn that depends only on where it stands and
@@ -730,6 +744,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                     (site.pos[0] + site.radius * th.cos()).clamp(0.0, w_um),
                     (site.pos[1] + site.radius * th.sin()).clamp(0.0, h_um),
                 ];
+                let dirs = directions(th);
                 st.walker = Some(walkers.len());
                 growing.push(walkers.len());
                 caches.push(ReadCache::default());
@@ -738,8 +753,8 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                     ordinal: st.sent,
                     pos: start,
                     heading: th,
-                    dirs: directions(th),
-                    still: Still::new(prep, &p0, start, th, &directions(th)),
+                    dirs,
+                    still: Still::new(prep, &p0, start, th, &dirs),
                     counters: [0; 12],
                     energy: p.e0 + (p.feeding(st.sent, st.connections) - p.omega) * p.prime_s,
                     length: 0.0,
@@ -977,6 +992,23 @@ fn round2(v: f64) -> f64 {
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
+
+    /// The rotated directions are the twelve headings' cosines and sines
+    /// (and unit vectors): to the reference's own error, the rounding of
+    /// its argument `heading + n pi / 6` (up to 12.6, one ulp 1.8e-15),
+    /// which the rotation does not have.
+    #[test]
+    fn directions_are_the_rotated_headings() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        for _ in 0..2000 {
+            let heading = rng.random_range(0.0..2.0 * PI);
+            for (n, [c, s]) in directions(heading).into_iter().enumerate() {
+                let th = heading + n as f64 * PI / 6.0;
+                assert!((c - th.cos()).abs() < 4e-15 && (s - th.sin()).abs() < 4e-15, "{heading} + {n} pi/6: {c} {s}");
+                assert!((c.hypot(s) - 1.0).abs() < 5e-16);
+            }
+        }
+    }
 
     /// The batched own-A discount is `green` and its gradient summed over
     /// the quanta (up to the last bits of `exp`), skips quanta not yet
