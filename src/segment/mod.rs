@@ -13,6 +13,7 @@
 //! Everything here is deterministic: no randomness, no parallel reductions.
 
 pub mod bench;
+pub mod ccl;
 pub mod cv;
 pub mod graph;
 pub mod load;

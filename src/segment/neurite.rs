@@ -137,29 +137,27 @@ fn hessian_max_body(g: &[f32], w: usize, h: usize, s2_scale: f32, best: &mut [f3
 /// `r > high` and at least `min_px` pixels.
 pub fn hysteresis(r: &Gray, low: f32, high: f32, min_px: usize) -> Result<Vec<u8>> {
     let (w, h) = (r.w, r.h);
-    let lowm: Vec<u8> = r.data.iter().map(|&v| u8::from(v > low)).collect();
-    let m = cv::mask_to_mat(&lowm, w, h)?;
-    let mut lab = Mat::default();
-    let n = opencv::imgproc::connected_components(&m, &mut lab, 8, opencv::core::CV_32S).map_err(cv_err)? as usize;
-    let lab = lab.data_typed::<i32>().map_err(cv_err)?;
-    let mut strong = vec![false; n];
-    let mut count = vec![0usize; n];
-    for i in 0..lab.len() {
-        let l = lab[i] as usize;
-        if l > 0 {
-            count[l] += 1;
-            if r.data[i] > high {
-                strong[l] = true;
-            }
+    // The components by their runs (see [`super::ccl`]), not by OpenCV's
+    // label plane; the low mask itself becomes the output, the runs of the
+    // components that fail cleared.
+    let mut m: Vec<u8> = r.data.iter().map(|&v| u8::from(v > low)).collect();
+    let cc = super::ccl::components8(&m, w, h);
+    let mut strong = vec![false; cc.comps.len()];
+    for run in &cc.runs {
+        let l = run.comp as usize;
+        if !strong[l] {
+            let at = run.y as usize * w;
+            strong[l] = r.data[at + run.x0 as usize..at + run.x1 as usize].iter().any(|&v| v > high);
         }
     }
-    Ok(lab
-        .iter()
-        .map(|&l| {
-            let l = l as usize;
-            u8::from(l > 0 && strong[l] && count[l] >= min_px)
-        })
-        .collect())
+    for run in &cc.runs {
+        let l = run.comp as usize;
+        if !(strong[l] && cc.comps[l].area >= min_px) {
+            let at = run.y as usize * w;
+            m[at + run.x0 as usize..at + run.x1 as usize].fill(0);
+        }
+    }
+    Ok(m)
 }
 
 /// The 8-neighbourhood of the pixel at index `i` (not on the image border)
@@ -339,17 +337,12 @@ pub fn prune(sk: &mut [u8], w: usize, h: usize, spur_px: usize) {
 /// Remove skeleton pieces (8-connected) with fewer than `min_px` pixels:
 /// noise ridges survive hysteresis as short isolated strokes.
 pub fn drop_short(sk: &mut [u8], w: usize, h: usize, min_px: usize) -> Result<()> {
-    let m = cv::mask_to_mat(sk, w, h)?;
-    let mut lab = Mat::default();
-    let n = opencv::imgproc::connected_components(&m, &mut lab, 8, opencv::core::CV_32S).map_err(cv_err)? as usize;
-    let lab = lab.data_typed::<i32>().map_err(cv_err)?;
-    let mut count = vec![0usize; n];
-    for &l in lab {
-        count[l as usize] += 1;
-    }
-    for (v, &l) in sk.iter_mut().zip(lab) {
-        if l > 0 && count[l as usize] < min_px {
-            *v = 0;
+    // By runs (see [`super::ccl`]): no label plane.
+    let cc = super::ccl::components8(sk, w, h);
+    for run in &cc.runs {
+        if cc.comps[run.comp as usize].area < min_px {
+            let at = run.y as usize * w;
+            sk[at + run.x0 as usize..at + run.x1 as usize].fill(0);
         }
     }
     Ok(())

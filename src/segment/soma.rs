@@ -140,23 +140,19 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // Pixels of those regions (empty when there are none).
     let mut inbig: Vec<bool> = Vec::new();
     {
-        let mm = cv::mask_to_mat(&mask, w, h)?;
-        let (mut lab, mut stats, mut centroids) = (Mat::default(), Mat::default(), Mat::default());
-        let n = opencv::imgproc::connected_components_with_stats(&mm, &mut lab, &mut stats, &mut centroids, 8, opencv::core::CV_32S)
-            .map_err(cv_err)? as usize;
-        let lab = lab.data_typed::<i32>().map_err(cv_err)?;
-        let stats = stats.data_typed::<i32>().map_err(cv_err)?;
-        // Only the regions found too large by their area (the last column
-        // of a statistics row) have their pixels gathered; most images have
-        // none, and then the label plane is not read.
+        // Only the regions found too large by their area have their pixels
+        // gathered (from their runs, in raster order); most images have none.
+        let cc = super::ccl::components8(&mask, w, h);
         let big = std::f64::consts::PI * p.r_max * p.r_max;
-        let mut members: Vec<Option<Vec<usize>>> = (0..n).map(|l| (l > 0 && stats[l * 5 + 4] as f64 > big).then(Vec::new)).collect();
+        let mut members: Vec<Option<Vec<usize>>> = cc.comps.iter().enumerate().map(|(l, c)| (l > 0 && c.area as f64 > big).then(Vec::new)).collect();
         if members.iter().any(Option::is_some) {
             inbig = vec![false; w * h];
-            for i in 0..w * h {
-                if let Some(px) = &mut members[lab[i] as usize] {
-                    px.push(i);
-                    inbig[i] = true;
+            for r in &cc.runs {
+                if let Some(px) = &mut members[r.comp as usize] {
+                    for i in r.y as usize * w + r.x0 as usize..r.y as usize * w + r.x1 as usize {
+                        px.push(i);
+                        inbig[i] = true;
+                    }
                 }
             }
         }
@@ -720,18 +716,13 @@ pub fn distance(mask: &[u8], w: usize, h: usize) -> Result<Gray> {
                 .map_err(cv_err)
         })
     };
-    let mut cc = Mat::default();
-    let mut stats = Mat::default();
-    let mut centroids = Mat::default();
-    let n = opencv::imgproc::connected_components_with_stats(&cv::mask_to_mat(mask, w, h)?, &mut cc, &mut stats, &mut centroids, 8, opencv::core::CV_32S)
-        .map_err(cv_err)? as usize;
-    let cc = cc.data_typed::<i32>().map_err(cv_err)?;
-    let stats = stats.data_typed::<i32>().map_err(cv_err)?;
+    // The regions by their runs (see [`super::ccl`]): no label plane is
+    // made, and each region's local mask is set from its runs.
+    let cc = super::ccl::components8(mask, w, h);
+    let n = cc.comps.len();
     let bbox = |l: usize| -> (usize, usize, usize, usize) {
-        // Row l of the statistics: left, top, width, height, area.
-        let s = &stats[l * 5..l * 5 + 5];
-        let (x0, y0) = (s[0] as usize, s[1] as usize);
-        (x0.saturating_sub(1), y0.saturating_sub(1), (x0 + s[2] as usize + 1).min(w), (y0 + s[3] as usize + 1).min(h))
+        let c = &cc.comps[l];
+        (c.x0.saturating_sub(1), c.y0.saturating_sub(1), (c.x1 + 2).min(w), (c.y1 + 2).min(h))
     };
     if (1..n).any(|l| {
         let (_, y0, _, y1) = bbox(l);
@@ -739,26 +730,27 @@ pub fn distance(mask: &[u8], w: usize, h: usize) -> Result<Gray> {
     }) {
         return full();
     }
+    let (starts, order) = cc.by_comp();
     let mut dt = Gray::new(w, h);
     let mut local = Vec::new();
     for l in 1..n {
         let (x0, y0, x1, y1) = bbox(l);
         let (bw, bh) = (x1 - x0, y1 - y0);
+        let runs = || order[starts[l]..starts[l + 1]].iter().map(|&k| cc.runs[k as usize]);
         local.clear();
-        for y in y0..y1 {
-            local.extend(cc[y * w + x0..y * w + x1].iter().map(|&c| u8::from(c as usize == l)));
+        local.resize(bw * bh, 0u8);
+        for r in runs() {
+            let at = (r.y as usize - y0) * bw + r.x0 as usize - x0;
+            local[at..at + (r.x1 - r.x0) as usize].fill(1);
         }
         let src = cv::mask_to_mat(&local, bw, bh)?;
         let d = cv::into_plane(bw, bh, |dst| {
             opencv::imgproc::distance_transform(&src, dst, opencv::imgproc::DIST_L2, opencv::imgproc::DIST_MASK_PRECISE, opencv::core::CV_32F)
                 .map_err(cv_err)
         })?;
-        for y in 0..bh {
-            for x in 0..bw {
-                if local[y * bw + x] != 0 {
-                    dt.data[(y0 + y) * w + x0 + x] = d.data[y * bw + x];
-                }
-            }
+        for r in runs() {
+            let (at, to, len) = ((r.y as usize - y0) * bw + r.x0 as usize - x0, r.y as usize * w + r.x0 as usize, (r.x1 - r.x0) as usize);
+            dt.data[to..to + len].copy_from_slice(&d.data[at..at + len]);
         }
     }
     Ok(dt)
