@@ -118,25 +118,19 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // Peak of every pixel's intensity basin (see [`basin_plane`]), for the
     // flank test below and the shoulder cut.
     let basin_plane = basin_plane(&s, thr_min, p.threshold_z as f32 * sd.max(1e-6));
-    // Pixels above the noise threshold and `frac` of the way from the
-    // background to their local maximum.
-    let above = |frac: f32| -> Vec<u8> {
-        s.data
-            .iter()
-            .zip(&local_max.data)
-            .zip(&over)
-            .map(|((&v, &lm), &over)| u8::from(over && v >= frac * (lm - m) + m))
-            .collect()
-    };
-    let mask = above(0.5);
-    // The extent mask (see below) is cut now, so the planes it is cut
-    // from can go as soon as their other uses are past.
-    let ext_raw = above(0.25);
+    // Pixels above the noise threshold and half of the way from the
+    // background to their local maximum (the core), and a quarter of the
+    // way (the extent mask, see below, cut now so the planes it is cut from
+    // can go as soon as their other uses are past): both in one pass.
+    let (mut mask, mut ext_raw) = (vec![0u8; w * h], vec![0u8; w * h]);
+    for ((((c, e), &v), &lm), &over) in mask.iter_mut().zip(&mut ext_raw).zip(&s.data).zip(&local_max.data).zip(&over) {
+        *c = u8::from(over & (v >= 0.5 * (lm - m) + m));
+        *e = u8::from(over & (v >= 0.25 * (lm - m) + m));
+    }
     // A region far larger than any soma is bright substrate (a stripe, a
     // glial carpet) that the background window could not follow, perhaps
     // with somata on it: its median becomes the local background and the
     // noise and half-maximum tests are applied again above it.
-    let mut mask = mask;
     // Pixels of those regions (empty when there are none).
     let mut inbig: Vec<bool> = Vec::new();
     {
@@ -192,33 +186,48 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // so the second cut's maximum is written over it at that cut's regions.
     let mut shoulder: Vec<u8> = Vec::new();
     if p.shoulders {
-        for i in 0..w * h {
-            if mask[i] != 0 && s.data[i] < 0.5 * (basin_plane[i] - m) + m {
-                mask[i] = 0;
+        // Blocks of 64 pixels outside the opened mask (most of the image)
+        // are passed over whole.
+        for (c, block) in mask.chunks_mut(64).enumerate() {
+            if block.iter().fold(0u8, |a, &v| a | v) == 0 {
+                continue;
+            }
+            for (i, v) in (c * 64..).zip(block.iter_mut()) {
+                if *v != 0 && s.data[i] < 0.5 * (basin_plane[i] - m) + m {
+                    *v = 0;
+                }
             }
         }
         let k3 = opencv::imgproc::get_structuring_element(opencv::imgproc::MORPH_RECT, opencv::core::Size::new(3, 3), opencv::core::Point::new(-1, -1))
             .map_err(cv_err)?;
-        let near = {
-            let mut near = Mat::default();
-            opencv::imgproc::dilate_def(&cv::mask_to_mat(&mask, w, h)?, &mut near, &k3).map_err(cv_err)?;
-            cv::mat_u8(&near)?
-        };
-        let outside = Gray { w, h, data: s.data.iter().zip(&near).map(|(&v, &n)| if n != 0 { m } else { v }).collect() };
+        let mut near_m = Mat::default();
+        opencv::imgproc::dilate_def(&cv::mask_to_mat(&mask, w, h)?, &mut near_m, &k3).map_err(cv_err)?;
+        let near = near_m.data_typed::<u8>().map_err(cv_err)?;
+        let outside = Gray { w, h, data: s.data.iter().zip(near).map(|(&v, &n)| if n != 0 { m } else { v }).collect() };
         let lm2 = window_max(&outside)?;
         drop(outside);
         // Bright substrate measured above its own median stays as it was.
-        let cut: Vec<u8> = (0..w * h)
-            .map(|i| u8::from(near[i] == 0 && !inbig.get(i).copied().unwrap_or(false) && over[i] && s.data[i] >= 0.5 * (lm2.data[i] - m) + m))
-            .collect();
+        // Without such regions (most images) the test runs without
+        // branches, so it vectorises.
+        let cut: Vec<u8> = if inbig.is_empty() {
+            near.iter().zip(&over).zip(&s.data).zip(&lm2.data).map(|(((&n, &o), &v), &l2)| u8::from((n == 0) & o & (v >= 0.5 * (l2 - m) + m))).collect()
+        } else {
+            (0..w * h).map(|i| u8::from(near[i] == 0 && !inbig[i] && over[i] && s.data[i] >= 0.5 * (lm2.data[i] - m) + m)).collect()
+        };
+        drop(near_m);
         let mut opened2 = Mat::default();
         opencv::imgproc::morphology_ex_def(&cv::mask_to_mat(&cut, w, h)?, &mut opened2, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?).map_err(cv_err)?;
         shoulder = cv::mat_u8(&opened2)?;
         drop(opened2);
-        for i in 0..w * h {
-            if shoulder[i] != 0 {
-                mask[i] = 1;
-                local_max.data[i] = lm2.data[i];
+        for (c, block) in shoulder.chunks(64).enumerate() {
+            if block.iter().fold(0u8, |a, &v| a | v) == 0 {
+                continue;
+            }
+            for (i, &v) in (c * 64..).zip(block) {
+                if v != 0 {
+                    mask[i] = 1;
+                    local_max.data[i] = lm2.data[i];
+                }
             }
         }
     }
@@ -310,9 +319,15 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     let flank = |l: usize| -> bool { l > 0 && peak[l] < 0.5 * (basin[l] - m) + m };
     let ring_lab = super::graph::territory(&labels, w, h, 2);
     let mut ring: Vec<Vec<f32>> = vec![Vec::new(); n + 1];
-    for i in 0..w * h {
-        if labels[i] == 0 && ring_lab[i] != 0 {
-            ring[ring_lab[i] as usize].push(s.data[i]);
+    // Runs of 16 pixels of no territory are passed over whole.
+    for (c, block) in ring_lab.chunks(16).enumerate() {
+        if block.iter().fold(0u32, |a, &l| a | l) == 0 {
+            continue;
+        }
+        for (i, &r) in (c * 16..).zip(block) {
+            if labels[i] == 0 && r != 0 {
+                ring[r as usize].push(s.data[i]);
+            }
         }
     }
     drop(ring_lab);
@@ -335,12 +350,17 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         let mut opened = Mat::default();
         opencv::imgproc::morphology_ex_def(&cv::mask_to_mat(&ext_raw, w, h)?, &mut opened, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?)
             .map_err(cv_err)?;
-        let ext = cv::mat_u8(&opened)?;
+        let ext = opened.data_typed::<u8>().map_err(cv_err)?;
         let grow = (0.5 * p.r_min).ceil().max(1.0) as u32;
         let mut area_ext = area.clone();
         // Grown in the label plane itself, the pixels taken listed and
         // cleared again afterwards, rather than in a copy of the plane.
-        let seeds: Vec<usize> = (0..w * h).filter(|&i| labels[i] != 0).collect();
+        let mut seeds: Vec<usize> = Vec::new();
+        for (c, block) in labels.chunks(16).enumerate() {
+            if block.iter().fold(0u32, |a, &l| a | l) != 0 {
+                seeds.extend((c * 16..).zip(block).filter(|(_, &l)| l != 0).map(|(i, _)| i));
+            }
+        }
         let mut taken = Vec::new();
         grow4(w, h, seeds, grow, |i, j| {
             if labels[j] == 0 && ext[j] != 0 {
@@ -382,7 +402,12 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
             blobs.push(Blob { label: new, x_px: sx[l] / a, y_px: sy[l] / a, area_px: area[l], inscribed_px: inscribed[l] as f64 });
         }
     }
-    let mut labels: Vec<u32> = labels.into_iter().map(|l| remap[l as usize]).collect();
+    // In place, passing over runs of 16 background pixels (label 0 stays 0).
+    for block in labels.chunks_mut(16) {
+        if block.iter().fold(0u32, |a, &l| a | l) != 0 {
+            block.iter_mut().for_each(|l| *l = remap[*l as usize]);
+        }
+    }
     if p.r_small < p.r_min {
         let small = small_somata(&s, &mm, &ext_raw, &labels, SmallPx { r_small: p.r_small, r_max: p.r_min, r_open_main: r_open, m, sd, threshold_z: p.threshold_z, ring_max: p.small_ring_max, extent: p.small_extent })?;
         for (px, b) in small {
@@ -422,7 +447,9 @@ fn split_elongated(labels: &mut [u32], n: usize, w: usize, h: usize, r_min: f64)
     let mut mom = vec![[0f64; 6]; n + 1];
     let mut bbox = vec![(usize::MAX, usize::MAX, 0usize, 0usize); n + 1];
     for y in 0..h {
-        for x in 0..w {
+        // Runs of 16 background pixels are passed over whole; the pixels
+        // of regions are met in raster order still.
+        for x in (0..w).step_by(16).filter(|&x0| labels[y * w + x0..y * w + (x0 + 16).min(w)].iter().fold(0u32, |a, &l| a | l) != 0).flat_map(|x0| x0..(x0 + 16).min(w)) {
             let l = labels[y * w + x] as usize;
             if l == 0 {
                 continue;
@@ -590,10 +617,21 @@ pub fn basin_plane(s: &Gray, thr: f32, dynamic: f32) -> Vec<f32> {
     // several times faster than comparing through the image. The keys are
     // made in index order, so a stable sort by the value alone orders them
     // as a sort of the whole key would.
-    // Counted first, so the keys are made in one block of their exact size
-    // rather than one grown (and copied) by doubling.
-    let mut order: Vec<u64> = Vec::with_capacity(s.data.iter().filter(|&&v| v > thr).count());
-    order.extend((0..w * h).filter(|&i| s.data[i] > thr).map(|i| (u64::from(!cv::total_order_bits(s.data[i])) << 32) | i as u64));
+    // One pass without branches: every pixel's key is written at the end
+    // of the list and the end moves on only for a pixel above `thr` (the
+    // branch of a filter mispredicts on a fifth of the pixels). The block
+    // is reserved for every pixel but only the part written is touched.
+    let mut order: Vec<u64> = Vec::with_capacity(w * h);
+    let mut len = 0;
+    {
+        let spare = &mut order.spare_capacity_mut()[..w * h];
+        for (i, &v) in s.data[..w * h].iter().enumerate() {
+            spare[len.min(w * h - 1)].write((u64::from(!cv::total_order_bits(v)) << 32) | i as u64);
+            len += usize::from(v > thr);
+        }
+    }
+    // SAFETY: the first `len` keys were written (each before its end moved past it).
+    unsafe { order.set_len(len) };
     radix_sort_high(&mut order);
     const NONE: u32 = u32::MAX;
     // Basin of each flooded pixel (as first joined), parent links between
@@ -806,28 +844,19 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, ext_raw: &[u8], 
     }
     let mut opened = Mat::default();
     opencv::imgproc::morphology_ex_def(mm, &mut opened, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?).map_err(cv_err)?;
-    let mut cc = Mat::default();
-    let n = opencv::imgproc::connected_components(&opened, &mut cc, 8, opencv::core::CV_32S).map_err(cv_err)? as usize;
-    let cc = cc.data_typed::<i32>().map_err(cv_err)?;
+    // The regions by their runs (see [`super::ccl`]), without a label plane.
+    let opened = opened.data_typed::<u8>().map_err(cv_err)?;
+    let cc = super::ccl::components8(opened, w, h);
+    let n = cc.comps.len();
     let mut members: Vec<Vec<usize>> = vec![Vec::new(); n];
     let mut near_soma = vec![false; n];
-    for y in 0..h {
-        for x in 0..w {
-            let c = cc[y * w + x] as usize;
-            if c == 0 {
-                continue;
-            }
-            members[c].push(y * w + x);
-            if !near_soma[c] {
-                'n: for ny in y.saturating_sub(1)..(y + 2).min(h) {
-                    for nx in x.saturating_sub(1)..(x + 2).min(w) {
-                        if labels[ny * w + nx] != 0 {
-                            near_soma[c] = true;
-                            break 'n;
-                        }
-                    }
-                }
-            }
+    for r in &cc.runs {
+        let (c, y, x0, x1) = (r.comp as usize, r.y as usize, r.x0 as usize, r.x1 as usize);
+        members[c].extend(y * w + x0..y * w + x1);
+        // A soma within the 3 x 3 neighbourhood of a pixel of the run.
+        if !near_soma[c] {
+            let (nx0, nx1) = (x0.saturating_sub(1), (x1 + 1).min(w));
+            near_soma[c] = (y.saturating_sub(1)..(y + 2).min(h)).any(|ny| labels[ny * w + nx0..ny * w + nx1].iter().any(|&l| l != 0));
         }
     }
     // A region that is just one imprint of the opening's disc has the
@@ -870,7 +899,9 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, ext_raw: &[u8], 
                 return false;
             }
             let mut seen: std::collections::HashSet<usize> = px.iter().copied().collect();
-            grow4(w, h, px.iter().copied(), grow, |_, j| ext[j] != 0 && labels[j] == 0 && (cc[j] == 0 || cc[j] as usize == c) && seen.insert(j));
+            // A pixel of another region is not taken, nor one of this
+            // region (already seen): only pixels outside the opened mask.
+            grow4(w, h, px.iter().copied(), grow, |_, j| ext[j] != 0 && labels[j] == 0 && opened[j] == 0 && seen.insert(j));
             seen.len() as f64 >= a_min
         })
         .collect();
@@ -1017,26 +1048,30 @@ pub fn find_markers(dt: &Gray, geo: &Gray, mask: &[u8], r_min: f64) -> Vec<(usiz
     let (w, h) = (dt.w, dt.h);
     let floor = (0.5 * r_min) as f32;
     let mut cand = Vec::new();
-    for y in 1..h.saturating_sub(1) {
-        for x in 1..w.saturating_sub(1) {
-            let i = y * w + x;
-            let v = dt.data[i];
-            if mask[i] == 0 || v < floor {
-                continue;
-            }
-            let mut is_max = true;
-            'n: for dy in -1i64..=1 {
-                for dx in -1i64..=1 {
-                    let j = ((y as i64 + dy) as usize) * w + (x as i64 + dx) as usize;
-                    if dt.data[j] > v {
-                        is_max = false;
-                        break 'n;
-                    }
+    // Only the mask's pixels off the image border, found by passing over
+    // blocks of 64 empty bytes whole (the candidates are sorted below, so
+    // the order they are met in does not matter).
+    for i in cv::nonzero_indices(&mask[..w * h]) {
+        let (x, y) = (i % w, i / w);
+        if x == 0 || y == 0 || x + 1 >= w || y + 1 >= h {
+            continue;
+        }
+        let v = dt.data[i];
+        if v < floor {
+            continue;
+        }
+        let mut is_max = true;
+        'n: for dy in -1i64..=1 {
+            for dx in -1i64..=1 {
+                let j = ((y as i64 + dy) as usize) * w + (x as i64 + dx) as usize;
+                if dt.data[j] > v {
+                    is_max = false;
+                    break 'n;
                 }
             }
-            if is_max {
-                cand.push((v, x, y));
-            }
+        }
+        if is_max {
+            cand.push((v, x, y));
         }
     }
     cand.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.2.cmp(&b.2)).then(a.1.cmp(&b.1)));
