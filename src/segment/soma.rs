@@ -113,11 +113,11 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     let thr_min = thr_px.iter().fold(thr, |a, &b| a.min(b));
     // Every later use of the threshold plane is the one test of a pixel
     // against it: kept as a byte per pixel, the plane itself goes.
-    let over: Vec<bool> = s.data.iter().zip(&thr_px).map(|(&v, &t)| v > t).collect();
+    let mut over: Vec<bool> = s.data.iter().zip(&thr_px).map(|(&v, &t)| v > t).collect();
     drop(thr_px);
-    // Peak of every pixel's intensity basin (see [`basin_plane`]), for the
+    // Peak of every pixel's intensity basin (see [`basins`]), for the
     // flank test below and the shoulder cut.
-    let basin_plane = basin_plane(&s, thr_min, p.threshold_z as f32 * sd.max(1e-6));
+    let basins = basins(&s, thr_min, p.threshold_z as f32 * sd.max(1e-6));
     // Pixels above the noise threshold and half of the way from the
     // background to their local maximum (the core), and a quarter of the
     // way (the extent mask, see below, cut now so the planes it is cut from
@@ -184,7 +184,8 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // regions are measured for the marker surface against that maximum.
     // Past this cut the local maximum is read only by the marker surface,
     // so the second cut's maximum is written over it at that cut's regions.
-    let mut shoulder: Vec<u8> = Vec::new();
+    let mut shoulder_m = Mat::default();
+    let mut shoulder: &[u8] = &[];
     if p.shoulders {
         // Blocks of 64 pixels outside the opened mask (most of the image)
         // are passed over whole.
@@ -193,7 +194,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
                 continue;
             }
             for (i, v) in (c * 64..).zip(block.iter_mut()) {
-                if *v != 0 && s.data[i] < 0.5 * (basin_plane[i] - m) + m {
+                if *v != 0 && s.data[i] < 0.5 * (basins.peak(&s, i) - m) + m {
                     *v = 0;
                 }
             }
@@ -207,18 +208,25 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         let lm2 = window_max(&outside)?;
         drop(outside);
         // Bright substrate measured above its own median stays as it was.
-        // Without such regions (most images) the test runs without
-        // branches, so it vectorises.
-        let cut: Vec<u8> = if inbig.is_empty() {
-            near.iter().zip(&over).zip(&s.data).zip(&lm2.data).map(|(((&n, &o), &v), &l2)| u8::from((n == 0) & o & (v >= 0.5 * (l2 - m) + m))).collect()
+        // The tests are combined without branches, so the loops vectorise.
+        // The cut is made in the plane of the noise test, whose last use it
+        // is, rather than in a fresh one.
+        if inbig.is_empty() {
+            for (((o, &n), &v), &l2) in over.iter_mut().zip(near).zip(&s.data).zip(&lm2.data) {
+                *o = (n == 0) & *o & (v >= 0.5 * (l2 - m) + m);
+            }
         } else {
-            (0..w * h).map(|i| u8::from(near[i] == 0 && !inbig[i] && over[i] && s.data[i] >= 0.5 * (lm2.data[i] - m) + m)).collect()
-        };
+            for ((((o, &n), &b), &v), &l2) in over.iter_mut().zip(near).zip(&inbig).zip(&s.data).zip(&lm2.data) {
+                *o = (n == 0) & !b & *o & (v >= 0.5 * (l2 - m) + m);
+            }
+        }
         drop(near_m);
-        let mut opened2 = Mat::default();
-        opencv::imgproc::morphology_ex_def(&cv::mask_to_mat(&cut, w, h)?, &mut opened2, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?).map_err(cv_err)?;
-        shoulder = cv::mat_u8(&opened2)?;
-        drop(opened2);
+        // SAFETY: a bool is a byte holding 0 or 1, so the plane read as
+        // bytes is the 0/1 mask of the cut.
+        let cut: &[u8] = unsafe { std::slice::from_raw_parts(over.as_ptr().cast::<u8>(), over.len()) };
+        opencv::imgproc::morphology_ex_def(&cv::mask_to_mat(cut, w, h)?, &mut shoulder_m, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?).map_err(cv_err)?;
+        // Read in its Mat, not copied out.
+        shoulder = shoulder_m.data_typed::<u8>().map_err(cv_err)?;
         for (c, block) in shoulder.chunks(64).enumerate() {
             if block.iter().fold(0u8, |a, &v| a | v) == 0 {
                 continue;
@@ -314,23 +322,50 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // keeps its own basin when its peak rises `threshold_z` noise sigmas
     // above the saddle between them (the same test as against the
     // background), and then is measured against itself.
-    let basin: Vec<f32> = peak_at.iter().map(|&i| basin_plane[i]).collect();
-    drop(basin_plane);
+    let basin: Vec<f32> = peak_at.iter().map(|&i| basins.peak(&s, i)).collect();
+    drop(basins);
     let flank = |l: usize| -> bool { l > 0 && peak[l] < 0.5 * (basin[l] - m) + m };
-    let ring_lab = super::graph::territory(&labels, w, h, 2);
-    let mut ring: Vec<Vec<f32>> = vec![Vec::new(); n + 1];
-    // Runs of 16 pixels of no territory are passed over whole.
-    for (c, block) in ring_lab.chunks(16).enumerate() {
-        if block.iter().fold(0u32, |a, &l| a | l) == 0 {
-            continue;
-        }
-        for (i, &r) in (c * 16..).zip(block) {
-            if labels[i] == 0 && r != 0 {
-                ring[r as usize].push(s.data[i]);
-            }
+    // The ring is the growth of [`super::graph::territory`] by two pixels
+    // (the same seeds in index order, the same neighbour order, so each
+    // pixel takes the same soma), made in the label plane itself: the
+    // pixels taken are listed as they are reached and cleared afterwards,
+    // rather than a copy of the plane made and scanned. Only the ring's
+    // median and size are used, which do not depend on the order its
+    // pixels are listed in.
+    let mut seeds: Vec<usize> = Vec::new();
+    for (c, block) in labels.chunks(16).enumerate() {
+        if block.iter().fold(0u32, |a, &l| a | l) != 0 {
+            seeds.extend((c * 16..).zip(block).filter(|(_, &l)| l != 0).map(|(i, _)| i));
         }
     }
-    drop(ring_lab);
+    let mut ring: Vec<Vec<f32>> = vec![Vec::new(); n + 1];
+    {
+        let mut level = seeds.clone();
+        let (mut next, mut taken) = (Vec::new(), Vec::new());
+        for _ in 0..2 {
+            next.clear();
+            for &i in &level {
+                let (x, y, l) = (i % w, i / w, labels[i]);
+                for (dx, dy) in super::neurite::OFFS {
+                    let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+                    if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
+                        continue;
+                    }
+                    let j = ny as usize * w + nx as usize;
+                    if labels[j] == 0 {
+                        labels[j] = l;
+                        next.push(j);
+                    }
+                }
+            }
+            taken.extend_from_slice(&next);
+            std::mem::swap(&mut level, &mut next);
+        }
+        for j in taken {
+            ring[labels[j] as usize].push(s.data[j]);
+            labels[j] = 0;
+        }
+    }
     let stands_out = |l: usize| -> bool {
         if ring[l].is_empty() {
             return true;
@@ -355,12 +390,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         let mut area_ext = area.clone();
         // Grown in the label plane itself, the pixels taken listed and
         // cleared again afterwards, rather than in a copy of the plane.
-        let mut seeds: Vec<usize> = Vec::new();
-        for (c, block) in labels.chunks(16).enumerate() {
-            if block.iter().fold(0u32, |a, &l| a | l) != 0 {
-                seeds.extend((c * 16..).zip(block).filter(|(_, &l)| l != 0).map(|(i, _)| i));
-            }
-        }
+        // The seeds are the ring's, listed above.
         let mut taken = Vec::new();
         grow4(w, h, seeds, grow, |i, j| {
             if labels[j] == 0 && ext[j] != 0 {
@@ -608,9 +638,37 @@ pub fn local_threshold(s: &Gray, win: usize, z: f32, sd_floor: f32, thr_max: f32
 /// pixels or more (far beyond the default limits) every pixel is its own
 /// peak, and no region is taken for a flank.
 pub fn basin_plane(s: &Gray, thr: f32, dynamic: f32) -> Vec<f32> {
+    let b = basins(s, thr, dynamic);
+    (0..s.data.len()).map(|i| b.peak(s, i)).collect()
+}
+
+/// [`basin_plane`] as each pixel's basin and each basin's peak, read at the
+/// pixels asked for: the soma stage reads it only at the pixels of its
+/// masks, a few percent of the image, and the plane of peaks (a full pass
+/// and 16 MB of fresh pages at 2048 x 2048) is not made.
+pub struct Basins {
+    /// Basin of each pixel, `u32::MAX` for a pixel that is its own peak;
+    /// empty when every pixel is.
+    basin: Vec<u32>,
+    top: Vec<f32>,
+}
+
+impl Basins {
+    /// The peak of the basin of pixel `i` of `s`, the image the basins are of.
+    #[inline]
+    pub fn peak(&self, s: &Gray, i: usize) -> f32 {
+        match self.basin.get(i) {
+            Some(&b) if b != u32::MAX => self.top[b as usize],
+            _ => s.data[i],
+        }
+    }
+}
+
+/// See [`basin_plane`].
+pub fn basins(s: &Gray, thr: f32, dynamic: f32) -> Basins {
     let (w, h) = (s.w, s.h);
     if w * h >= u32::MAX as usize {
-        return s.data.clone();
+        return Basins { basin: Vec::new(), top: Vec::new() };
     }
     // Sort keys: the value's bits mapped to an unsigned order (flipped, so
     // brightest first) above the pixel index; sorting plain integers is
@@ -697,7 +755,7 @@ pub fn basin_plane(s: &Gray, thr: f32, dynamic: f32) -> Vec<f32> {
         }
     }
     let top: Vec<f32> = (0..parent.len() as u32).map(|b| peak[root(&mut parent, b) as usize]).collect();
-    basin.iter().zip(&s.data).map(|(&b, &v)| if b == NONE { v } else { top[b as usize] }).collect()
+    Basins { basin, top }
 }
 
 /// Stable sort of `keys` by their upper 32 bits: a least-significant-digit
