@@ -109,12 +109,16 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // dim somata in the sparser parts fall below a threshold they clear
     // against their own surroundings. The threshold is lowered, never
     // raised, to the level measured in blocks of the image.
-    let thr_px = local_threshold(&s, p.noise_window.round().max(8.0) as usize, p.threshold_z as f32, 0.25 * sd, thr);
-    let thr_min = thr_px.iter().fold(thr, |a, &b| a.min(b));
-    // Every later use of the threshold plane is the one test of a pixel
-    // against it: kept as a byte per pixel, the plane itself goes.
-    let mut over: Vec<bool> = s.data.iter().zip(&thr_px).map(|(&v, &t)| v > t).collect();
-    drop(thr_px);
+    // Every later use of the threshold is the one test of a pixel against
+    // it: kept as a byte per pixel, made row by row as the thresholds are,
+    // so no plane of them is made. The lowest threshold is folded in the
+    // same raster order as over a plane.
+    let mut thr_min = thr;
+    let mut over: Vec<bool> = Vec::with_capacity(w * h);
+    local_threshold_rows(&s, p.noise_window.round().max(8.0) as usize, p.threshold_z as f32, 0.25 * sd, thr, |y, t| {
+        thr_min = t.iter().fold(thr_min, |a, &b| a.min(b));
+        over.extend(s.data[y * w..(y + 1) * w].iter().zip(t).map(|(&v, &t)| v > t));
+    });
     // Peak of every pixel's intensity basin (see [`basins`]), for the
     // flank test below and the shoulder cut.
     let basins = basins(&s, thr_min, p.threshold_z as f32 * sd.max(1e-6));
@@ -584,9 +588,18 @@ fn split_elongated(labels: &mut [u32], n: usize, w: usize, h: usize, r_min: f64)
 /// every pixel above its median through. Somata and neurites in a block
 /// are a minority of its pixels and move its median and MAD little.
 pub fn local_threshold(s: &Gray, win: usize, z: f32, sd_floor: f32, thr_max: f32) -> Vec<f32> {
+    let mut out = Vec::with_capacity(s.w * s.h);
+    local_threshold_rows(s, win, z, sd_floor, thr_max, |_, row| out.extend_from_slice(row));
+    out
+}
+
+/// [`local_threshold`] handed to `f` one row at a time (row index, the
+/// row's thresholds), for a caller that tests each pixel against its
+/// threshold once and needs no plane of them.
+pub fn local_threshold_rows(s: &Gray, win: usize, z: f32, sd_floor: f32, thr_max: f32, mut f: impl FnMut(usize, &[f32])) {
     let (w, h) = (s.w, s.h);
     if w == 0 || h == 0 {
-        return Vec::new();
+        return;
     }
     let win = win.max(8);
     let (bw, bh) = (w.div_ceil(win), h.div_ceil(win));
@@ -615,16 +628,17 @@ pub fn local_threshold(s: &Gray, win: usize, z: f32, sd_floor: f32, thr_max: f32
     // changes once per block: it is made once per pair, and each pixel row
     // only blends the two.
     let along_x = |by: usize| -> Vec<f32> { xs.iter().map(|&(x0, x1, fx)| bt[by * bw + x0] * (1.0 - fx) + bt[by * bw + x1] * fx).collect() };
-    let mut out = Vec::with_capacity(w * h);
+    let mut row = Vec::with_capacity(w);
     let (mut pair, mut a, mut b) = ((usize::MAX, usize::MAX), Vec::new(), Vec::new());
     for y in 0..h {
         let (y0, y1, fy) = coord(y, bh);
         if (y0, y1) != pair {
             (pair, a, b) = ((y0, y1), along_x(y0), along_x(y1));
         }
-        out.extend(a.iter().zip(&b).map(|(&a, &b)| (a * (1.0 - fy) + b * fy).min(thr_max)));
+        row.clear();
+        row.extend(a.iter().zip(&b).map(|(&a, &b)| (a * (1.0 - fy) + b * fy).min(thr_max)));
+        f(y, &row);
     }
-    out
 }
 
 /// The peak of the intensity basin of every pixel, as a plane (a pixel at
