@@ -109,54 +109,48 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // dim somata in the sparser parts fall below a threshold they clear
     // against their own surroundings. The threshold is lowered, never
     // raised, to the level measured in blocks of the image.
-    let thr_px = local_threshold(&s, p.noise_window.round().max(8.0) as usize, p.threshold_z as f32, 0.25 * sd, thr);
-    let thr_min = thr_px.iter().fold(thr, |a, &b| a.min(b));
-    // Every later use of the threshold plane is the one test of a pixel
-    // against it: kept as a byte per pixel, the plane itself goes.
-    let over: Vec<bool> = s.data.iter().zip(&thr_px).map(|(&v, &t)| v > t).collect();
-    drop(thr_px);
-    // Peak of every pixel's intensity basin (see [`basin_plane`]), for the
+    // Every later use of the threshold is the one test of a pixel against
+    // it: kept as a byte per pixel, made row by row as the thresholds are,
+    // so no plane of them is made. The lowest threshold is folded in the
+    // same raster order as over a plane.
+    let mut thr_min = thr;
+    let mut over: Vec<bool> = Vec::with_capacity(w * h);
+    local_threshold_rows(&s, p.noise_window.round().max(8.0) as usize, p.threshold_z as f32, 0.25 * sd, thr, |y, t| {
+        thr_min = t.iter().fold(thr_min, |a, &b| a.min(b));
+        over.extend(s.data[y * w..(y + 1) * w].iter().zip(t).map(|(&v, &t)| v > t));
+    });
+    // Peak of every pixel's intensity basin (see [`basins`]), for the
     // flank test below and the shoulder cut.
-    let basin_plane = basin_plane(&s, thr_min, p.threshold_z as f32 * sd.max(1e-6));
-    // Pixels above the noise threshold and `frac` of the way from the
-    // background to their local maximum.
-    let above = |frac: f32| -> Vec<u8> {
-        s.data
-            .iter()
-            .zip(&local_max.data)
-            .zip(&over)
-            .map(|((&v, &lm), &over)| u8::from(over && v >= frac * (lm - m) + m))
-            .collect()
-    };
-    let mask = above(0.5);
-    // The extent mask (see below) is cut now, so the planes it is cut
-    // from can go as soon as their other uses are past.
-    let ext_raw = above(0.25);
+    let basins = basins(&s, thr_min, p.threshold_z as f32 * sd.max(1e-6));
+    // Pixels above the noise threshold and half of the way from the
+    // background to their local maximum (the core), and a quarter of the
+    // way (the extent mask, see below, cut now so the planes it is cut from
+    // can go as soon as their other uses are past): both in one pass.
+    let (mut mask, mut ext_raw) = (vec![0u8; w * h], vec![0u8; w * h]);
+    for ((((c, e), &v), &lm), &over) in mask.iter_mut().zip(&mut ext_raw).zip(&s.data).zip(&local_max.data).zip(&over) {
+        *c = u8::from(over & (v >= 0.5 * (lm - m) + m));
+        *e = u8::from(over & (v >= 0.25 * (lm - m) + m));
+    }
     // A region far larger than any soma is bright substrate (a stripe, a
     // glial carpet) that the background window could not follow, perhaps
     // with somata on it: its median becomes the local background and the
     // noise and half-maximum tests are applied again above it.
-    let mut mask = mask;
     // Pixels of those regions (empty when there are none).
     let mut inbig: Vec<bool> = Vec::new();
     {
-        let mm = cv::mask_to_mat(&mask, w, h)?;
-        let (mut lab, mut stats, mut centroids) = (Mat::default(), Mat::default(), Mat::default());
-        let n = opencv::imgproc::connected_components_with_stats(&mm, &mut lab, &mut stats, &mut centroids, 8, opencv::core::CV_32S)
-            .map_err(cv_err)? as usize;
-        let lab = lab.data_typed::<i32>().map_err(cv_err)?;
-        let stats = stats.data_typed::<i32>().map_err(cv_err)?;
-        // Only the regions found too large by their area (the last column
-        // of a statistics row) have their pixels gathered; most images have
-        // none, and then the label plane is not read.
+        // Only the regions found too large by their area have their pixels
+        // gathered (from their runs, in raster order); most images have none.
+        let cc = super::ccl::components8(&mask, w, h);
         let big = std::f64::consts::PI * p.r_max * p.r_max;
-        let mut members: Vec<Option<Vec<usize>>> = (0..n).map(|l| (l > 0 && stats[l * 5 + 4] as f64 > big).then(Vec::new)).collect();
+        let mut members: Vec<Option<Vec<usize>>> = cc.comps.iter().enumerate().map(|(l, c)| (l > 0 && c.area as f64 > big).then(Vec::new)).collect();
         if members.iter().any(Option::is_some) {
             inbig = vec![false; w * h];
-            for i in 0..w * h {
-                if let Some(px) = &mut members[lab[i] as usize] {
-                    px.push(i);
-                    inbig[i] = true;
+            for r in &cc.runs {
+                if let Some(px) = &mut members[r.comp as usize] {
+                    for i in r.y as usize * w + r.x0 as usize..r.y as usize * w + r.x1 as usize {
+                        px.push(i);
+                        inbig[i] = true;
+                    }
                 }
             }
         }
@@ -194,35 +188,58 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // regions are measured for the marker surface against that maximum.
     // Past this cut the local maximum is read only by the marker surface,
     // so the second cut's maximum is written over it at that cut's regions.
-    let mut shoulder: Vec<u8> = Vec::new();
+    let mut shoulder_m = Mat::default();
+    let mut shoulder: &[u8] = &[];
     if p.shoulders {
-        for i in 0..w * h {
-            if mask[i] != 0 && s.data[i] < 0.5 * (basin_plane[i] - m) + m {
-                mask[i] = 0;
+        // Blocks of 64 pixels outside the opened mask (most of the image)
+        // are passed over whole.
+        for (c, block) in mask.chunks_mut(64).enumerate() {
+            if block.iter().fold(0u8, |a, &v| a | v) == 0 {
+                continue;
+            }
+            for (i, v) in (c * 64..).zip(block.iter_mut()) {
+                if *v != 0 && s.data[i] < 0.5 * (basins.peak(&s, i) - m) + m {
+                    *v = 0;
+                }
             }
         }
         let k3 = opencv::imgproc::get_structuring_element(opencv::imgproc::MORPH_RECT, opencv::core::Size::new(3, 3), opencv::core::Point::new(-1, -1))
             .map_err(cv_err)?;
-        let near = {
-            let mut near = Mat::default();
-            opencv::imgproc::dilate_def(&cv::mask_to_mat(&mask, w, h)?, &mut near, &k3).map_err(cv_err)?;
-            cv::mat_u8(&near)?
-        };
-        let outside = Gray { w, h, data: s.data.iter().zip(&near).map(|(&v, &n)| if n != 0 { m } else { v }).collect() };
+        let mut near_m = Mat::default();
+        opencv::imgproc::dilate_def(&cv::mask_to_mat(&mask, w, h)?, &mut near_m, &k3).map_err(cv_err)?;
+        let near = near_m.data_typed::<u8>().map_err(cv_err)?;
+        let outside = Gray { w, h, data: s.data.iter().zip(near).map(|(&v, &n)| if n != 0 { m } else { v }).collect() };
         let lm2 = window_max(&outside)?;
         drop(outside);
         // Bright substrate measured above its own median stays as it was.
-        let cut: Vec<u8> = (0..w * h)
-            .map(|i| u8::from(near[i] == 0 && !inbig.get(i).copied().unwrap_or(false) && over[i] && s.data[i] >= 0.5 * (lm2.data[i] - m) + m))
-            .collect();
-        let mut opened2 = Mat::default();
-        opencv::imgproc::morphology_ex_def(&cv::mask_to_mat(&cut, w, h)?, &mut opened2, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?).map_err(cv_err)?;
-        shoulder = cv::mat_u8(&opened2)?;
-        drop(opened2);
-        for i in 0..w * h {
-            if shoulder[i] != 0 {
-                mask[i] = 1;
-                local_max.data[i] = lm2.data[i];
+        // The tests are combined without branches, so the loops vectorise.
+        // The cut is made in the plane of the noise test, whose last use it
+        // is, rather than in a fresh one.
+        if inbig.is_empty() {
+            for (((o, &n), &v), &l2) in over.iter_mut().zip(near).zip(&s.data).zip(&lm2.data) {
+                *o = (n == 0) & *o & (v >= 0.5 * (l2 - m) + m);
+            }
+        } else {
+            for ((((o, &n), &b), &v), &l2) in over.iter_mut().zip(near).zip(&inbig).zip(&s.data).zip(&lm2.data) {
+                *o = (n == 0) & !b & *o & (v >= 0.5 * (l2 - m) + m);
+            }
+        }
+        drop(near_m);
+        // SAFETY: a bool is a byte holding 0 or 1, so the plane read as
+        // bytes is the 0/1 mask of the cut.
+        let cut: &[u8] = unsafe { std::slice::from_raw_parts(over.as_ptr().cast::<u8>(), over.len()) };
+        opencv::imgproc::morphology_ex_def(&cv::mask_to_mat(cut, w, h)?, &mut shoulder_m, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?).map_err(cv_err)?;
+        // Read in its Mat, not copied out.
+        shoulder = shoulder_m.data_typed::<u8>().map_err(cv_err)?;
+        for (c, block) in shoulder.chunks(64).enumerate() {
+            if block.iter().fold(0u8, |a, &v| a | v) == 0 {
+                continue;
+            }
+            for (i, &v) in (c * 64..).zip(block) {
+                if v != 0 {
+                    mask[i] = 1;
+                    local_max.data[i] = lm2.data[i];
+                }
             }
         }
     }
@@ -309,17 +326,50 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // keeps its own basin when its peak rises `threshold_z` noise sigmas
     // above the saddle between them (the same test as against the
     // background), and then is measured against itself.
-    let basin: Vec<f32> = peak_at.iter().map(|&i| basin_plane[i]).collect();
-    drop(basin_plane);
+    let basin: Vec<f32> = peak_at.iter().map(|&i| basins.peak(&s, i)).collect();
+    drop(basins);
     let flank = |l: usize| -> bool { l > 0 && peak[l] < 0.5 * (basin[l] - m) + m };
-    let ring_lab = super::graph::territory(&labels, w, h, 2);
-    let mut ring: Vec<Vec<f32>> = vec![Vec::new(); n + 1];
-    for i in 0..w * h {
-        if labels[i] == 0 && ring_lab[i] != 0 {
-            ring[ring_lab[i] as usize].push(s.data[i]);
+    // The ring is the growth of [`super::graph::territory`] by two pixels
+    // (the same seeds in index order, the same neighbour order, so each
+    // pixel takes the same soma), made in the label plane itself: the
+    // pixels taken are listed as they are reached and cleared afterwards,
+    // rather than a copy of the plane made and scanned. Only the ring's
+    // median and size are used, which do not depend on the order its
+    // pixels are listed in.
+    let mut seeds: Vec<usize> = Vec::new();
+    for (c, block) in labels.chunks(16).enumerate() {
+        if block.iter().fold(0u32, |a, &l| a | l) != 0 {
+            seeds.extend((c * 16..).zip(block).filter(|(_, &l)| l != 0).map(|(i, _)| i));
         }
     }
-    drop(ring_lab);
+    let mut ring: Vec<Vec<f32>> = vec![Vec::new(); n + 1];
+    {
+        let mut level = seeds.clone();
+        let (mut next, mut taken) = (Vec::new(), Vec::new());
+        for _ in 0..2 {
+            next.clear();
+            for &i in &level {
+                let (x, y, l) = (i % w, i / w, labels[i]);
+                for (dx, dy) in super::neurite::OFFS {
+                    let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+                    if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
+                        continue;
+                    }
+                    let j = ny as usize * w + nx as usize;
+                    if labels[j] == 0 {
+                        labels[j] = l;
+                        next.push(j);
+                    }
+                }
+            }
+            taken.extend_from_slice(&next);
+            std::mem::swap(&mut level, &mut next);
+        }
+        for j in taken {
+            ring[labels[j] as usize].push(s.data[j]);
+            labels[j] = 0;
+        }
+    }
     let stands_out = |l: usize| -> bool {
         if ring[l].is_empty() {
             return true;
@@ -339,12 +389,12 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         let mut opened = Mat::default();
         opencv::imgproc::morphology_ex_def(&cv::mask_to_mat(&ext_raw, w, h)?, &mut opened, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?)
             .map_err(cv_err)?;
-        let ext = cv::mat_u8(&opened)?;
+        let ext = opened.data_typed::<u8>().map_err(cv_err)?;
         let grow = (0.5 * p.r_min).ceil().max(1.0) as u32;
         let mut area_ext = area.clone();
         // Grown in the label plane itself, the pixels taken listed and
         // cleared again afterwards, rather than in a copy of the plane.
-        let seeds: Vec<usize> = (0..w * h).filter(|&i| labels[i] != 0).collect();
+        // The seeds are the ring's, listed above.
         let mut taken = Vec::new();
         grow4(w, h, seeds, grow, |i, j| {
             if labels[j] == 0 && ext[j] != 0 {
@@ -386,7 +436,12 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
             blobs.push(Blob { label: new, x_px: sx[l] / a, y_px: sy[l] / a, area_px: area[l], inscribed_px: inscribed[l] as f64 });
         }
     }
-    let mut labels: Vec<u32> = labels.into_iter().map(|l| remap[l as usize]).collect();
+    // In place, passing over runs of 16 background pixels (label 0 stays 0).
+    for block in labels.chunks_mut(16) {
+        if block.iter().fold(0u32, |a, &l| a | l) != 0 {
+            block.iter_mut().for_each(|l| *l = remap[*l as usize]);
+        }
+    }
     if p.r_small < p.r_min {
         let small = small_somata(&s, &mm, &ext_raw, &labels, SmallPx { r_small: p.r_small, r_max: p.r_min, r_open_main: r_open, m, sd, threshold_z: p.threshold_z, ring_max: p.small_ring_max, extent: p.small_extent })?;
         for (px, b) in small {
@@ -426,7 +481,9 @@ fn split_elongated(labels: &mut [u32], n: usize, w: usize, h: usize, r_min: f64)
     let mut mom = vec![[0f64; 6]; n + 1];
     let mut bbox = vec![(usize::MAX, usize::MAX, 0usize, 0usize); n + 1];
     for y in 0..h {
-        for x in 0..w {
+        // Runs of 16 background pixels are passed over whole; the pixels
+        // of regions are met in raster order still.
+        for x in (0..w).step_by(16).filter(|&x0| labels[y * w + x0..y * w + (x0 + 16).min(w)].iter().fold(0u32, |a, &l| a | l) != 0).flat_map(|x0| x0..(x0 + 16).min(w)) {
             let l = labels[y * w + x] as usize;
             if l == 0 {
                 continue;
@@ -531,9 +588,18 @@ fn split_elongated(labels: &mut [u32], n: usize, w: usize, h: usize, r_min: f64)
 /// every pixel above its median through. Somata and neurites in a block
 /// are a minority of its pixels and move its median and MAD little.
 pub fn local_threshold(s: &Gray, win: usize, z: f32, sd_floor: f32, thr_max: f32) -> Vec<f32> {
+    let mut out = Vec::with_capacity(s.w * s.h);
+    local_threshold_rows(s, win, z, sd_floor, thr_max, |_, row| out.extend_from_slice(row));
+    out
+}
+
+/// [`local_threshold`] handed to `f` one row at a time (row index, the
+/// row's thresholds), for a caller that tests each pixel against its
+/// threshold once and needs no plane of them.
+pub fn local_threshold_rows(s: &Gray, win: usize, z: f32, sd_floor: f32, thr_max: f32, mut f: impl FnMut(usize, &[f32])) {
     let (w, h) = (s.w, s.h);
     if w == 0 || h == 0 {
-        return Vec::new();
+        return;
     }
     let win = win.max(8);
     let (bw, bh) = (w.div_ceil(win), h.div_ceil(win));
@@ -562,16 +628,17 @@ pub fn local_threshold(s: &Gray, win: usize, z: f32, sd_floor: f32, thr_max: f32
     // changes once per block: it is made once per pair, and each pixel row
     // only blends the two.
     let along_x = |by: usize| -> Vec<f32> { xs.iter().map(|&(x0, x1, fx)| bt[by * bw + x0] * (1.0 - fx) + bt[by * bw + x1] * fx).collect() };
-    let mut out = Vec::with_capacity(w * h);
+    let mut row = Vec::with_capacity(w);
     let (mut pair, mut a, mut b) = ((usize::MAX, usize::MAX), Vec::new(), Vec::new());
     for y in 0..h {
         let (y0, y1, fy) = coord(y, bh);
         if (y0, y1) != pair {
             (pair, a, b) = ((y0, y1), along_x(y0), along_x(y1));
         }
-        out.extend(a.iter().zip(&b).map(|(&a, &b)| (a * (1.0 - fy) + b * fy).min(thr_max)));
+        row.clear();
+        row.extend(a.iter().zip(&b).map(|(&a, &b)| (a * (1.0 - fy) + b * fy).min(thr_max)));
+        f(y, &row);
     }
-    out
 }
 
 /// The peak of the intensity basin of every pixel, as a plane (a pixel at
@@ -585,19 +652,58 @@ pub fn local_threshold(s: &Gray, win: usize, z: f32, sd_floor: f32, thr_max: f32
 /// pixels or more (far beyond the default limits) every pixel is its own
 /// peak, and no region is taken for a flank.
 pub fn basin_plane(s: &Gray, thr: f32, dynamic: f32) -> Vec<f32> {
+    let b = basins(s, thr, dynamic);
+    (0..s.data.len()).map(|i| b.peak(s, i)).collect()
+}
+
+/// [`basin_plane`] as each pixel's basin and each basin's peak, read at the
+/// pixels asked for: the soma stage reads it only at the pixels of its
+/// masks, a few percent of the image, and the plane of peaks (a full pass
+/// and 16 MB of fresh pages at 2048 x 2048) is not made.
+pub struct Basins {
+    /// Basin of each pixel, `u32::MAX` for a pixel that is its own peak;
+    /// empty when every pixel is.
+    basin: Vec<u32>,
+    top: Vec<f32>,
+}
+
+impl Basins {
+    /// The peak of the basin of pixel `i` of `s`, the image the basins are of.
+    #[inline]
+    pub fn peak(&self, s: &Gray, i: usize) -> f32 {
+        match self.basin.get(i) {
+            Some(&b) if b != u32::MAX => self.top[b as usize],
+            _ => s.data[i],
+        }
+    }
+}
+
+/// See [`basin_plane`].
+pub fn basins(s: &Gray, thr: f32, dynamic: f32) -> Basins {
     let (w, h) = (s.w, s.h);
     if w * h >= u32::MAX as usize {
-        return s.data.clone();
+        return Basins { basin: Vec::new(), top: Vec::new() };
     }
     // Sort keys: the value's bits mapped to an unsigned order (flipped, so
     // brightest first) above the pixel index; sorting plain integers is
     // several times faster than comparing through the image. The keys are
     // made in index order, so a stable sort by the value alone orders them
     // as a sort of the whole key would.
-    // Counted first, so the keys are made in one block of their exact size
-    // rather than one grown (and copied) by doubling.
-    let mut order: Vec<u64> = Vec::with_capacity(s.data.iter().filter(|&&v| v > thr).count());
-    order.extend((0..w * h).filter(|&i| s.data[i] > thr).map(|i| (u64::from(!cv::total_order_bits(s.data[i])) << 32) | i as u64));
+    // One pass without branches: every pixel's key is written at the end
+    // of the list and the end moves on only for a pixel above `thr` (the
+    // branch of a filter mispredicts on a fifth of the pixels). The block
+    // is reserved for every pixel but only the part written is touched.
+    let mut order: Vec<u64> = Vec::with_capacity(w * h);
+    let mut len = 0;
+    {
+        let spare = &mut order.spare_capacity_mut()[..w * h];
+        for (i, &v) in s.data[..w * h].iter().enumerate() {
+            spare[len.min(w * h - 1)].write((u64::from(!cv::total_order_bits(v)) << 32) | i as u64);
+            len += usize::from(v > thr);
+        }
+    }
+    // SAFETY: the first `len` keys were written (each before its end moved past it).
+    unsafe { order.set_len(len) };
     radix_sort_high(&mut order);
     const NONE: u32 = u32::MAX;
     // Basin of each flooded pixel (as first joined), parent links between
@@ -663,7 +769,7 @@ pub fn basin_plane(s: &Gray, thr: f32, dynamic: f32) -> Vec<f32> {
         }
     }
     let top: Vec<f32> = (0..parent.len() as u32).map(|b| peak[root(&mut parent, b) as usize]).collect();
-    basin.iter().zip(&s.data).map(|(&b, &v)| if b == NONE { v } else { top[b as usize] }).collect()
+    Basins { basin, top }
 }
 
 /// Stable sort of `keys` by their upper 32 bits: a least-significant-digit
@@ -720,18 +826,13 @@ pub fn distance(mask: &[u8], w: usize, h: usize) -> Result<Gray> {
                 .map_err(cv_err)
         })
     };
-    let mut cc = Mat::default();
-    let mut stats = Mat::default();
-    let mut centroids = Mat::default();
-    let n = opencv::imgproc::connected_components_with_stats(&cv::mask_to_mat(mask, w, h)?, &mut cc, &mut stats, &mut centroids, 8, opencv::core::CV_32S)
-        .map_err(cv_err)? as usize;
-    let cc = cc.data_typed::<i32>().map_err(cv_err)?;
-    let stats = stats.data_typed::<i32>().map_err(cv_err)?;
+    // The regions by their runs (see [`super::ccl`]): no label plane is
+    // made, and each region's local mask is set from its runs.
+    let cc = super::ccl::components8(mask, w, h);
+    let n = cc.comps.len();
     let bbox = |l: usize| -> (usize, usize, usize, usize) {
-        // Row l of the statistics: left, top, width, height, area.
-        let s = &stats[l * 5..l * 5 + 5];
-        let (x0, y0) = (s[0] as usize, s[1] as usize);
-        (x0.saturating_sub(1), y0.saturating_sub(1), (x0 + s[2] as usize + 1).min(w), (y0 + s[3] as usize + 1).min(h))
+        let c = &cc.comps[l];
+        (c.x0.saturating_sub(1), c.y0.saturating_sub(1), (c.x1 + 2).min(w), (c.y1 + 2).min(h))
     };
     if (1..n).any(|l| {
         let (_, y0, _, y1) = bbox(l);
@@ -739,26 +840,27 @@ pub fn distance(mask: &[u8], w: usize, h: usize) -> Result<Gray> {
     }) {
         return full();
     }
+    let (starts, order) = cc.by_comp();
     let mut dt = Gray::new(w, h);
     let mut local = Vec::new();
     for l in 1..n {
         let (x0, y0, x1, y1) = bbox(l);
         let (bw, bh) = (x1 - x0, y1 - y0);
+        let runs = || order[starts[l]..starts[l + 1]].iter().map(|&k| cc.runs[k as usize]);
         local.clear();
-        for y in y0..y1 {
-            local.extend(cc[y * w + x0..y * w + x1].iter().map(|&c| u8::from(c as usize == l)));
+        local.resize(bw * bh, 0u8);
+        for r in runs() {
+            let at = (r.y as usize - y0) * bw + r.x0 as usize - x0;
+            local[at..at + (r.x1 - r.x0) as usize].fill(1);
         }
         let src = cv::mask_to_mat(&local, bw, bh)?;
         let d = cv::into_plane(bw, bh, |dst| {
             opencv::imgproc::distance_transform(&src, dst, opencv::imgproc::DIST_L2, opencv::imgproc::DIST_MASK_PRECISE, opencv::core::CV_32F)
                 .map_err(cv_err)
         })?;
-        for y in 0..bh {
-            for x in 0..bw {
-                if local[y * bw + x] != 0 {
-                    dt.data[(y0 + y) * w + x0 + x] = d.data[y * bw + x];
-                }
-            }
+        for r in runs() {
+            let (at, to, len) = ((r.y as usize - y0) * bw + r.x0 as usize - x0, r.y as usize * w + r.x0 as usize, (r.x1 - r.x0) as usize);
+            dt.data[to..to + len].copy_from_slice(&d.data[at..at + len]);
         }
     }
     Ok(dt)
@@ -814,28 +916,19 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, ext_raw: &[u8], 
     }
     let mut opened = Mat::default();
     opencv::imgproc::morphology_ex_def(mm, &mut opened, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?).map_err(cv_err)?;
-    let mut cc = Mat::default();
-    let n = opencv::imgproc::connected_components(&opened, &mut cc, 8, opencv::core::CV_32S).map_err(cv_err)? as usize;
-    let cc = cc.data_typed::<i32>().map_err(cv_err)?;
+    // The regions by their runs (see [`super::ccl`]), without a label plane.
+    let opened = opened.data_typed::<u8>().map_err(cv_err)?;
+    let cc = super::ccl::components8(opened, w, h);
+    let n = cc.comps.len();
     let mut members: Vec<Vec<usize>> = vec![Vec::new(); n];
     let mut near_soma = vec![false; n];
-    for y in 0..h {
-        for x in 0..w {
-            let c = cc[y * w + x] as usize;
-            if c == 0 {
-                continue;
-            }
-            members[c].push(y * w + x);
-            if !near_soma[c] {
-                'n: for ny in y.saturating_sub(1)..(y + 2).min(h) {
-                    for nx in x.saturating_sub(1)..(x + 2).min(w) {
-                        if labels[ny * w + nx] != 0 {
-                            near_soma[c] = true;
-                            break 'n;
-                        }
-                    }
-                }
-            }
+    for r in &cc.runs {
+        let (c, y, x0, x1) = (r.comp as usize, r.y as usize, r.x0 as usize, r.x1 as usize);
+        members[c].extend(y * w + x0..y * w + x1);
+        // A soma within the 3 x 3 neighbourhood of a pixel of the run.
+        if !near_soma[c] {
+            let (nx0, nx1) = (x0.saturating_sub(1), (x1 + 1).min(w));
+            near_soma[c] = (y.saturating_sub(1)..(y + 2).min(h)).any(|ny| labels[ny * w + nx0..ny * w + nx1].iter().any(|&l| l != 0));
         }
     }
     // A region that is just one imprint of the opening's disc has the
@@ -878,7 +971,9 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, ext_raw: &[u8], 
                 return false;
             }
             let mut seen: std::collections::HashSet<usize> = px.iter().copied().collect();
-            grow4(w, h, px.iter().copied(), grow, |_, j| ext[j] != 0 && labels[j] == 0 && (cc[j] == 0 || cc[j] as usize == c) && seen.insert(j));
+            // A pixel of another region is not taken, nor one of this
+            // region (already seen): only pixels outside the opened mask.
+            grow4(w, h, px.iter().copied(), grow, |_, j| ext[j] != 0 && labels[j] == 0 && opened[j] == 0 && seen.insert(j));
             seen.len() as f64 >= a_min
         })
         .collect();
@@ -1025,26 +1120,30 @@ pub fn find_markers(dt: &Gray, geo: &Gray, mask: &[u8], r_min: f64) -> Vec<(usiz
     let (w, h) = (dt.w, dt.h);
     let floor = (0.5 * r_min) as f32;
     let mut cand = Vec::new();
-    for y in 1..h.saturating_sub(1) {
-        for x in 1..w.saturating_sub(1) {
-            let i = y * w + x;
-            let v = dt.data[i];
-            if mask[i] == 0 || v < floor {
-                continue;
-            }
-            let mut is_max = true;
-            'n: for dy in -1i64..=1 {
-                for dx in -1i64..=1 {
-                    let j = ((y as i64 + dy) as usize) * w + (x as i64 + dx) as usize;
-                    if dt.data[j] > v {
-                        is_max = false;
-                        break 'n;
-                    }
+    // Only the mask's pixels off the image border, found by passing over
+    // blocks of 64 empty bytes whole (the candidates are sorted below, so
+    // the order they are met in does not matter).
+    for i in cv::nonzero_indices(&mask[..w * h]) {
+        let (x, y) = (i % w, i / w);
+        if x == 0 || y == 0 || x + 1 >= w || y + 1 >= h {
+            continue;
+        }
+        let v = dt.data[i];
+        if v < floor {
+            continue;
+        }
+        let mut is_max = true;
+        'n: for dy in -1i64..=1 {
+            for dx in -1i64..=1 {
+                let j = ((y as i64 + dy) as usize) * w + (x as i64 + dx) as usize;
+                if dt.data[j] > v {
+                    is_max = false;
+                    break 'n;
                 }
             }
-            if is_max {
-                cand.push((v, x, y));
-            }
+        }
+        if is_max {
+            cand.push((v, x, y));
         }
     }
     cand.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.2.cmp(&b.2)).then(a.1.cmp(&b.1)));
