@@ -29,8 +29,10 @@ pub struct BenchReport {
     pub somata_truth: usize,
     /// Best wall time of `segment_file` (decode included), seconds.
     pub selfwire_seconds: f64,
-    /// The best repeat's stages, seconds, in pipeline order: decoding and
-    /// the file's checksum (`load`), then [`super::Segmentation::timings`].
+    /// The best repeat's stages, seconds, in pipeline order: `load` (the
+    /// repeat's wall time less the pipeline's stages: reading and decoding
+    /// the file, its checksum, the pixel size and provenance), then
+    /// [`super::Segmentation::timings`].
     pub selfwire_stages: Vec<(&'static str, f64)>,
     pub selfwire_soma_f1: f64,
     pub selfwire_connection_f1: f64,

@@ -28,7 +28,12 @@ pub fn to_mat(g: &Gray) -> Result<BoxedRef<'_, Mat>> {
 /// output of its size and type (filters, morphology, resizing, distance
 /// transforms), which reuses a given output of the right size and type
 /// rather than reallocating it.
-pub fn into_plane(w: usize, h: usize, f: impl FnOnce(&mut Mat) -> Result<()>) -> Result<Gray> {
+///
+/// # Safety
+/// `f` must write every pixel of `dst` (as the operations named above do);
+/// otherwise the plane holds memory nobody wrote. A reallocated output is
+/// copied back and needs nothing of `f`.
+pub unsafe fn into_plane(w: usize, h: usize, f: impl FnOnce(&mut Mat) -> Result<()>) -> Result<Gray> {
     let n = w * h;
     let (rows, cols) = (i32::try_from(h).map_err(|_| Error::Usage(format!("plane of {h} rows")))?, i32::try_from(w).map_err(|_| Error::Usage(format!("plane of {w} columns")))?);
     let mut data: Vec<f32> = Vec::with_capacity(n);
@@ -36,7 +41,8 @@ pub fn into_plane(w: usize, h: usize, f: impl FnOnce(&mut Mat) -> Result<()>) ->
     let moved = {
         // SAFETY: the header covers `rows * cols = n` floats of `data`'s
         // capacity, which outlives it (the header is dropped at the end of
-        // this block); nothing reads them before OpenCV writes them.
+        // this block); nothing reads them before `f` writes them (this
+        // function's contract).
         let mut dst = unsafe { Mat::new_rows_cols_with_data_unsafe_def(rows, cols, core::CV_32F, ptr.cast()) }.map_err(cv_err)?;
         f(&mut dst)?;
         if dst.data() as *const f32 != ptr as *const f32 || dst.rows() != rows || dst.cols() != cols || dst.typ() != core::CV_32F {
@@ -84,9 +90,12 @@ pub fn gauss(g: &Gray, sigma: f64) -> Result<Gray> {
         return Ok(g.clone());
     }
     let src = to_mat(g)?;
-    into_plane(g.w, g.h, |dst| {
-        opencv::imgproc::gaussian_blur(&src, dst, Size::new(0, 0), sigma, sigma, core::BORDER_REFLECT).map_err(cv_err)
-    })
+    // SAFETY: a Gaussian blur writes every pixel of its output.
+    unsafe {
+        into_plane(g.w, g.h, |dst| {
+            opencv::imgproc::gaussian_blur(&src, dst, Size::new(0, 0), sigma, sigma, core::BORDER_REFLECT).map_err(cv_err)
+        })
+    }
 }
 
 /// Disc structuring element of radius `r` pixels.

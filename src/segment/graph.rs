@@ -347,7 +347,7 @@ pub fn build(sk_in: &[u8], w: usize, h: usize, terr: &[u32], merge_px: f32, stra
     let mut is_node = vec![false; w * h];
     for &i in &pix {
         let (x, y) = (i % w, i / w);
-        if x == 0 || y == 0 || x + 1 >= w || y + 1 >= h {
+        if !inside(x as i64, y as i64) {
             continue;
         }
         for (dx, dy) in OFFS {

@@ -129,10 +129,13 @@ fn background(g: &Gray, radius_px: f64) -> Result<Gray> {
     let s = (r as f64).max(1.0);
     opencv::imgproc::gaussian_blur(&opened, &mut smooth, Size::new(0, 0), s, s, opencv::core::BORDER_REFLECT)
         .map_err(cv_err)?;
-    cv::into_plane(g.w, g.h, |big| {
-        opencv::imgproc::resize(&smooth, big, Size::new(g.w as i32, g.h as i32), 0.0, 0.0, opencv::imgproc::INTER_LINEAR)
-            .map_err(cv_err)
-    })
+    // SAFETY: resizing writes every pixel of its output.
+    unsafe {
+        cv::into_plane(g.w, g.h, |big| {
+            opencv::imgproc::resize(&smooth, big, Size::new(g.w as i32, g.h as i32), 0.0, 0.0, opencv::imgproc::INTER_LINEAR)
+                .map_err(cv_err)
+        })
+    }
 }
 
 /// Run the correction for `modality` with a background scale of `bg_radius_px`.
@@ -153,7 +156,8 @@ pub fn prepare(img: &Gray, modality: Modality, bg_radius_px: f64) -> Result<Prep
     // closer to Gaussian and a light Gaussian suffices.
     let den = if modality == Modality::Fluorescence {
         let src = cv::to_mat(&fg)?;
-        let med = cv::into_plane(fg.w, fg.h, |dst| opencv::imgproc::median_blur(&src, dst, 3).map_err(cv_err))?;
+        // SAFETY: a median blur writes every pixel of its output.
+        let med = unsafe { cv::into_plane(fg.w, fg.h, |dst| opencv::imgproc::median_blur(&src, dst, 3).map_err(cv_err)) }?;
         cv::gauss(&med, 0.6)?
     } else {
         cv::gauss(&fg, 0.8)?

@@ -101,7 +101,8 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     };
     let window_max = |g: &Gray| -> Result<Gray> {
         let src = cv::to_mat(g)?;
-        cv::into_plane(w, h, |dst| opencv::imgproc::dilate_def(&src, dst, &window).map_err(cv_err))
+        // SAFETY: a dilation writes every pixel of its output.
+        unsafe { cv::into_plane(w, h, |dst| opencv::imgproc::dilate_def(&src, dst, &window).map_err(cv_err)) }
     };
     let mut local_max = window_max(&s)?;
     // The image-wide noise figure is an upper bound: where dense neurite
@@ -821,10 +822,13 @@ fn radix_sort_high(keys: &mut Vec<u64>) {
 pub fn distance(mask: &[u8], w: usize, h: usize) -> Result<Gray> {
     let full = || -> Result<Gray> {
         let src = cv::mask_to_mat(mask, w, h)?;
-        cv::into_plane(w, h, |dst| {
-            opencv::imgproc::distance_transform(&src, dst, opencv::imgproc::DIST_L2, opencv::imgproc::DIST_MASK_PRECISE, opencv::core::CV_32F)
-                .map_err(cv_err)
-        })
+        // SAFETY: a distance transform writes every pixel of its output.
+        unsafe {
+            cv::into_plane(w, h, |dst| {
+                opencv::imgproc::distance_transform(&src, dst, opencv::imgproc::DIST_L2, opencv::imgproc::DIST_MASK_PRECISE, opencv::core::CV_32F)
+                    .map_err(cv_err)
+            })
+        }
     };
     // The regions by their runs (see [`super::ccl`]): no label plane is
     // made, and each region's local mask is set from its runs.
@@ -854,10 +858,13 @@ pub fn distance(mask: &[u8], w: usize, h: usize) -> Result<Gray> {
             local[at..at + (r.x1 - r.x0) as usize].fill(1);
         }
         let src = cv::mask_to_mat(&local, bw, bh)?;
-        let d = cv::into_plane(bw, bh, |dst| {
-            opencv::imgproc::distance_transform(&src, dst, opencv::imgproc::DIST_L2, opencv::imgproc::DIST_MASK_PRECISE, opencv::core::CV_32F)
-                .map_err(cv_err)
-        })?;
+        // SAFETY: a distance transform writes every pixel of its output.
+        let d = unsafe {
+            cv::into_plane(bw, bh, |dst| {
+                opencv::imgproc::distance_transform(&src, dst, opencv::imgproc::DIST_L2, opencv::imgproc::DIST_MASK_PRECISE, opencv::core::CV_32F)
+                    .map_err(cv_err)
+            })
+        }?;
         for r in runs() {
             let (at, to, len) = ((r.y as usize - y0) * bw + r.x0 as usize - x0, r.y as usize * w + r.x0 as usize, (r.x1 - r.x0) as usize);
             dt.data[to..to + len].copy_from_slice(&d.data[at..at + len]);
@@ -1096,9 +1103,12 @@ fn deepest(dt: &Gray) -> f64 {
 fn local_dt(local: &[u32], k: u32, bw: usize, bh: usize) -> Result<Gray> {
     let bin: Vec<u8> = local.iter().map(|&l| u8::from(l == k)).collect();
     let src = cv::mask_to_mat(&bin, bw, bh)?;
-    cv::into_plane(bw, bh, |dst| {
-        opencv::imgproc::distance_transform(&src, dst, opencv::imgproc::DIST_L2, opencv::imgproc::DIST_MASK_PRECISE, opencv::core::CV_32F).map_err(cv_err)
-    })
+    // SAFETY: a distance transform writes every pixel of its output.
+    unsafe {
+        cv::into_plane(bw, bh, |dst| {
+            opencv::imgproc::distance_transform(&src, dst, opencv::imgproc::DIST_L2, opencv::imgproc::DIST_MASK_PRECISE, opencv::core::CV_32F).map_err(cv_err)
+        })
+    }
 }
 
 /// Markers: local maxima of the marker surface `dt`, strongest first; a
