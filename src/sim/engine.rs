@@ -230,8 +230,9 @@ fn sense(prep: &Prepared, a_dyn: &Field, own: &[(f64, f64)], w: &Walker, t: f64,
 /// few bits). The quanta are taken eight at a time into eight running sums
 /// per term, added up in a fixed tree at the end: with AVX-512 one lane per
 /// sum, the same bits as the portable lanes. (A walker's soma has about 19
-/// recent quanta; summed one after the other, their libm `exp`s and four
-/// divisions each were 8% of a stripes-80 run.)
+/// recent quanta; summed one after the other, with libm's `exp` (8%) and
+/// four divisions each, they were about 12.7% of a stripes-80 run, now
+/// about 5%.)
 fn own_discount(own: &[(f64, f64)], t: f64, d: f64, lambda: f64, dx: f64, dy: f64) -> (f64, [f64; 2]) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx512f") {

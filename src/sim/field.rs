@@ -2170,7 +2170,7 @@ unsafe fn column_sums_avx512<const C: usize>(dom: &Domain, c: &[f32], col0: usiz
     let base = c.as_ptr().wrapping_add(col0);
     for r in 0..w + win.dj {
         let y = tick::reflect(win.lo_j + r as isize, win.ny);
-        // SAFETY: the caller checked that C * RL lanes from column lo_i of
+        // SAFETY: the caller checked that C * RL lanes from column col0 of
         // any row lie inside `c`; chunk q is read only when q < C.
         let p = unsafe { base.add(dom.idx(0, y)) };
         let ld = |q: usize| unsafe { _mm512_loadu_ps(p.add(q * RL)) };
@@ -2227,12 +2227,6 @@ unsafe fn column_sums_avx512<const C: usize>(dom: &Domain, c: &[f32], col0: usiz
 #[target_feature(enable = "avx512f,fma")]
 unsafe fn window_sums_mirrored_avx512(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> Option<[f32; 4]> {
     let len = g.len() + win.di;
-    // The window itself must fit the four chunks the sums are put in (a
-    // batch of 14 default ticks or more has windows of 66 columns and
-    // more, and indexed past them).
-    if len > 4 * RL {
-        return None;
-    }
     let (lo, nx, l) = (win.lo_i, win.nx as isize, len as isize);
     let end = lo + l;
     // Past the left edge, window lane q < m is plane column m - 1 - q and
@@ -2271,7 +2265,10 @@ unsafe fn window_sums_mirrored_avx512(dom: &Domain, c: &[f32], win: &Window, g: 
             _ => column_sums_avx512::<4>(dom, c, col0, win, gv),
         }
     };
-    let (mut s0, mut s1) = ([[0.0f32; RL]; 4], [[0.0f32; RL]; 4]);
+    // In window order the sums may take more chunks than the span they
+    // fold onto (a batch of 14 default ticks or more has windows of 66
+    // columns and more): as many as the widest window.
+    let (mut s0, mut s1) = ([[0.0f32; RL]; WINDOW_CHUNKS], [[0.0f32; RL]; WINDOW_CHUNKS]);
     for q in 0..len {
         let k = (col(q as isize) - first) as usize;
         s0[q / RL][q % RL] = p0[k / RL][k % RL];
