@@ -8,6 +8,7 @@
 use super::contact::{NeuriteGrid, SomaIndex};
 use super::expo;
 use super::field::{self, Domain, Field, ReadCache};
+use super::green::Quanta;
 use super::params::Params;
 use super::tick::{self, TickKernel};
 use crate::culture::{Culture, SomaKind};
@@ -609,17 +610,32 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     rng.set_stream(replicate);
 
-    let mut t_field = Field::new(dom, (p.d_t * p.dt_s / a2) as f32, (p.lambda_t * p.dt_s) as f32, p.cutoff as f32);
-    let mut a_field = Field::new(dom, (p.d_a * p.dt_s / a2) as f32, (p.lambda_a * p.dt_s) as f32, p.cutoff as f32);
     let steps_per_tick = (p.tick_s / p.dt_s).round().max(1.0) as u64;
     let tick = steps_per_tick as f64 * p.dt_s;
+    // Without barriers T is read at the somata as the sum of its quanta's
+    // Green's functions (see `green`), where the lattice would take the
+    // tick kernel, unless a quantum outreaches the box many times over
+    // (slow decay in a small box: too many mirror images); otherwise it
+    // lives on the lattice.
+    let (box_w, box_h) = (dom.nx as f64 * a0, dom.ny as f64 * a0);
+    let mut t_green = (p.t_green != 0.0 && dom.all_open && 2.0 * p.d_t * tick / a2 >= tick::MIN_SIGMA2)
+        .then(|| {
+            let somata: Vec<[f64; 2]> = prep.somata.iter().map(|s| s.pos).collect();
+            Quanta::new(box_w, box_h, p.q_t, p.d_t, p.lambda_t, tick, p.cutoff / 10.0, &somata)
+        })
+        .filter(|g| g.reach_um() <= 8.0 * box_w.max(box_h));
+    // The foreign T at each soma this tick, with `t_green`.
+    let mut t_sums: Vec<f64> = Vec::new();
+    let mut t_field = t_green.is_none().then(|| Field::new(dom, (p.d_t * p.dt_s / a2) as f32, (p.lambda_t * p.dt_s) as f32, p.cutoff as f32));
+    let mut a_field = Field::new(dom, (p.d_a * p.dt_s / a2) as f32, (p.lambda_a * p.dt_s) as f32, p.cutoff as f32);
     if p.tick_propagator != 0.0 {
         // Without barriers each field takes the exact kernel of a tick (see
         // `tick`); with barriers both keep the explicit steps.
         // Both are propagated once every `propagate_every` ticks, with the
         // sites walkers and somata read evaluated in between (see
         // `field::Batch`).
-        for (f, d, lambda) in [(&mut t_field, p.d_t, p.lambda_t), (&mut a_field, p.d_a, p.lambda_a)] {
+        for (f, d, lambda) in [(t_field.as_mut(), p.d_t, p.lambda_t), (Some(&mut a_field), p.d_a, p.lambda_a)] {
+            let Some(f) = f else { continue };
             let sigma2 = 2.0 * d * tick / a2;
             if sigma2 >= tick::MIN_SIGMA2 && f.use_tick_kernel(dom, TickKernel::new(sigma2, (-lambda * tick).exp())) {
                 let every = p.propagate_every as usize;
@@ -677,6 +693,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
     let mut stop = "time-limit";
     while step < max_steps {
         let t = step as f64 * p.dt_s;
+        let now = step / steps_per_tick;
         // --- Bursting units.
         for u in 0..prep.n_burst_units {
             if t >= burst_next[u] {
@@ -685,7 +702,14 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                 burst_next[u] = burst_end[u] + gap;
             }
         }
-        t_quanta.retain(t, quantum_life);
+        if let Some(g) = t_green.as_mut() {
+            g.expire(now);
+            if chemo {
+                g.sums(now, &mut t_sums);
+            }
+        } else {
+            t_quanta.retain(t, quantum_life);
+        }
         let bursting = |k: usize| prep.n_burst_units > 0 && t < burst_end[prep.burst_unit[k]];
 
         // --- Somata: answer triggers, burst, sprout. What each senses of T
@@ -696,24 +720,30 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
         // and only for a soma out of its refractory time: in dense cultures
         // T stays above the threshold at most somata, and most of those
         // have just answered (the read is skipped, the decision is the same).
-        let t_at = |site: &SomaSite| t_field.value_if_above(dom, site.pos[0] / a0, site.pos[1] / a0, p.t_threshold);
+        let t_at = |site: &SomaSite| t_field.as_ref().map_or(0.0, |f| f.value_if_above(dom, site.pos[0] / a0, site.pos[1] / a0, p.t_threshold));
+        // Whether soma `k` answers: the foreign quanta's sum against the
+        // threshold, or the lattice T with the own walkers' share estimated.
+        let answers_now = |k: usize, site: &SomaSite, st: &mut SomaState| match t_green.as_ref() {
+            Some(_) => t_sums[k] > p.t_threshold,
+            None => answers(p, site, k, st, t_at(site), t, &t_quanta),
+        };
         let answered: Vec<bool> = if chemo && prep.somata.len() >= PARALLEL_SENSING {
-            let t_quanta = &t_quanta;
+            let answers_now = &answers_now;
             somata
                 .par_chunks_mut(PREFETCH_BATCH)
                 .zip(prep.somata.par_chunks(PREFETCH_BATCH))
                 .enumerate()
                 .flat_map_iter(|(c, (states, batch))| {
                     for (st, site) in states.iter().zip(batch) {
-                        if t >= st.refractory_until {
-                            t_field.prefetch_value(dom, site.pos[0] / a0, site.pos[1] / a0);
+                        if let Some(f) = t_field.as_ref().filter(|_| t >= st.refractory_until) {
+                            f.prefetch_value(dom, site.pos[0] / a0, site.pos[1] / a0);
                         }
                     }
                     states
                         .iter_mut()
                         .zip(batch)
                         .enumerate()
-                        .map(move |(o, (st, site))| t >= st.refractory_until && answers(p, site, c * PREFETCH_BATCH + o, st, t_at(site), t, t_quanta))
+                        .map(move |(o, (st, site))| t >= st.refractory_until && answers_now(c * PREFETCH_BATCH + o, site, st))
                 })
                 .collect()
         } else {
@@ -722,7 +752,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
         for (k, site) in prep.somata.iter().enumerate() {
             let st = &mut somata[k];
             if chemo && t >= st.refractory_until {
-                let fires = if answered.is_empty() { answers(p, site, k, st, t_at(site), t, &t_quanta) } else { answered[k] };
+                let fires = if answered.is_empty() { answers_now(k, site, st) } else { answered[k] };
                 if fires {
                     a_field.add_at(dom, site.pos[0] / a0, site.pos[1] / a0, (p.q_as / a2) as f32);
                     st.a_quanta.push((t, p.q_as));
@@ -844,7 +874,14 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             // Triggering agent: first when dE/dt turns negative, then every
             // tau_T while it stays negative and too little A is sensed.
             if chemo && dedt < 0.0 && (!w.triggered || (t - w.last_t >= p.tau_t_s && a_here < p.a_threshold)) {
-                t_field.add_at(dom, lx, ly, (p.q_t / a2) as f32);
+                if let Some(f) = t_field.as_mut() {
+                    f.add_at(dom, lx, ly, (p.q_t / a2) as f32);
+                    t_quanta.push((t, w.pos, k));
+                    somata[k].t_own.push((t, w.pos));
+                }
+                if let Some(g) = t_green.as_mut() {
+                    g.push(now, w.pos, k as u32);
+                }
                 if p.q_agc > 0.0 {
                     a_field.add_at(dom, lx, ly, (p.q_agc / a2) as f32);
                 }
@@ -854,8 +891,6 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                 w.triggered = true;
                 w.last_t = t;
                 w.t_quanta += 1;
-                t_quanta.push((t, w.pos, k));
-                somata[k].t_own.push((t, w.pos));
             }
             let (prob, total) = (d.prob, d.total);
             if total <= 0.0 {
@@ -948,7 +983,9 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
         // The fields go on to the next tick. A last partial tick is not
         // stepped: nothing reads the fields after the run.
         if step + steps_per_tick <= max_steps {
-            t_field.advance(dom, steps_per_tick as usize);
+            if let Some(f) = t_field.as_mut() {
+                f.advance(dom, steps_per_tick as usize);
+            }
             a_field.advance(dom, steps_per_tick as usize);
         }
         step = (step + steps_per_tick).min(max_steps);

@@ -22,6 +22,7 @@ pub mod contact;
 pub mod engine;
 pub mod expo;
 pub mod field;
+pub mod green;
 pub mod limits;
 pub mod params;
 pub mod scenario;

@@ -67,6 +67,7 @@ params! {
     propagate_every: "lattice.propagate_every", "ticks", 1.0, 16.0, true, "With the tick propagator: propagate T and A once every this many walker ticks by the exact kernel of that many ticks, evaluating reads in between on the sites they need (the same values up to rounding).";
     max_sites: "lattice.max_sites", "sites", 1.0, 1.0e9, true, "Refuse lattices larger than this (memory guard).";
     tick_propagator: "lattice.tick_propagator", "0/1", 0.0, 1.0, true, "1: without barriers, advance T and A by the exact heat kernel of one walker tick; 0: explicit nine-point steps everywhere.";
+    t_green: "lattice.t_green", "0/1", 0.0, 1.0, true, "1: without barriers, T is read at the somata as the sum of its quanta's Green's functions with mirror images for the no-flux edges (sim::green), and never stepped on the lattice; 0: T on the lattice everywhere.";
 
     d_r: "fields.d_r", "um^2/s", 0.0, 1.0e4, false, "Diffusion coefficient of the chemo-repellent R.";
     d_a: "fields.d_a", "um^2/s", 0.0, 1.0e4, false, "Diffusion coefficient of the chemo-attractant A.";

@@ -1,0 +1,445 @@
+//! A transient field read at a few points, evaluated as the sum of its
+//! quanta's Green's functions instead of on the lattice.
+//!
+//! The triggering agent T is emitted in quanta by walkers and read only at
+//! the somata, only against a threshold. On a lattice without barriers its
+//! solution is known in closed form: a quantum `q` released at `x_q` is,
+//! `tau` later, `q / (4 pi D tau) exp(-|x - x_q|^2 / (4 D tau) - lambda tau)`,
+//! and the no-flux edges of the box `[0, W] x [0, H]` are its mirror images
+//! (`2 k W +- x_q` along x, likewise along y). Summing the live quanta at the
+//! somata costs a few thousand terms a tick where stepping the plane cost
+//! two passes over every active site (half the propagation time of a run,
+//! with its deposits and windowed reads): the plane is never built.
+//!
+//! This is the continuum solution the lattice field discretises; the test
+//! against the lattice propagator bounds the difference. Quanta are emitted at walker ticks and read at later ticks,
+//! so every term's age is a whole number of ticks and its prefactor,
+//! `1 / (4 D tau)` and reach come from tables. A term is dropped where it is
+//! below `eps` (the lattice's `fields.cutoff` over 10: ten dropped terms
+//! stay below what the lattice drops per tile), which bounds
+//! how far a quantum reaches at each age. The reading points sit in square
+//! buckets of an eighth of the largest reach, so emitting a quantum visits
+//! only the points near it. Somata and quanta do not move, so each quantum
+//! keeps its distances to the points it can reach, nearest first, and a
+//! read at an age takes those within that age's reach.
+
+use super::expo;
+use std::f64::consts::PI;
+
+/// Longest a quantum is kept, in ticks (the tables' length).
+const MAX_LIFE_TICKS: usize = 1 << 20;
+
+/// One quantum, emitted at walker tick `tick`: the squared distances from
+/// it and its mirror images to the reading points within the largest reach
+/// (`r2`, ascending) and those points (`who`). Neither changes while it
+/// lives, so a read at age `a` takes the prefix of `r2` within that age's
+/// reach.
+#[derive(Debug, Clone)]
+struct Quantum {
+    tick: u64,
+    r2: Vec<f64>,
+    who: Vec<u32>,
+}
+
+/// The fixed reading points, sorted into square buckets so that the points
+/// of a row of buckets are contiguous.
+#[derive(Debug, Clone)]
+struct Readers {
+    cell: f64,
+    nx: usize,
+    ny: usize,
+    /// `start[b]..start[b + 1]`: the points of bucket `b` (row-major), in
+    /// the sorted arrays below.
+    start: Vec<usize>,
+    x: Vec<f64>,
+    y: Vec<f64>,
+    /// Each sorted point's own index (its quanta are not its to read).
+    id: Vec<u32>,
+}
+
+impl Readers {
+    fn new(points: &[[f64; 2]], w: f64, h: f64, cell: f64) -> Self {
+        let nx = ((w / cell).ceil() as usize).clamp(1, 4096);
+        let ny = ((h / cell).ceil() as usize).clamp(1, 4096);
+        let cell = (w / nx as f64).max(h / ny as f64);
+        let bucket = |p: &[f64; 2]| {
+            let i = ((p[0] / cell).max(0.0) as usize).min(nx - 1);
+            let j = ((p[1] / cell).max(0.0) as usize).min(ny - 1);
+            j * nx + i
+        };
+        let mut order: Vec<u32> = (0..points.len() as u32).collect();
+        // Stable: points of one bucket keep their order.
+        order.sort_by_key(|&k| bucket(&points[k as usize]));
+        let mut start = vec![0usize; nx * ny + 1];
+        for p in points {
+            start[bucket(p) + 1] += 1;
+        }
+        for b in 0..nx * ny {
+            start[b + 1] += start[b];
+        }
+        Readers {
+            cell,
+            nx,
+            ny,
+            start,
+            x: order.iter().map(|&k| points[k as usize][0]).collect(),
+            y: order.iter().map(|&k| points[k as usize][1]).collect(),
+            id: order,
+        }
+    }
+
+    /// Buckets along one axis (`n` of them) overlapping `[lo, hi]`: `[from, to)`.
+    fn span(&self, lo: f64, hi: f64, n: usize) -> (usize, usize) {
+        if hi < 0.0 || lo > n as f64 * self.cell {
+            return (0, 0);
+        }
+        let at = |v: f64| ((v / self.cell).max(0.0) as usize).min(n - 1);
+        (at(lo), at(hi) + 1)
+    }
+}
+
+/// Live quanta of one agent in a box with no-flux edges, read at a fixed
+/// set of points, and the tables their terms come from.
+#[derive(Debug, Clone)]
+pub struct Quanta {
+    /// Box size (um).
+    w: f64,
+    h: f64,
+    /// In emission order (oldest first).
+    live: std::collections::VecDeque<Quantum>,
+    readers: Readers,
+    /// Per age in ticks (index 0 unused: a quantum adds nothing in the
+    /// tick it is emitted): `q / (4 pi D tau) exp(-lambda tau)`,
+    /// `1 / (4 D tau)`, and the reach where the term falls to `eps` with
+    /// its square.
+    pref: Vec<f64>,
+    inv4dt: Vec<f64>,
+    reach: Vec<f64>,
+    reach2: Vec<f64>,
+}
+
+impl Quanta {
+    /// Quanta of `q` (amount, cu um^2) diffusing with `d` (um^2/s) and
+    /// decaying at `lambda` (1/s) in the box `w` x `h` um, read at `points`
+    /// (um) at whole ticks of `tick` s, terms below `eps` (cu) dropped. With
+    /// `eps` zero, terms below 1e-15 of a quantum's peak one tick old are.
+    pub fn new(w: f64, h: f64, q: f64, d: f64, lambda: f64, tick: f64, eps: f64, points: &[[f64; 2]]) -> Self {
+        assert!(w > 0.0 && h > 0.0 && q >= 0.0 && d > 0.0 && lambda >= 0.0 && tick > 0.0 && eps >= 0.0);
+        let pref_of = |age: usize| {
+            let tau = age as f64 * tick;
+            q / (4.0 * PI * d * tau) * (-lambda * tau).exp()
+        };
+        let eps = eps.max(pref_of(1) * 1e-15);
+        let (mut pref, mut inv4dt, mut reach, mut reach2) = (vec![0.0], vec![0.0], vec![0.0], vec![-1.0]);
+        // The prefactor falls with age: the first age below eps ends life.
+        for age in 1..MAX_LIFE_TICKS {
+            let c = pref_of(age);
+            if !(c > eps) {
+                break;
+            }
+            let tau = age as f64 * tick;
+            let r2 = 4.0 * d * tau * (c / eps).ln();
+            pref.push(c);
+            inv4dt.push(1.0 / (4.0 * d * tau));
+            reach.push(r2.sqrt());
+            reach2.push(r2);
+        }
+        let widest = reach.iter().fold(0.0f64, |a, &r| a.max(r));
+        let readers = Readers::new(points, w, h, (widest / 8.0).max(1e-3));
+        Quanta { w, h, live: Default::default(), readers, pref, inv4dt, reach, reach2 }
+    }
+
+    /// Ticks a quantum is kept (its term is below `eps` afterwards).
+    pub fn life_ticks(&self) -> u64 {
+        self.pref.len() as u64
+    }
+
+    /// The largest distance at which a quantum adds `eps` or more (um).
+    pub fn reach_um(&self) -> f64 {
+        self.reach.iter().fold(0.0f64, |a, &r| a.max(r))
+    }
+
+    /// Emit a quantum at walker tick `tick` at `pos` (um) for the reader
+    /// `owner` (`u32::MAX`: for none), which does not read it. Ticks must
+    /// not decrease.
+    pub fn push(&mut self, tick: u64, pos: [f64; 2], owner: u32) {
+        debug_assert!(self.live.back().is_none_or(|q| q.tick <= tick));
+        let r = &self.readers;
+        let reach = self.reach_um();
+        let reach2 = reach * reach;
+        let mut pairs: Vec<(f64, u32)> = Vec::new();
+        let (mut xs, mut ys) = (Vec::new(), Vec::new());
+        // The quantum's mirror images under the box's edges within reach of
+        // the box, its own position first (|p - q'| = |p' - q|).
+        images(pos[1], self.h, reach, &mut ys);
+        images(pos[0], self.w, reach, &mut xs);
+        for &qy in &ys {
+            let (j0, j1) = r.span(qy - reach, qy + reach, r.ny);
+            for &qx in &xs {
+                let (i0, i1) = r.span(qx - reach, qx + reach, r.nx);
+                if i0 >= i1 {
+                    continue;
+                }
+                for j in j0..j1 {
+                    for k in r.start[j * r.nx + i0]..r.start[j * r.nx + i1] {
+                        let (dx, dy) = (r.x[k] - qx, r.y[k] - qy);
+                        let d2 = dx * dx + dy * dy;
+                        if d2 < reach2 && r.id[k] != owner {
+                            pairs.push((d2, r.id[k]));
+                        }
+                    }
+                }
+            }
+        }
+        // Nearest first; ties keep the order found (stable).
+        pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+        self.live.push_back(Quantum { tick, r2: pairs.iter().map(|p| p.0).collect(), who: pairs.iter().map(|p| p.1).collect() });
+    }
+
+    /// Drop the quanta too old to add anything at tick `now`.
+    pub fn expire(&mut self, now: u64) {
+        let life = self.life_ticks();
+        while self.live.front().is_some_and(|q| now - q.tick >= life) {
+            self.live.pop_front();
+        }
+    }
+
+    /// Quanta held.
+    pub fn len(&self) -> usize {
+        self.live.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.live.is_empty()
+    }
+
+    /// The concentration at walker tick `now` at every reading point, of the
+    /// quanta not its own, into `out` (one per point, in their order). Each
+    /// point's terms are added quantum by quantum in emission order, nearest
+    /// image first, whatever lanes compute them.
+    pub fn sums(&self, now: u64, out: &mut Vec<f64>) {
+        out.clear();
+        out.resize(self.readers.x.len(), 0.0);
+        let mut terms = Vec::new();
+        for q in &self.live {
+            let age = now.wrapping_sub(q.tick);
+            if age == 0 || age >= self.life_ticks() {
+                continue;
+            }
+            let a = age as usize;
+            let within = q.r2.partition_point(|&d2| d2 < self.reach2[a]);
+            terms.resize(within, 0.0);
+            gaussians(self.pref[a], self.inv4dt[a], &q.r2[..within], &mut terms);
+            for (&k, &c) in q.who[..within].iter().zip(&terms) {
+                out[k as usize] += c;
+            }
+        }
+    }
+}
+
+/// `out[k] = pref exp(-r2[k] inv4dt)`.
+fn gaussians(pref: f64, inv4dt: f64, r2: &[f64], out: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU has AVX-512F (checked just above).
+        return unsafe { gaussians_avx512(pref, inv4dt, r2, out) };
+    }
+    gaussians_portable(pref, inv4dt, r2, out)
+}
+
+/// [`gaussians`] one by one.
+fn gaussians_portable(pref: f64, inv4dt: f64, r2: &[f64], out: &mut [f64]) {
+    for (o, &d2) in out.iter_mut().zip(r2) {
+        *o = pref * expo::exp(-d2 * inv4dt);
+    }
+}
+
+/// [`gaussians_portable`] eight at a time with AVX-512: the same operations
+/// lane for lane ([`expo::exp8`] is [`expo::exp`] bit for bit).
+///
+/// # Safety
+/// AVX-512F must be present.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn gaussians_avx512(pref: f64, inv4dt: f64, r2: &[f64], out: &mut [f64]) {
+    use std::arch::x86_64::*;
+    let n = out.len().min(r2.len());
+    let (pref, u, sign) = (_mm512_set1_pd(pref), _mm512_set1_pd(inv4dt), _mm512_set1_pd(-0.0));
+    let mut k = 0;
+    while k < n {
+        let m: __mmask8 = if n - k >= 8 { 0xff } else { (1u8 << (n - k)) - 1 };
+        // SAFETY: lanes k .. k + 8 masked to those below n, in both slices.
+        unsafe {
+            let d2 = _mm512_maskz_loadu_pd(m, r2.as_ptr().add(k));
+            // -d2 by its sign bit, as the portable negation.
+            let e = _mm512_mul_pd(_mm512_castsi512_pd(_mm512_xor_si512(_mm512_castpd_si512(d2), _mm512_castpd_si512(sign))), u);
+            _mm512_mask_storeu_pd(out.as_mut_ptr().add(k), m, _mm512_mul_pd(pref, expo::exp8(e)));
+        }
+        k += 8;
+    }
+}
+
+/// The images of coordinate `v` in `[0, len]` under the mirrors at 0 and
+/// `len` (`2 k len + v` and `2 k len - v`) that lie within `reach` of the
+/// interval, `v` first, into `out`.
+fn images(v: f64, len: f64, reach: f64, out: &mut Vec<f64>) {
+    out.clear();
+    out.push(v);
+    let k = (reach / (2.0 * len)).ceil() as i64 + 1;
+    for m in -k..=k {
+        let base = 2.0 * m as f64 * len;
+        for (c, first) in [(base + v, m == 0), (base - v, false)] {
+            if !first && c > -reach && c < len + reach {
+                out.push(c);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::field::{Domain, Field};
+    use crate::sim::tick::{self, TickKernel};
+
+    const A0: f64 = 10.0;
+    const D: f64 = 10.0;
+    const LAMBDA: f64 = 5e-4;
+    const TICK: f64 = 26.1;
+
+    /// The lattice propagator (one exact kernel per tick) and the sum of
+    /// Green's functions agree at every site where the field matters, in a
+    /// box small enough for quanta to reflect from several edges: one in a
+    /// corner, one on an edge, one inside, emitted at different ticks.
+    #[test]
+    fn agrees_with_the_lattice_propagator() {
+        let n = 40;
+        let dom = Domain::new(n, n, |_, _| false);
+        let a2 = A0 * A0;
+        let q = 5e5;
+        let mut field = Field::new(&dom, (D * 2.9 / a2) as f32, (LAMBDA * 2.9) as f32, 0.0);
+        let sigma2 = 2.0 * D * TICK / a2;
+        assert!(sigma2 >= tick::MIN_SIGMA2);
+        assert!(field.use_tick_kernel(&dom, TickKernel::new(sigma2, (-LAMBDA * TICK).exp())));
+        let (w, h) = (n as f64 * A0, n as f64 * A0);
+        let sites: Vec<[f64; 2]> = (0..n * n).map(|k| [((k % n) as f64 + 0.5) * A0, ((k / n) as f64 + 0.5) * A0]).collect();
+        let mut quanta = Quanta::new(w, h, q, D, LAMBDA, TICK, 1e-7, &sites);
+        let mut green = Vec::new();
+        let emits: [(u64, [f64; 2]); 3] = [(0, [12.0, 7.0]), (3, [200.0, 2.0]), (10, [151.0, 263.0])];
+        let mut worst = 0.0f64;
+        for now in 0..=120u64 {
+            // Read before this tick's quanta are emitted, as somata do,
+            // once the last is four ticks old.
+            if now >= 14 {
+                let peak = (0..n * n).map(|k| field.at(&dom, k % n, k / n) as f64).fold(0.0, f64::max);
+                quanta.sums(now, &mut green);
+                for (k, &g) in green.iter().enumerate() {
+                    let lattice = field.at(&dom, k % n, k / n) as f64;
+                    if lattice > 0.01 * peak {
+                        worst = worst.max((g - lattice).abs() / lattice);
+                    }
+                }
+            }
+            for &(t, pos) in &emits {
+                if t == now {
+                    field.add_at(&dom, pos[0] / A0, pos[1] / A0, (q / a2) as f32);
+                    quanta.push(now, pos, u32::MAX);
+                }
+            }
+            field.advance(&dom, 9);
+        }
+        // The lattice's cloud-in-cell deposit spreads a quantum over a cell,
+        // 1/6 a0^2 more variance per axis than the continuum's: 15% in the
+        // tails at 1% of the peak one tick after emission, 3.9% here.
+        assert!(worst < 0.05, "largest relative difference {worst}");
+    }
+
+    /// No-flux edges keep every quantum's mass: the field summed over the
+    /// sites is q exp(-lambda tau) at every age, also once it has reflected
+    /// from all four edges several times.
+    #[test]
+    fn mirror_images_conserve_mass() {
+        let n = 30;
+        let (w, h) = (n as f64 * A0, 0.5 * n as f64 * A0);
+        let q = 1e5;
+        let sites: Vec<[f64; 2]> = (0..n * n / 2).map(|k| [((k % n) as f64 + 0.5) * A0, ((k / n) as f64 + 0.5) * A0]).collect();
+        let mut quanta = Quanta::new(w, h, q, D, LAMBDA, TICK, 0.0, &sites);
+        quanta.push(0, [3.0, 140.0], u32::MAX);
+        let mut field = Vec::new();
+        for now in [1u64, 5, 40, 300] {
+            quanta.sums(now, &mut field);
+            let mass: f64 = field.iter().sum::<f64>() * A0 * A0;
+            let want = q * (-LAMBDA * now as f64 * TICK).exp();
+            // The midpoint rule over a field whose width is at least 2.3 a0.
+            assert!((mass / want - 1.0).abs() < 2e-3, "age {now}: {mass} vs {want}");
+        }
+    }
+
+    /// Each term is the free-space Green's function away from the edges;
+    /// a point does not read its own quanta; the tick of emission adds
+    /// nothing; expired quanta are gone; the lanes agree with the portable
+    /// sums bit for bit.
+    #[test]
+    fn terms_owners_and_expiry() {
+        let (w, h) = (20000.0, 20000.0);
+        let q = 5e5;
+        let at = [10050.0, 10020.0];
+        let probe = Quanta::new(w, h, q, D, LAMBDA, TICK, 1e-5, &[]);
+        let far = [10000.0 + probe.reach_um() + 1.0, 10000.0];
+        // Points 0 and 2 at the same place; point 1 beyond every reach.
+        let mut quanta = Quanta::new(w, h, q, D, LAMBDA, TICK, 1e-5, &[at, far, at]);
+        quanta.push(4, [10000.0, 10000.0], 0);
+        quanta.push(4, [10030.0, 9990.0], 1);
+        let mut v = Vec::new();
+        quanta.sums(4, &mut v);
+        assert_eq!(v, vec![0.0; 3]);
+        let tau = 6.0 * TICK;
+        let g = |x: f64, y: f64| {
+            let r2 = (at[0] - x).powi(2) + (at[1] - y).powi(2);
+            q / (4.0 * PI * D * tau) * (-r2 / (4.0 * D * tau) - LAMBDA * tau).exp()
+        };
+        quanta.sums(10, &mut v);
+        assert!((v[0] / g(10030.0, 9990.0) - 1.0).abs() < 1e-13, "{v:?}");
+        assert_eq!(v[1], 0.0);
+        assert!((v[2] / (g(10000.0, 10000.0) + g(10030.0, 9990.0)) - 1.0).abs() < 1e-13);
+        let life = quanta.life_ticks();
+        assert!(life > 10);
+        quanta.expire(4 + life - 1);
+        assert_eq!(quanta.len(), 2);
+        quanta.expire(4 + life);
+        assert!(quanta.is_empty());
+        quanta.sums(4 + life, &mut v);
+        assert_eq!(v, vec![0.0; 3]);
+    }
+
+    /// The vector lanes give the portable terms' bits, tails included.
+    #[test]
+    fn lanes_match_the_portable_terms() {
+        let r2: Vec<f64> = (0..27).map(|k| (13.7 * k as f64).powi(2)).collect();
+        for len in [0, 1, 7, 8, 9, 27] {
+            let (mut a, mut b) = (vec![0.5; len], vec![0.5; len]);
+            gaussians_portable(3.7, 1.0 / 2088.0, &r2[..len], &mut a);
+            gaussians(3.7, 1.0 / 2088.0, &r2[..len], &mut b);
+            assert_eq!(a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), b.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+            assert!(a.iter().all(|&v| v > 0.0 && v <= 3.7));
+        }
+    }
+
+    #[test]
+    fn images_cover_the_reach() {
+        let mut v = Vec::new();
+        // Far from the edges: the point alone.
+        images(500.0, 1000.0, 100.0, &mut v);
+        assert_eq!(v, vec![500.0]);
+        // Near 0: its mirror at -v.
+        images(30.0, 1000.0, 100.0, &mut v);
+        assert_eq!(v, vec![30.0, -30.0]);
+        // A reach beyond the box: every image within it, each once.
+        images(30.0, 100.0, 250.0, &mut v);
+        let mut want: Vec<f64> = vec![30.0, -30.0, 170.0, -170.0, 230.0, -230.0];
+        want.sort_by(f64::total_cmp);
+        let mut got = v.clone();
+        got.sort_by(f64::total_cmp);
+        assert_eq!(got, want);
+    }
+}
