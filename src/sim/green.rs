@@ -29,16 +29,17 @@ use std::f64::consts::PI;
 /// Longest a quantum is kept, in ticks (the tables' length).
 const MAX_LIFE_TICKS: usize = 1 << 20;
 
-/// One quantum, emitted at walker tick `tick`: the squared distances from
-/// it and its mirror images to the reading points within the largest reach
-/// (`r2`, ascending) and those points (`who`). Neither changes while it
-/// lives, so a read at age `a` takes the prefix of `r2` within that age's
-/// reach.
-#[derive(Debug, Clone)]
+/// One quantum, emitted at walker tick `tick`: its pairs are `len` entries
+/// from `start` of the arena ([`Quanta::r2`], [`Quanta::who`]). Its pairs do
+/// not change while it lives, so a read at age `a` takes the prefix of them
+/// within that age's reach, `within` long at the last read (the reach
+/// rises and falls with age, a few pairs a tick).
+#[derive(Debug, Clone, Copy)]
 struct Quantum {
     tick: u64,
-    r2: Vec<f64>,
-    who: Vec<u32>,
+    start: usize,
+    len: u32,
+    within: u32,
 }
 
 /// The fixed reading points, sorted into square buckets so that the points
@@ -107,6 +108,14 @@ pub struct Quanta {
     h: f64,
     /// In emission order (oldest first).
     live: std::collections::VecDeque<Quantum>,
+    /// The pairs of the live quanta, one block per quantum in emission
+    /// order: squared distances from the quantum and its mirror images to
+    /// the reading points within the largest reach (ascending within a
+    /// block) and those points. Contiguous, so a read streams through them.
+    /// Entry `i` sits at `i - base`.
+    r2: Vec<f64>,
+    who: Vec<u32>,
+    base: usize,
     readers: Readers,
     /// Per age in ticks (index 0 unused: a quantum adds nothing in the
     /// tick it is emitted): `q / (4 pi D tau) exp(-lambda tau)`,
@@ -146,7 +155,7 @@ impl Quanta {
         }
         let widest = reach.iter().fold(0.0f64, |a, &r| a.max(r));
         let readers = Readers::new(points, w, h, (widest / 8.0).max(1e-3));
-        Quanta { w, h, live: Default::default(), readers, pref, inv4dt, reach, reach2 }
+        Quanta { w, h, live: Default::default(), r2: Vec::new(), who: Vec::new(), base: 0, readers, pref, inv4dt, reach, reach2 }
     }
 
     /// Ticks a quantum is kept (its term is below `eps` afterwards).
@@ -193,7 +202,10 @@ impl Quanta {
         }
         // Nearest first; ties keep the order found (stable).
         pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
-        self.live.push_back(Quantum { tick, r2: pairs.iter().map(|p| p.0).collect(), who: pairs.iter().map(|p| p.1).collect() });
+        let start = self.base + self.r2.len();
+        self.r2.extend(pairs.iter().map(|p| p.0));
+        self.who.extend(pairs.iter().map(|p| p.1));
+        self.live.push_back(Quantum { tick, start, len: pairs.len() as u32, within: 0 });
     }
 
     /// Drop the quanta too old to add anything at tick `now`.
@@ -201,6 +213,14 @@ impl Quanta {
         let life = self.life_ticks();
         while self.live.front().is_some_and(|q| now - q.tick >= life) {
             self.live.pop_front();
+        }
+        // Drop the expired pairs once they are half the arena.
+        let first = self.live.front().map_or(self.base + self.r2.len(), |q| q.start);
+        let gone = first - self.base;
+        if gone > 0 && 2 * gone >= self.r2.len() {
+            self.r2.drain(..gone);
+            self.who.drain(..gone);
+            self.base = first;
         }
     }
 
@@ -217,20 +237,31 @@ impl Quanta {
     /// quanta not its own, into `out` (one per point, in their order). Each
     /// point's terms are added quantum by quantum in emission order, nearest
     /// image first, whatever lanes compute them.
-    pub fn sums(&self, now: u64, out: &mut Vec<f64>) {
+    pub fn sums(&mut self, now: u64, out: &mut Vec<f64>) {
         out.clear();
         out.resize(self.readers.x.len(), 0.0);
         let mut terms = Vec::new();
-        for q in &self.live {
+        let life = self.life_ticks();
+        for q in self.live.iter_mut() {
             let age = now.wrapping_sub(q.tick);
-            if age == 0 || age >= self.life_ticks() {
+            if age == 0 || age >= life {
                 continue;
             }
             let a = age as usize;
-            let within = q.r2.partition_point(|&d2| d2 < self.reach2[a]);
+            let (r2, who) = (&self.r2[q.start - self.base..][..q.len as usize], &self.who[q.start - self.base..][..q.len as usize]);
+            // The prefix within this age's reach, moved on from the last.
+            let reach2 = self.reach2[a];
+            let mut within = q.within as usize;
+            while within < r2.len() && r2[within] < reach2 {
+                within += 1;
+            }
+            while within > 0 && !(r2[within - 1] < reach2) {
+                within -= 1;
+            }
+            q.within = within as u32;
             terms.resize(within, 0.0);
-            gaussians(self.pref[a], self.inv4dt[a], &q.r2[..within], &mut terms);
-            for (&k, &c) in q.who[..within].iter().zip(&terms) {
+            gaussians(self.pref[a], self.inv4dt[a], &r2[..within], &mut terms);
+            for (&k, &c) in who[..within].iter().zip(&terms) {
                 out[k as usize] += c;
             }
         }
