@@ -24,6 +24,7 @@
 //! read at an age takes those within that age's reach.
 
 use super::expo;
+use rayon::prelude::*;
 use std::f64::consts::PI;
 
 /// Longest a quantum is kept, in ticks (the tables' length).
@@ -236,37 +237,70 @@ impl Quanta {
     /// The concentration at walker tick `now` at every reading point, of the
     /// quanta not its own, into `out` (one per point, in their order). Each
     /// point's terms are added quantum by quantum in emission order, nearest
-    /// image first, whatever lanes compute them.
+    /// image first, whatever lanes compute them. With many points the live
+    /// quanta are cut into `PARTS` runs of equal count, summed in parallel
+    /// and added run by run in order: the cut depends on the count alone,
+    /// so the sums are the same on any number of threads.
     pub fn sums(&mut self, now: u64, out: &mut Vec<f64>) {
+        let n = self.readers.x.len();
         out.clear();
-        out.resize(self.readers.x.len(), 0.0);
-        let mut terms = Vec::new();
+        out.resize(n, 0.0);
         let life = self.life_ticks();
-        for q in self.live.iter_mut() {
-            let age = now.wrapping_sub(q.tick);
-            if age == 0 || age >= life {
-                continue;
+        let (r2, who, base) = (&self.r2, &self.who, self.base);
+        let (pref, inv4dt, reach2) = (&self.pref, &self.inv4dt, &self.reach2);
+        let run = |quanta: &mut [Quantum], out: &mut [f64]| {
+            let mut terms = Vec::new();
+            for q in quanta {
+                let age = now.wrapping_sub(q.tick);
+                if age == 0 || age >= life {
+                    continue;
+                }
+                let a = age as usize;
+                let (r2, who) = (&r2[q.start - base..][..q.len as usize], &who[q.start - base..][..q.len as usize]);
+                // The prefix within this age's reach, moved on from the last.
+                let reach2 = reach2[a];
+                let mut within = q.within as usize;
+                while within < r2.len() && r2[within] < reach2 {
+                    within += 1;
+                }
+                while within > 0 && !(r2[within - 1] < reach2) {
+                    within -= 1;
+                }
+                q.within = within as u32;
+                terms.resize(within, 0.0);
+                gaussians(pref[a], inv4dt[a], &r2[..within], &mut terms);
+                for (&k, &c) in who[..within].iter().zip(&terms) {
+                    out[k as usize] += c;
+                }
             }
-            let a = age as usize;
-            let (r2, who) = (&self.r2[q.start - self.base..][..q.len as usize], &self.who[q.start - self.base..][..q.len as usize]);
-            // The prefix within this age's reach, moved on from the last.
-            let reach2 = self.reach2[a];
-            let mut within = q.within as usize;
-            while within < r2.len() && r2[within] < reach2 {
-                within += 1;
-            }
-            while within > 0 && !(r2[within - 1] < reach2) {
-                within -= 1;
-            }
-            q.within = within as u32;
-            terms.resize(within, 0.0);
-            gaussians(self.pref[a], self.inv4dt[a], &r2[..within], &mut terms);
-            for (&k, &c) in who[..within].iter().zip(&terms) {
-                out[k as usize] += c;
+        };
+        let live = self.live.make_contiguous();
+        if n < PARALLEL_POINTS || live.len() < PARTS {
+            run(live, out);
+            return;
+        }
+        let per = live.len().div_ceil(PARTS);
+        let parts: Vec<Vec<f64>> = live
+            .par_chunks_mut(per)
+            .map(|quanta| {
+                let mut part = vec![0.0; n];
+                run(quanta, &mut part);
+                part
+            })
+            .collect();
+        for part in &parts {
+            for (o, v) in out.iter_mut().zip(part) {
+                *o += v;
             }
         }
     }
 }
+
+/// Reading points from which [`Quanta::sums`] runs in parallel (a plan's 80
+/// somata gain nothing from it; 10,000 somata had it a serial 11% of the
+/// samples), and the runs it cuts the quanta into.
+const PARALLEL_POINTS: usize = 256;
+const PARTS: usize = 4;
 
 /// `out[k] = pref exp(-r2[k] inv4dt)`.
 fn gaussians(pref: f64, inv4dt: f64, r2: &[f64], out: &mut [f64]) {
@@ -441,6 +475,43 @@ mod tests {
         assert!(quanta.is_empty());
         quanta.sums(4 + life, &mut v);
         assert_eq!(v, vec![0.0; 3]);
+    }
+
+    /// With many points the quanta are summed in parallel runs: the same
+    /// bits on one thread and on four, and the free-space sums (no edge
+    /// within reach) to rounding.
+    #[test]
+    fn parallel_runs_are_thread_independent() {
+        let (w, h) = (40000.0, 40000.0);
+        let q = 5e5;
+        let points: Vec<[f64; 2]> = (0..400).map(|k| [19000.0 + 97.0 * (k % 20) as f64, 19000.0 + 89.0 * (k / 20) as f64]).collect();
+        let mut quanta = Quanta::new(w, h, q, D, LAMBDA, TICK, 1e-5, &points);
+        assert!(points.len() >= PARALLEL_POINTS);
+        let emitted: Vec<(u64, [f64; 2], u32)> = (0..37u64).map(|k| (k / 3, [19500.0 + 41.0 * (k % 7) as f64, 19400.0 + 53.0 * (k % 11) as f64], (k * 13 % 400) as u32)).collect();
+        for &(t, pos, owner) in &emitted {
+            quanta.push(t, pos, owner);
+        }
+        let now = 40;
+        let on = |threads: usize, quanta: &mut Quanta| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            let mut v = Vec::new();
+            pool.install(|| quanta.sums(now, &mut v));
+            v
+        };
+        let (one, four) = (on(1, &mut quanta), on(4, &mut quanta));
+        assert_eq!(one.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), four.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+        for (k, p) in points.iter().enumerate() {
+            let want: f64 = emitted
+                .iter()
+                .filter(|e| e.2 != k as u32)
+                .map(|&(t, x, _)| {
+                    let tau = (now - t) as f64 * TICK;
+                    let r2 = (p[0] - x[0]).powi(2) + (p[1] - x[1]).powi(2);
+                    q / (4.0 * PI * D * tau) * (-r2 / (4.0 * D * tau) - LAMBDA * tau).exp()
+                })
+                .sum();
+            assert!((one[k] - want).abs() <= 1e-12 * want + 1e-5 * 37.0, "point {k}: {} vs {want}", one[k]);
+        }
     }
 
     /// The vector lanes give the portable terms' bits, tails included.
