@@ -8,7 +8,7 @@
 use super::contact::{NeuriteGrid, SomaIndex};
 use super::expo;
 use super::field::{self, Domain, Field, ReadCache};
-use super::green::Quanta;
+use super::green::{Kinetics, Quanta};
 use super::params::Params;
 use super::tick::{self, TickKernel};
 use crate::culture::{Culture, SomaKind};
@@ -621,7 +621,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
     let mut t_green = (p.t_green != 0.0 && dom.all_open && 2.0 * p.d_t * tick / a2 >= tick::MIN_SIGMA2)
         .then(|| {
             let somata: Vec<[f64; 2]> = prep.somata.iter().map(|s| s.pos).collect();
-            Quanta::new(box_w, box_h, p.q_t, p.d_t, p.lambda_t, tick, p.cutoff / 10.0, &somata)
+            Quanta::new([box_w, box_h], Kinetics { q: p.q_t, d: p.d_t, lambda: p.lambda_t }, tick, p.cutoff / 10.0, &somata)
         })
         .filter(|g| g.reach_um() <= 8.0 * box_w.max(box_h));
     // The foreign T at each soma this tick, with `t_green`.

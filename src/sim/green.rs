@@ -100,6 +100,15 @@ impl Readers {
     }
 }
 
+/// One agent's quanta: amount `q` (cu um^2), diffusion `d` (um^2/s),
+/// decay `lambda` (1/s).
+#[derive(Debug, Clone, Copy)]
+pub struct Kinetics {
+    pub q: f64,
+    pub d: f64,
+    pub lambda: f64,
+}
+
 /// Live quanta of one agent in a box with no-flux edges, read at a fixed
 /// set of points, and the tables their terms come from.
 #[derive(Debug, Clone)]
@@ -129,11 +138,10 @@ pub struct Quanta {
 }
 
 impl Quanta {
-    /// Quanta of `q` (amount, cu um^2) diffusing with `d` (um^2/s) and
-    /// decaying at `lambda` (1/s) in the box `w` x `h` um, read at `points`
-    /// (um) at whole ticks of `tick` s, terms below `eps` (cu) dropped. With
+    /// Quanta of `kinetics` in the box `[w, h]` um, read at `points` (um)
+    /// at whole ticks of `tick` s, terms below `eps` (cu) dropped. With
     /// `eps` zero, terms below 1e-15 of a quantum's peak one tick old are.
-    pub fn new(w: f64, h: f64, q: f64, d: f64, lambda: f64, tick: f64, eps: f64, points: &[[f64; 2]]) -> Self {
+    pub fn new([w, h]: [f64; 2], Kinetics { q, d, lambda }: Kinetics, tick: f64, eps: f64, points: &[[f64; 2]]) -> Self {
         assert!(w > 0.0 && h > 0.0 && q >= 0.0 && d > 0.0 && lambda >= 0.0 && tick > 0.0 && eps >= 0.0);
         let pref_of = |age: usize| {
             let tau = age as f64 * tick;
@@ -144,7 +152,7 @@ impl Quanta {
         // The prefactor falls with age: the first age below eps ends life.
         for age in 1..MAX_LIFE_TICKS {
             let c = pref_of(age);
-            if !(c > eps) {
+            if c.is_nan() || c <= eps {
                 break;
             }
             let tau = age as f64 * tick;
@@ -263,7 +271,7 @@ impl Quanta {
                 while within < r2.len() && r2[within] < reach2 {
                     within += 1;
                 }
-                while within > 0 && !(r2[within - 1] < reach2) {
+                while within > 0 && r2[within - 1] >= reach2 {
                     within -= 1;
                 }
                 q.within = within as u32;
@@ -388,7 +396,7 @@ mod tests {
         assert!(field.use_tick_kernel(&dom, TickKernel::new(sigma2, (-LAMBDA * TICK).exp())));
         let (w, h) = (n as f64 * A0, n as f64 * A0);
         let sites: Vec<[f64; 2]> = (0..n * n).map(|k| [((k % n) as f64 + 0.5) * A0, ((k / n) as f64 + 0.5) * A0]).collect();
-        let mut quanta = Quanta::new(w, h, q, D, LAMBDA, TICK, 1e-7, &sites);
+        let mut quanta = Quanta::new([w, h], Kinetics { q, d: D, lambda: LAMBDA }, TICK, 1e-7, &sites);
         let mut green = Vec::new();
         let emits: [(u64, [f64; 2]); 3] = [(0, [12.0, 7.0]), (3, [200.0, 2.0]), (10, [151.0, 263.0])];
         let mut worst = 0.0f64;
@@ -428,7 +436,7 @@ mod tests {
         let (w, h) = (n as f64 * A0, 0.5 * n as f64 * A0);
         let q = 1e5;
         let sites: Vec<[f64; 2]> = (0..n * n / 2).map(|k| [((k % n) as f64 + 0.5) * A0, ((k / n) as f64 + 0.5) * A0]).collect();
-        let mut quanta = Quanta::new(w, h, q, D, LAMBDA, TICK, 0.0, &sites);
+        let mut quanta = Quanta::new([w, h], Kinetics { q, d: D, lambda: LAMBDA }, TICK, 0.0, &sites);
         quanta.push(0, [3.0, 140.0], u32::MAX);
         let mut field = Vec::new();
         for now in [1u64, 5, 40, 300] {
@@ -449,10 +457,10 @@ mod tests {
         let (w, h) = (20000.0, 20000.0);
         let q = 5e5;
         let at = [10050.0, 10020.0];
-        let probe = Quanta::new(w, h, q, D, LAMBDA, TICK, 1e-5, &[]);
+        let probe = Quanta::new([w, h], Kinetics { q, d: D, lambda: LAMBDA }, TICK, 1e-5, &[]);
         let far = [10000.0 + probe.reach_um() + 1.0, 10000.0];
         // Points 0 and 2 at the same place; point 1 beyond every reach.
-        let mut quanta = Quanta::new(w, h, q, D, LAMBDA, TICK, 1e-5, &[at, far, at]);
+        let mut quanta = Quanta::new([w, h], Kinetics { q, d: D, lambda: LAMBDA }, TICK, 1e-5, &[at, far, at]);
         quanta.push(4, [10000.0, 10000.0], 0);
         quanta.push(4, [10030.0, 9990.0], 1);
         let mut v = Vec::new();
@@ -485,7 +493,7 @@ mod tests {
         let (w, h) = (40000.0, 40000.0);
         let q = 5e5;
         let points: Vec<[f64; 2]> = (0..400).map(|k| [19000.0 + 97.0 * (k % 20) as f64, 19000.0 + 89.0 * (k / 20) as f64]).collect();
-        let mut quanta = Quanta::new(w, h, q, D, LAMBDA, TICK, 1e-5, &points);
+        let mut quanta = Quanta::new([w, h], Kinetics { q, d: D, lambda: LAMBDA }, TICK, 1e-5, &points);
         assert!(points.len() >= PARALLEL_POINTS);
         let emitted: Vec<(u64, [f64; 2], u32)> = (0..37u64).map(|k| (k / 3, [19500.0 + 41.0 * (k % 7) as f64, 19400.0 + 53.0 * (k % 11) as f64], (k * 13 % 400) as u32)).collect();
         for &(t, pos, owner) in &emitted {
