@@ -520,6 +520,13 @@ fn answers(p: &Params, site: &SomaSite, k: usize, st: &mut SomaState, sensed: f6
     foreign_share > p.t_threshold
 }
 
+/// The most pairs the Green's-function T may hold at once by
+/// [`Quanta::pairs_bound`] (12 bytes each: 1.6 GB); beyond, T stays on the
+/// lattice, whose memory `limits` bounds. Default parameters estimate
+/// 0.8 M for stripes-80 and 40 M for 10,000 somata (which hold about
+/// 0.5 M).
+const MAX_T_PAIRS: f64 = (1u64 << 27) as f64;
+
 /// How long a T quantum counts for the somata: eight decay times.
 fn quantum_life(p: &Params) -> f64 {
     8.0 / p.lambda_t
@@ -623,7 +630,11 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             let somata: Vec<[f64; 2]> = prep.somata.iter().map(|s| s.pos).collect();
             Quanta::new([box_w, box_h], Kinetics { q: p.q_t, d: p.d_t, lambda: p.lambda_t }, tick, p.cutoff / 10.0, &somata)
         })
-        .filter(|g| g.reach_um() <= 8.0 * box_w.max(box_h));
+        .filter(|g| {
+            // Every normal soma's one growing walker emitting every tau_T.
+            let emitters = prep.somata.iter().filter(|s| s.normal).count();
+            g.reach_um() <= 8.0 * box_w.max(box_h) && g.pairs_bound(emitters, p.tau_t_s / tick) <= MAX_T_PAIRS
+        });
     // The foreign T at each soma this tick, with `t_green`.
     let mut t_sums: Vec<f64> = Vec::new();
     let mut t_field = t_green.is_none().then(|| Field::new(dom, (p.d_t * p.dt_s / a2) as f32, (p.lambda_t * p.dt_s) as f32, p.cutoff as f32));

@@ -177,6 +177,20 @@ impl Quanta {
         self.reach.iter().fold(0.0f64, |a, &r| a.max(r))
     }
 
+    /// An upper estimate of the pairs the live quanta hold at once when
+    /// `emitters` sources each emit at most one quantum every `every`
+    /// ticks: per quantum the reading points within the largest reach (by
+    /// their density, at most all of them) times the mirror images along
+    /// each axis, times the quanta a life can hold.
+    pub fn pairs_bound(&self, emitters: usize, every: f64) -> f64 {
+        let reach = self.reach_um();
+        let n = self.readers.x.len() as f64;
+        let near = n * (PI * reach * reach / (self.w * self.h)).min(1.0);
+        let images = (1.0 + 2.0 * reach / self.w) * (1.0 + 2.0 * reach / self.h);
+        let live = emitters as f64 * (self.life_ticks() as f64 / every.max(1.0) + 1.0);
+        near * images * live
+    }
+
     /// Emit a quantum at walker tick `tick` at `pos` (um) for the reader
     /// `owner` (`u32::MAX`: for none), which does not read it. Ticks must
     /// not decrease.
@@ -520,6 +534,28 @@ mod tests {
                 .sum();
             assert!((one[k] - want).abs() <= 1e-12 * want + 1e-5 * 37.0, "point {k}: {} vs {want}", one[k]);
         }
+    }
+
+    /// The estimate of pairs held bounds what emitters at the assumed rate
+    /// make the quanta hold, edges and images included.
+    #[test]
+    fn pairs_bound_holds() {
+        let (w, h) = (2000.0, 1500.0);
+        let points: Vec<[f64; 2]> = (0..60).map(|k| [(37.0 * k as f64) % w, (53.0 * k as f64) % h]).collect();
+        let mut quanta = Quanta::new([w, h], Kinetics { q: 5e5, d: D, lambda: LAMBDA }, TICK, 1e-4, &points);
+        let (emitters, every) = (5usize, 23u64);
+        let bound = quanta.pairs_bound(emitters, every as f64);
+        let mut most = 0usize;
+        for now in 0..3 * quanta.life_ticks() {
+            quanta.expire(now);
+            if now % every == 0 {
+                for e in 0..emitters {
+                    quanta.push(now, [(10.0 + 397.0 * e as f64) % w, (5.0 + 311.0 * e as f64) % h], e as u32);
+                }
+            }
+            most = most.max(quanta.live.iter().map(|q| q.len as usize).sum());
+        }
+        assert!(most > 0 && most as f64 <= bound, "{most} pairs held, bound {bound}");
     }
 
     /// The vector lanes give the portable terms' bits, tails included.
