@@ -129,12 +129,13 @@ pub struct Quanta {
     readers: Readers,
     /// Per age in ticks (index 0 unused: a quantum adds nothing in the
     /// tick it is emitted): `q / (4 pi D tau) exp(-lambda tau)`,
-    /// `1 / (4 D tau)`, and the reach where the term falls to `eps` with
-    /// its square.
+    /// `1 / (4 D tau)`, and the squared reach where the term falls to
+    /// `eps`.
     pref: Vec<f64>,
     inv4dt: Vec<f64>,
-    reach: Vec<f64>,
     reach2: Vec<f64>,
+    /// The largest reach over all ages (um).
+    widest: f64,
 }
 
 impl Quanta {
@@ -148,7 +149,7 @@ impl Quanta {
             q / (4.0 * PI * d * tau) * (-lambda * tau).exp()
         };
         let eps = eps.max(pref_of(1) * 1e-15);
-        let (mut pref, mut inv4dt, mut reach, mut reach2) = (vec![0.0], vec![0.0], vec![0.0], vec![-1.0]);
+        let (mut pref, mut inv4dt, mut reach2) = (vec![0.0], vec![0.0], vec![-1.0]);
         // The prefactor falls with age: the first age below eps ends life.
         for age in 1..MAX_LIFE_TICKS {
             let c = pref_of(age);
@@ -159,12 +160,11 @@ impl Quanta {
             let r2 = 4.0 * d * tau * (c / eps).ln();
             pref.push(c);
             inv4dt.push(1.0 / (4.0 * d * tau));
-            reach.push(r2.sqrt());
             reach2.push(r2);
         }
-        let widest = reach.iter().fold(0.0f64, |a, &r| a.max(r));
+        let widest = reach2.iter().fold(0.0f64, |a, &r2| a.max(r2)).sqrt();
         let readers = Readers::new(points, w, h, (widest / 8.0).max(1e-3));
-        Quanta { w, h, live: Default::default(), r2: Vec::new(), who: Vec::new(), base: 0, readers, pref, inv4dt, reach, reach2 }
+        Quanta { w, h, live: Default::default(), r2: Vec::new(), who: Vec::new(), base: 0, readers, pref, inv4dt, reach2, widest }
     }
 
     /// Ticks a quantum is kept (its term is below `eps` afterwards).
@@ -174,7 +174,7 @@ impl Quanta {
 
     /// The largest distance at which a quantum adds `eps` or more (um).
     pub fn reach_um(&self) -> f64 {
-        self.reach.iter().fold(0.0f64, |a, &r| a.max(r))
+        self.widest
     }
 
     /// An upper estimate of the pairs the live quanta hold at once when
