@@ -181,7 +181,8 @@ struct SomaState {
     /// was a cache miss per soma per tick, 7% of a 10,000-soma run).
     a_oldest: f64,
     /// Recent T quanta of this soma's own walkers: (time, position), so the
-    /// soma can discount them without scanning everyone's.
+    /// soma can discount them without scanning everyone's (with T on the
+    /// lattice only: [`Trigger::Green`] leaves them out exactly).
     t_own: Vec<(f64, [f64; 2])>,
 }
 
@@ -434,6 +435,17 @@ fn prefetch_walker(w: &Walker) {
 /// the 3 x 3 buckets around it.
 const QUANTA_CELL_UM: f64 = 1500.0;
 
+/// The triggering agent T of a run, in one of two forms.
+enum Trigger {
+    /// Summed at the somata from its quanta (see `green`); a soma's sum
+    /// leaves out its own walkers' quanta.
+    Green(Quanta),
+    /// Stepped on the lattice, with the recent quanta of all walkers
+    /// bucketed for the somata's estimate of their own walkers' share (see
+    /// [`answers`]; each soma keeps its own in `SomaState::t_own`).
+    Lattice { field: Field, recent: QuantaGrid },
+}
+
 /// Recent trigger quanta `(time, position, soma of the walker)` in a coarse grid.
 struct QuantaGrid {
     cell: f64,
@@ -499,7 +511,7 @@ fn along_axis(theta: f64, axis: f64) -> bool {
 /// the own and foreign estimates instead, which reflections scale alike.
 /// It reads only the soma's own state and the walkers' quanta, which no
 /// soma changes, so all somata decide at once on large cultures.
-fn answers(p: &Params, site: &SomaSite, k: usize, st: &mut SomaState, sensed: f64, t: f64, t_quanta: &QuantaGrid) -> bool {
+fn answers(p: &Params, site: &SomaSite, k: usize, st: &mut SomaState, sensed: f64, t: f64, recent: &QuantaGrid) -> bool {
     if sensed <= p.t_threshold {
         return false;
     }
@@ -514,7 +526,7 @@ fn answers(p: &Params, site: &SomaSite, k: usize, st: &mut SomaState, sensed: f6
     let foreign_share = if own <= 0.3 * sensed {
         sensed - own
     } else {
-        let foreign: f64 = t_quanta.near(site.pos).filter(|q| q.2 != k).map(near).sum();
+        let foreign: f64 = recent.near(site.pos).filter(|q| q.2 != k).map(near).sum();
         sensed * foreign / (foreign + own)
     };
     foreign_share > p.t_threshold
@@ -625,7 +637,9 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
     // (slow decay in a small box: too many mirror images); otherwise it
     // lives on the lattice.
     let (box_w, box_h) = (dom.nx as f64 * a0, dom.ny as f64 * a0);
-    let mut t_green = (p.t_green != 0.0 && dom.all_open && 2.0 * p.d_t * tick / a2 >= tick::MIN_SIGMA2)
+    // A field's variance per tick (a0^2); the tick kernel needs MIN_SIGMA2.
+    let sigma2 = |d: f64| 2.0 * d * tick / a2;
+    let green = (p.t_green != 0.0 && dom.all_open && sigma2(p.d_t) >= tick::MIN_SIGMA2)
         .then(|| {
             let somata: Vec<[f64; 2]> = prep.somata.iter().map(|s| s.pos).collect();
             Quanta::new([box_w, box_h], Kinetics { q: p.q_t, d: p.d_t, lambda: p.lambda_t }, tick, p.cutoff / 10.0, &somata)
@@ -635,9 +649,13 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             let emitters = prep.somata.iter().filter(|s| s.normal).count();
             g.reach_um() <= 8.0 * box_w.max(box_h) && g.pairs_bound(emitters, p.tau_t_s / tick) <= MAX_T_PAIRS
         });
-    // The foreign T at each soma this tick, with `t_green`.
-    let mut t_sums: Vec<f64> = Vec::new();
-    let mut t_field = t_green.is_none().then(|| Field::new(dom, (p.d_t * p.dt_s / a2) as f32, (p.lambda_t * p.dt_s) as f32, p.cutoff as f32));
+    let mut trigger = match green {
+        Some(g) => Trigger::Green(g),
+        None => Trigger::Lattice {
+            field: Field::new(dom, (p.d_t * p.dt_s / a2) as f32, (p.lambda_t * p.dt_s) as f32, p.cutoff as f32),
+            recent: QuantaGrid::new(w_um, h_um, QUANTA_CELL_UM),
+        },
+    };
     let mut a_field = Field::new(dom, (p.d_a * p.dt_s / a2) as f32, (p.lambda_a * p.dt_s) as f32, p.cutoff as f32);
     if p.tick_propagator != 0.0 {
         // Without barriers each field takes the exact kernel of a tick (see
@@ -645,13 +663,17 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
         // Both are propagated once every `propagate_every` ticks, with the
         // sites walkers and somata read evaluated in between (see
         // `field::Batch`).
-        for (f, d, lambda) in [(t_field.as_mut(), p.d_t, p.lambda_t), (Some(&mut a_field), p.d_a, p.lambda_a)] {
+        let t_field = match &mut trigger {
+            Trigger::Lattice { field, .. } => Some(field),
+            Trigger::Green(_) => None,
+        };
+        for (f, d, lambda) in [(t_field, p.d_t, p.lambda_t), (Some(&mut a_field), p.d_a, p.lambda_a)] {
             let Some(f) = f else { continue };
-            let sigma2 = 2.0 * d * tick / a2;
-            if sigma2 >= tick::MIN_SIGMA2 && f.use_tick_kernel(dom, TickKernel::new(sigma2, (-lambda * tick).exp())) {
+            let s2 = sigma2(d);
+            if s2 >= tick::MIN_SIGMA2 && f.use_tick_kernel(dom, TickKernel::new(s2, (-lambda * tick).exp())) {
                 let every = p.propagate_every as usize;
                 if every > 1 {
-                    f.batch_ticks(dom, TickKernel::batch(sigma2, lambda, tick, every));
+                    f.batch_ticks(dom, TickKernel::batch(s2, lambda, tick, every));
                 }
             }
         }
@@ -689,9 +711,6 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
     // turns, in increasing order (reading each walker's fate to find them
     // was a cache miss per walker and tick, serial).
     let mut ended: Vec<usize> = Vec::new();
-    // Recent T quanta of all walkers, bucketed in space for the somata's
-    // self-avoidance estimate.
-    let mut t_quanta = QuantaGrid::new(w_um, h_um, QUANTA_CELL_UM);
     let mut grid = NeuriteGrid::new(w_um, h_um, a0);
     let mut connections: Vec<Connection> = Vec::new();
     let max_steps = (p.t_max_s / p.dt_s).ceil() as u64;
@@ -713,13 +732,9 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                 burst_next[u] = burst_end[u] + gap;
             }
         }
-        if let Some(g) = t_green.as_mut() {
-            g.expire(now);
-            if chemo {
-                g.sums(now, &mut t_sums);
-            }
-        } else {
-            t_quanta.retain(t, quantum_life);
+        match &mut trigger {
+            Trigger::Green(g) => g.expire(now),
+            Trigger::Lattice { recent, .. } => recent.retain(t, quantum_life),
         }
         let bursting = |k: usize| prep.n_burst_units > 0 && t < burst_end[prep.burst_unit[k]];
 
@@ -731,12 +746,14 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
         // and only for a soma out of its refractory time: in dense cultures
         // T stays above the threshold at most somata, and most of those
         // have just answered (the read is skipped, the decision is the same).
-        let t_at = |site: &SomaSite| t_field.as_ref().map_or(0.0, |f| f.value_if_above(dom, site.pos[0] / a0, site.pos[1] / a0, p.t_threshold));
         // Whether soma `k` answers: the foreign quanta's sum against the
         // threshold, or the lattice T with the own walkers' share estimated.
-        let answers_now = |k: usize, site: &SomaSite, st: &mut SomaState| match t_green.as_ref() {
-            Some(_) => t_sums[k] > p.t_threshold,
-            None => answers(p, site, k, st, t_at(site), t, &t_quanta),
+        let answers_now = |k: usize, site: &SomaSite, st: &mut SomaState| match &trigger {
+            Trigger::Green(g) => g.exceeds(k, now, p.t_threshold),
+            Trigger::Lattice { field, recent } => {
+                let sensed = field.value_if_above(dom, site.pos[0] / a0, site.pos[1] / a0, p.t_threshold);
+                answers(p, site, k, st, sensed, t, recent)
+            }
         };
         let answered: Vec<bool> = if chemo && prep.somata.len() >= PARALLEL_SENSING {
             let answers_now = &answers_now;
@@ -746,8 +763,10 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                 .enumerate()
                 .flat_map_iter(|(c, (states, batch))| {
                     for (st, site) in states.iter().zip(batch) {
-                        if let Some(f) = t_field.as_ref().filter(|_| t >= st.refractory_until) {
-                            f.prefetch_value(dom, site.pos[0] / a0, site.pos[1] / a0);
+                        if let Trigger::Lattice { field, .. } = &trigger {
+                            if t >= st.refractory_until {
+                                field.prefetch_value(dom, site.pos[0] / a0, site.pos[1] / a0);
+                            }
                         }
                     }
                     states
@@ -885,13 +904,13 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             // Triggering agent: first when dE/dt turns negative, then every
             // tau_T while it stays negative and too little A is sensed.
             if chemo && dedt < 0.0 && (!w.triggered || (t - w.last_t >= p.tau_t_s && a_here < p.a_threshold)) {
-                if let Some(f) = t_field.as_mut() {
-                    f.add_at(dom, lx, ly, (p.q_t / a2) as f32);
-                    t_quanta.push((t, w.pos, k));
-                    somata[k].t_own.push((t, w.pos));
-                }
-                if let Some(g) = t_green.as_mut() {
-                    g.push(now, w.pos, k as u32);
+                match &mut trigger {
+                    Trigger::Green(g) => g.push(now, w.pos, k as u32),
+                    Trigger::Lattice { field, recent } => {
+                        field.add_at(dom, lx, ly, (p.q_t / a2) as f32);
+                        recent.push((t, w.pos, k));
+                        somata[k].t_own.push((t, w.pos));
+                    }
                 }
                 if p.q_agc > 0.0 {
                     a_field.add_at(dom, lx, ly, (p.q_agc / a2) as f32);
@@ -994,8 +1013,8 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
         // The fields go on to the next tick. A last partial tick is not
         // stepped: nothing reads the fields after the run.
         if step + steps_per_tick <= max_steps {
-            if let Some(f) = t_field.as_mut() {
-                f.advance(dom, steps_per_tick as usize);
+            if let Trigger::Lattice { field, .. } = &mut trigger {
+                field.advance(dom, steps_per_tick as usize);
             }
             a_field.advance(dom, steps_per_tick as usize);
         }
