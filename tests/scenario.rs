@@ -97,7 +97,9 @@ fn micro_pipette_steers_only_after_lc() {
 #[test]
 fn five_cell_feeding_sets_the_degree() {
     // Figure 11: low feeding wires the centre to <= 2.5 corners, high feeding to >= 3.5.
-    let v = scenario("five-cell", 12);
+    // 24 seeds: at 12 the high-feeding mean sat on the bound (3.50 at base
+    // seed 1); at 24 it is 3.67-3.88 over five disjoint seed sets.
+    let v = scenario("five-cell", 24);
     assert!(f(&v, "low-feeding", "center_degree") <= 2.5, "{v}");
     assert!(f(&v, "high-feeding", "center_degree") >= 3.5, "{v}");
 }
