@@ -107,7 +107,8 @@ fn five_cell_feeding_sets_the_degree() {
 #[test]
 fn regulation_first_connections_go_to_nearest_neighbours() {
     // Figure 12: the first two connections go to NN cells (>= 0.7).
-    let v = scenario("regulation-29", 16);
+    // 64 seeds, as below (0.77-0.83 over five disjoint sets).
+    let v = scenario("regulation-29", 64);
     assert!(f(&v, "default", "first_two_nn_fraction") >= 0.7, "{v}");
     assert!(f(&v, "default", "later_connections") >= 16.0, "{v}");
 }
@@ -115,7 +116,9 @@ fn regulation_first_connections_go_to_nearest_neighbours() {
 #[test]
 fn regulation_later_connections_reach_next_nearest_neighbours() {
     // Figure 12: after the feeding doubles, later connections go to NNN cells (>= 0.5).
-    let v = scenario("regulation-29", 16);
+    // 64 seeds: at 16 the later-NNN fraction ranged 0.39-0.64 over base
+    // seeds (one set below its bound); at 64, 0.54-0.57 over five disjoint sets.
+    let v = scenario("regulation-29", 64);
     assert!(f(&v, "default", "later_nnn_fraction") >= 0.5, "{v}");
 }
 
