@@ -144,6 +144,8 @@ fn stripe_spacing_sets_alignment() {
 fn connection_length_histograms() {
     // Figure 18: one peak near the inter-cell distance at L_c = 1.25 and 5 a0;
     // two peaks at 50 a0; random walkers spread wider than L_c = 5 a0.
+    // Two peaks at lc-50 hold at these seeds (base seed 1) but not at every
+    // seed set: see README, "Figure 18's two peaks".
     let v = scenario("histogram", 4);
     let d = f(&v, "lc-5", "inter_cell_distance_um");
     for var in ["lc-1.25", "lc-5"] {
