@@ -533,9 +533,9 @@ fn answers(p: &Params, site: &SomaSite, k: usize, st: &mut SomaState, sensed: f6
 }
 
 /// The most pairs the Green's-function T may hold at once by
-/// [`Quanta::pairs_bound`] (12 bytes each: 1.6 GB); beyond, T stays on the
+/// [`Quanta::pairs_bound`] (16 bytes each: 2.1 GB); beyond, T stays on the
 /// lattice, whose memory `limits` bounds. Default parameters estimate
-/// 0.8 M for stripes-80 and 40 M for 10,000 somata (which hold about
+/// 1.0 M for stripes-80 and 48 M for 10,000 somata (which hold about
 /// 0.5 M).
 const MAX_T_PAIRS: f64 = (1u64 << 27) as f64;
 
