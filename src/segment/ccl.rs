@@ -145,8 +145,9 @@ pub fn components8(m: &[u8], w: usize, h: usize) -> Components {
     }
     let mut comps = vec![Comp { area: 0, x0: usize::MAX, y0: usize::MAX, x1: 0, y1: 0 }; n as usize + 1];
     comps[0] = Comp { area: 0, x0: 0, y0: 0, x1: 0, y1: 0 };
+    // Every provisional label's final number is in `fin`, its root's.
     for r in &mut runs {
-        r.comp = fin[find(&mut parent, r.comp) as usize];
+        r.comp = fin[r.comp as usize];
         let c = &mut comps[r.comp as usize];
         c.area += (r.x1 - r.x0) as usize;
         c.x0 = c.x0.min(r.x0 as usize);
