@@ -124,18 +124,57 @@ pub fn prefetch<T>(v: &T) {
     let _ = v;
 }
 
-/// Indices of the non-zero bytes of `m`, in increasing order. Blocks of
-/// 64 bytes without one are passed over whole (an OR of the block, which
-/// vectorises): the masks scanned this way (skeletons, neurite masks) are
-/// a few percent of an image.
-pub fn nonzero_indices(m: &[u8]) -> Vec<usize> {
-    let mut out = Vec::new();
-    for (c, chunk) in m.chunks(64).enumerate() {
-        if chunk.iter().fold(0u8, |a, &v| a | v) == 0 {
-            continue;
+/// An element of a plane that [`nonzero_blocks`] can scan: zero is its
+/// `Default`, and an OR of a block is zero only when every element is.
+pub trait Word: Copy + Default + PartialEq + std::ops::BitOr<Output = Self> {}
+impl<T: Copy + Default + PartialEq + std::ops::BitOr<Output = T>> Word for T {}
+
+/// Elements per block of [`nonzero_blocks`]: 64 bytes' worth.
+const fn block_len<T>() -> usize {
+    let n = 64 / std::mem::size_of::<T>();
+    if n == 0 { 1 } else { n }
+}
+
+/// Whether every element of `b` is zero: an OR of the block, which
+/// vectorises, where a test per element would branch on each.
+#[inline]
+fn all_zero<T: Word>(b: &[T]) -> bool {
+    b.iter().fold(T::default(), |a, &v| a | v) == T::default()
+}
+
+/// The blocks of 64 bytes of `m` that hold a non-zero element, each with
+/// the index of its first element, in increasing order: the planes scanned
+/// this way (skeletons, neurite and soma masks, soma labels) are a few
+/// percent of an image, and the empty blocks are passed over whole.
+#[inline]
+pub fn nonzero_blocks<T: Word>(m: &[T]) -> impl Iterator<Item = (usize, &[T])> {
+    m.chunks(block_len::<T>()).enumerate().filter(|(_, b)| !all_zero(b)).map(|(c, b)| (c * block_len::<T>(), b))
+}
+
+/// [`nonzero_blocks`], writable.
+#[inline]
+pub fn nonzero_blocks_mut<T: Word>(m: &mut [T]) -> impl Iterator<Item = (usize, &mut [T])> {
+    m.chunks_mut(block_len::<T>()).enumerate().filter(|(_, b)| !all_zero(b)).map(|(c, b)| (c * block_len::<T>(), b))
+}
+
+/// `f(index, value)` for each non-zero element of `m`, in increasing
+/// order of index (see [`nonzero_blocks`]).
+#[inline]
+pub fn for_each_nonzero<T: Word>(m: &[T], mut f: impl FnMut(usize, T)) {
+    for (at, b) in nonzero_blocks(m) {
+        for (i, &v) in (at..).zip(b) {
+            if v != T::default() {
+                f(i, v);
+            }
         }
-        out.extend(chunk.iter().enumerate().filter(|(_, &v)| v != 0).map(|(k, _)| c * 64 + k));
     }
+}
+
+/// Indices of the non-zero elements of `m`, in increasing order (see
+/// [`nonzero_blocks`]).
+pub fn nonzero_indices<T: Word>(m: &[T]) -> Vec<usize> {
+    let mut out = Vec::new();
+    for_each_nonzero(m, |i, _| out.push(i));
     out
 }
 
@@ -208,7 +247,20 @@ mod tests {
         }
         let want: Vec<usize> = (0..m.len()).filter(|&i| m[i] != 0).collect();
         assert_eq!(nonzero_indices(&m), want);
-        assert!(nonzero_indices(&[0; 100]).is_empty());
+        assert!(nonzero_indices(&[0u8; 100]).is_empty());
+        // Wider elements (16 to a block) and flags give the same indices.
+        let wide: Vec<u32> = m.iter().map(|&v| u32::from(v) << 24).collect();
+        assert_eq!(nonzero_indices(&wide), want);
+        let flags: Vec<bool> = m.iter().map(|&v| v != 0).collect();
+        assert_eq!(nonzero_indices(&flags), want);
+        let mut seen = Vec::new();
+        for_each_nonzero(&wide, |i, v| seen.push((i, v)));
+        assert_eq!(seen, want.iter().map(|&i| (i, wide[i])).collect::<Vec<_>>());
+        // The writable blocks are the readable ones, at the same offsets.
+        let mut copy = wide.clone();
+        let offsets: Vec<usize> = nonzero_blocks(&wide).map(|(at, _)| at).collect();
+        assert_eq!(nonzero_blocks_mut(&mut copy).map(|(at, _)| at).collect::<Vec<_>>(), offsets);
+        assert_eq!(offsets, [0, 48, 64, 192, 304, 320, 336]);
     }
 
     /// The median is the middle element of a full sort, ties and signed zeros included.

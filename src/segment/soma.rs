@@ -192,13 +192,10 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     let mut shoulder_m = Mat::default();
     let mut shoulder: &[u8] = &[];
     if p.shoulders {
-        // Blocks of 64 pixels outside the opened mask (most of the image)
-        // are passed over whole.
-        for (c, block) in mask.chunks_mut(64).enumerate() {
-            if block.iter().fold(0u8, |a, &v| a | v) == 0 {
-                continue;
-            }
-            for (i, v) in (c * 64..).zip(block.iter_mut()) {
+        // Blocks outside the opened mask (most of the image) are passed
+        // over whole.
+        for (at, block) in cv::nonzero_blocks_mut(&mut mask) {
+            for (i, v) in (at..).zip(block.iter_mut()) {
                 if *v != 0 && s.data[i] < 0.5 * (basins.peak(&s, i) - m) + m {
                     *v = 0;
                 }
@@ -232,17 +229,10 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         opencv::imgproc::morphology_ex_def(&cv::mask_to_mat(cut, w, h)?, &mut shoulder_m, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?).map_err(cv_err)?;
         // Read in its Mat, not copied out.
         shoulder = shoulder_m.data_typed::<u8>().map_err(cv_err)?;
-        for (c, block) in shoulder.chunks(64).enumerate() {
-            if block.iter().fold(0u8, |a, &v| a | v) == 0 {
-                continue;
-            }
-            for (i, &v) in (c * 64..).zip(block) {
-                if v != 0 {
-                    mask[i] = 1;
-                    local_max.data[i] = lm2.data[i];
-                }
-            }
-        }
+        cv::for_each_nonzero(shoulder, |i, _| {
+            mask[i] = 1;
+            local_max.data[i] = lm2.data[i];
+        });
     }
     drop(over);
     let mask = mask;
@@ -278,37 +268,27 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     let mut peak_at = vec![0usize; n + 1];
     let mut touches = vec![false; n + 1];
     for y in 0..h {
-        // Runs of 16 background pixels are passed over whole (an OR of
-        // their labels, which vectorises): somata cover a few percent of
-        // the image. The pixels of regions are met in raster order still.
-        for x0 in (0..w).step_by(16) {
-            let run = &labels[y * w + x0..y * w + (x0 + 16).min(w)];
-            if run.iter().fold(0u32, |a, &l| a | l) == 0 {
-                continue;
+        // Blocks of background pixels are passed over whole (see
+        // [`cv::nonzero_blocks`]): somata cover a few percent of the
+        // image. The pixels of regions are met in raster order still.
+        cv::for_each_nonzero(&labels[y * w..(y + 1) * w], |x, l| {
+            let (i, l) = (y * w + x, l as usize);
+            inscribed[l] = inscribed[l].max(dt.data[i]);
+            sx[l] += x as f64 + 0.5;
+            sy[l] += y as f64 + 0.5;
+            area[l] += 1;
+            if s.data[i] > peak[l] {
+                peak[l] = s.data[i];
+                peak_at[l] = i;
             }
-            for x in x0..(x0 + 16).min(w) {
-                let i = y * w + x;
-                let l = labels[i] as usize;
-                if l == 0 {
-                    continue;
-                }
-                inscribed[l] = inscribed[l].max(dt.data[i]);
-                sx[l] += x as f64 + 0.5;
-                sy[l] += y as f64 + 0.5;
-                area[l] += 1;
-                if s.data[i] > peak[l] {
-                    peak[l] = s.data[i];
-                    peak_at[l] = i;
-                }
-                for j in [(x + 1 < w).then(|| i + 1), (y + 1 < h).then(|| i + w)].into_iter().flatten() {
-                    let k = labels[j] as usize;
-                    if k != 0 && k != l {
-                        touches[l] = true;
-                        touches[k] = true;
-                    }
+            for j in [(x + 1 < w).then(|| i + 1), (y + 1 < h).then(|| i + w)].into_iter().flatten() {
+                let k = labels[j] as usize;
+                if k != 0 && k != l {
+                    touches[l] = true;
+                    touches[k] = true;
                 }
             }
-        }
+        });
     }
     drop(dt);
     // Contrast with the surroundings: the brightest pixel of a region against
@@ -437,11 +417,9 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
             blobs.push(Blob { label: new, x_px: sx[l] / a, y_px: sy[l] / a, area_px: area[l], inscribed_px: inscribed[l] as f64 });
         }
     }
-    // In place, passing over runs of 16 background pixels (label 0 stays 0).
-    for block in labels.chunks_mut(16) {
-        if block.iter().fold(0u32, |a, &l| a | l) != 0 {
-            block.iter_mut().for_each(|l| *l = remap[*l as usize]);
-        }
+    // In place, passing over blocks of background pixels (label 0 stays 0).
+    for (_, block) in cv::nonzero_blocks_mut(&mut labels) {
+        block.iter_mut().for_each(|l| *l = remap[*l as usize]);
     }
     if p.r_small < p.r_min {
         let small = small_somata(&s, &mm, &ext_raw, &labels, SmallPx { r_small: p.r_small, r_max: p.r_min, r_open_main: r_open, m, sd, threshold_z: p.threshold_z, ring_max: p.small_ring_max, extent: p.small_extent })?;
@@ -482,24 +460,20 @@ fn split_elongated(labels: &mut [u32], n: usize, w: usize, h: usize, r_min: f64)
     let mut mom = vec![[0f64; 6]; n + 1];
     let mut bbox = vec![(usize::MAX, usize::MAX, 0usize, 0usize); n + 1];
     for y in 0..h {
-        // Runs of 16 background pixels are passed over whole; the pixels
+        // Blocks of background pixels are passed over whole; the pixels
         // of regions are met in raster order still.
-        for x in (0..w).step_by(16).filter(|&x0| labels[y * w + x0..y * w + (x0 + 16).min(w)].iter().fold(0u32, |a, &l| a | l) != 0).flat_map(|x0| x0..(x0 + 16).min(w)) {
-            let l = labels[y * w + x] as usize;
-            if l == 0 {
-                continue;
-            }
+        cv::for_each_nonzero(&labels[y * w..(y + 1) * w], |x, l| {
             let (fx, fy) = (x as f64, y as f64);
-            let m = &mut mom[l];
+            let m = &mut mom[l as usize];
             m[0] += 1.0;
             m[1] += fx;
             m[2] += fy;
             m[3] += fx * fx;
             m[4] += fy * fy;
             m[5] += fx * fy;
-            let b = &mut bbox[l];
+            let b = &mut bbox[l as usize];
             *b = (b.0.min(x), b.1.min(y), b.2.max(x), b.3.max(y));
-        }
+        });
     }
     let mut count = n;
     for l in 1..=n {
