@@ -55,16 +55,25 @@ pub fn territory_dist(labels: &[u32], w: usize, h: usize, r: usize) -> (Vec<u32>
 /// the somata, `u32::MAX` elsewhere on entry) when it is given. A pixel is
 /// reached when its label is set: every label grown from is non-zero, so
 /// the labels mark the pixels reached as the distances would.
-fn grow_labels(labels: &[u32], w: usize, h: usize, r: usize, mut dist: Option<&mut [u32]>) -> Vec<u32> {
+fn grow_labels(labels: &[u32], w: usize, h: usize, r: usize, dist: Option<&mut [u32]>) -> Vec<u32> {
     let mut t = labels.to_vec();
     let mut level: Vec<(usize, usize)> = Vec::new();
     for y in 0..h {
-        for x in 0..w {
-            if t[y * w + x] != 0 {
-                level.push((x, y));
-            }
-        }
+        super::cv::for_each_nonzero(&t[y * w..(y + 1) * w], |x, _| level.push((x, y)));
     }
+    match dist {
+        Some(dist) => grow_in_place(&mut t, w, h, level, r, |j, d| dist[j] = d),
+        None => grow_in_place(&mut t, w, h, level, r, |_, _| {}),
+    }
+    t
+}
+
+/// The growth of [`territory_dist`] in the label plane `t` itself, from
+/// the pixels `level` (as coordinates; every one labelled, the order
+/// being the one a first-in first-out queue would take them in) by up to
+/// `r` steps: each unlabelled pixel reached takes the label of the pixel
+/// it is reached from, and `reached(index, steps)` is told of it.
+pub fn grow_in_place(t: &mut [u32], w: usize, h: usize, mut level: Vec<(usize, usize)>, r: usize, mut reached: impl FnMut(usize, u32)) {
     let step = OFFS.map(|(dx, dy)| dy as isize * w as isize + dx as isize);
     let mut next = Vec::new();
     for d in 1..=r.min(u32::MAX as usize - 1) as u32 {
@@ -92,9 +101,7 @@ fn grow_labels(labels: &[u32], w: usize, h: usize, r: usize, mut dist: Option<&m
                 for (k, &s) in step.iter().enumerate() {
                     let j = i.wrapping_add_signed(s);
                     if t[j] == 0 {
-                        if let Some(dist) = dist.as_deref_mut() {
-                            dist[j] = d;
-                        }
+                        reached(j, d);
                         t[j] = l;
                         next.push(((x as i64 + OFFS[k].0) as usize, (y as i64 + OFFS[k].1) as usize));
                     }
@@ -107,9 +114,7 @@ fn grow_labels(labels: &[u32], w: usize, h: usize, r: usize, mut dist: Option<&m
                     }
                     let j = ny as usize * w + nx as usize;
                     if t[j] == 0 {
-                        if let Some(dist) = dist.as_deref_mut() {
-                            dist[j] = d;
-                        }
+                        reached(j, d);
                         t[j] = l;
                         next.push((nx as usize, ny as usize));
                     }
@@ -118,7 +123,6 @@ fn grow_labels(labels: &[u32], w: usize, h: usize, r: usize, mut dist: Option<&m
         }
         std::mem::swap(&mut level, &mut next);
     }
-    t
 }
 
 /// Split segments where they turn back close to a soma. Two neurites that

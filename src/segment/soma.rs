@@ -310,47 +310,10 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     let basin: Vec<f32> = peak_at.iter().map(|&i| basins.peak(&s, i)).collect();
     drop(basins);
     let flank = |l: usize| -> bool { l > 0 && peak[l] < 0.5 * (basin[l] - m) + m };
-    // The ring is the growth of [`super::graph::territory`] by two pixels
-    // (the same seeds in index order, the same neighbour order, so each
-    // pixel takes the same soma), made in the label plane itself: the
-    // pixels taken are listed as they are reached and cleared afterwards,
-    // rather than a copy of the plane made and scanned. Only the ring's
-    // median and size are used, which do not depend on the order its
-    // pixels are listed in.
-    let mut seeds: Vec<usize> = Vec::new();
-    for (c, block) in labels.chunks(16).enumerate() {
-        if block.iter().fold(0u32, |a, &l| a | l) != 0 {
-            seeds.extend((c * 16..).zip(block).filter(|(_, &l)| l != 0).map(|(i, _)| i));
-        }
-    }
-    let mut ring: Vec<Vec<f32>> = vec![Vec::new(); n + 1];
-    {
-        let mut level = seeds.clone();
-        let (mut next, mut taken) = (Vec::new(), Vec::new());
-        for _ in 0..2 {
-            next.clear();
-            for &i in &level {
-                let (x, y, l) = (i % w, i / w, labels[i]);
-                for (dx, dy) in super::neurite::OFFS {
-                    let (nx, ny) = (x as i64 + dx, y as i64 + dy);
-                    if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
-                        continue;
-                    }
-                    let j = ny as usize * w + nx as usize;
-                    if labels[j] == 0 {
-                        labels[j] = l;
-                        next.push(j);
-                    }
-                }
-            }
-            taken.extend_from_slice(&next);
-            std::mem::swap(&mut level, &mut next);
-        }
-        for j in taken {
-            ring[labels[j] as usize].push(s.data[j]);
-            labels[j] = 0;
-        }
-    }
+    // The labelled pixels in index order: the seeds of the ring's growth
+    // and of the extent's.
+    let seeds = cv::nonzero_indices(&labels);
+    let ring = ring_values(&mut labels, w, h, &seeds, &s, n);
     let stands_out = |l: usize| -> bool {
         if ring[l].is_empty() {
             return true;
@@ -1041,6 +1004,27 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, ext_raw: &[u8], 
     Ok(out)
 }
 
+/// The values in `s` of the ring of each region of `labels` (1..=`n`):
+/// the pixels of no region within two 8-neighbour steps of it, each taken
+/// by the region [`super::graph::territory`] grown by two pixels gives it
+/// (the same growth, [`super::graph::grow_in_place`], from the same seeds
+/// in index order). It is made in the label plane itself: the pixels taken
+/// are listed as they are reached and cleared afterwards, rather than a
+/// copy of the plane made and scanned, so `labels` is as it was on return.
+/// `seeds` are the labelled pixels in index order. The values are listed
+/// in the order the pixels are reached; only the ring's median and size
+/// are used, which do not depend on it.
+fn ring_values(labels: &mut [u32], w: usize, h: usize, seeds: &[usize], s: &Gray, n: usize) -> Vec<Vec<f32>> {
+    let mut taken = Vec::new();
+    super::graph::grow_in_place(labels, w, h, seeds.iter().map(|&i| (i % w, i / w)).collect(), 2, |j, _| taken.push(j));
+    let mut ring: Vec<Vec<f32>> = vec![Vec::new(); n + 1];
+    for j in taken {
+        ring[labels[j] as usize].push(s.data[j]);
+        labels[j] = 0;
+    }
+    ring
+}
+
 /// Breadth-first growth from `seeds` over 4-neighbours, at most `steps`
 /// pixels deep: `admit(from, to)` decides whether `to` joins (and does the
 /// caller's bookkeeping); only admitted pixels grow further.
@@ -1670,6 +1654,50 @@ mod local_threshold_tests {
         let (left, right) = (t[50 * w + 10], t[50 * w + 190]);
         assert!(left < 0.75 * thr && left < right, "{left} {right} vs {thr}");
         assert!(local_threshold(&Gray::new(0, 0), 50, 2.5, 0.0, 1.0).is_empty());
+    }
+}
+
+#[cfg(test)]
+mod ring {
+    use super::*;
+
+    /// The ring grown in the label plane is the growth of
+    /// [`super::super::graph::territory`] by two pixels less the regions,
+    /// pixel for pixel and soma for soma (pixels within reach of two
+    /// regions included), and the plane is left as it was: seeded random
+    /// labelled discs, touching and cut by the image edges, on odd sizes.
+    #[test]
+    fn ring_is_the_territory_of_two_pixels_less_the_regions() {
+        use rand::{Rng, SeedableRng};
+        for seed in 0..10u64 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let (w, h) = (rng.random_range(1..90), rng.random_range(1..70));
+            let n = rng.random_range(1..12usize);
+            let mut labels = vec![0u32; w * h];
+            for l in 1..=n as u32 {
+                let (cx, cy, r) = (rng.random_range(-5.0..w as f64 + 5.0), rng.random_range(-5.0..h as f64 + 5.0), rng.random_range(0.5..9.0));
+                for y in 0..h {
+                    for x in 0..w {
+                        if (x as f64 - cx).powi(2) + (y as f64 - cy).powi(2) <= r * r {
+                            labels[y * w + x] = l;
+                        }
+                    }
+                }
+            }
+            // Each pixel's value is its index, so the ring's values name its pixels.
+            let s = Gray { w, h, data: (0..w * h).map(|i| i as f32).collect() };
+            let mut plane = labels.clone();
+            let ring = ring_values(&mut plane, w, h, &cv::nonzero_indices(&labels), &s, n);
+            assert_eq!(plane, labels, "seed {seed}");
+            assert!(ring[0].is_empty());
+            let t = super::super::graph::territory(&labels, w, h, 2);
+            for (l, vals) in ring.iter().enumerate().skip(1) {
+                let mut got: Vec<usize> = vals.iter().map(|&v| v as usize).collect();
+                got.sort_unstable();
+                let want: Vec<usize> = (0..w * h).filter(|&j| labels[j] == 0 && t[j] == l as u32).collect();
+                assert_eq!(got, want, "seed {seed} soma {l}");
+            }
+        }
     }
 }
 
