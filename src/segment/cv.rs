@@ -205,7 +205,7 @@ pub fn median(v: &[f32]) -> f32 {
 /// [`median`] of the values `it` yields. The selection runs on their
 /// [`total_order_bits`], which pick the same element faster than
 /// comparing the floats, and a sample made on the fly is not copied again.
-fn median_of(it: impl Iterator<Item = f32>) -> f32 {
+pub fn median_of(it: impl Iterator<Item = f32>) -> f32 {
     let mut keys: Vec<u32> = it.map(total_order_bits).collect();
     if keys.is_empty() {
         return 0.0;

@@ -135,35 +135,30 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // A region far larger than any soma is bright substrate (a stripe, a
     // glial carpet) that the background window could not follow, perhaps
     // with somata on it: its median becomes the local background and the
-    // noise and half-maximum tests are applied again above it.
-    // Pixels of those regions (empty when there are none).
-    let mut inbig: Vec<bool> = Vec::new();
+    // noise and half-maximum tests are applied again above it. The
+    // shoulder cut below leaves those regions as they are: their pixels
+    // are cleared in the plane of the noise test, whose only later use
+    // that cut is, rather than marked in a plane of their own.
     {
         // Only the regions found too large by their area have their pixels
         // gathered (from their runs, in raster order); most images have none.
         let cc = super::ccl::components8(&mask, w, h);
         let big = std::f64::consts::PI * p.r_max * p.r_max;
         let mut members: Vec<Option<Vec<usize>>> = cc.comps.iter().enumerate().map(|(l, c)| (l > 0 && c.area as f64 > big).then(Vec::new)).collect();
-        if members.iter().any(Option::is_some) {
-            inbig = vec![false; w * h];
-            for r in &cc.runs {
-                if let Some(px) = &mut members[r.comp as usize] {
-                    for i in r.y as usize * w + r.x0 as usize..r.y as usize * w + r.x1 as usize {
-                        px.push(i);
-                        inbig[i] = true;
-                    }
-                }
+        for r in &cc.runs {
+            if let Some(px) = &mut members[r.comp as usize] {
+                px.extend(r.y as usize * w + r.x0 as usize..r.y as usize * w + r.x1 as usize);
             }
         }
         for px in members.iter().flatten() {
-            let vals: Vec<f32> = px.iter().map(|&i| s.data[i]).collect();
-            let base = cv::median(&vals);
+            let base = cv::median_of(px.iter().map(|&i| s.data[i]));
             for &i in px {
                 let v = s.data[i];
                 let keep = v - base > p.threshold_z as f32 * sd && v >= 0.5 * (local_max.data[i] - base) + base;
                 if !keep {
                     mask[i] = 0;
                 }
+                over[i] = false;
             }
         }
     }
@@ -209,18 +204,13 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         let outside = Gray { w, h, data: s.data.iter().zip(near).map(|(&v, &n)| if n != 0 { m } else { v }).collect() };
         let lm2 = window_max(&outside)?;
         drop(outside);
-        // Bright substrate measured above its own median stays as it was.
-        // The tests are combined without branches, so the loops vectorise.
+        // Bright substrate measured above its own median stays as it was
+        // (its pixels were cleared in `over` when it was measured). The
+        // tests are combined without branches, so the loop vectorises.
         // The cut is made in the plane of the noise test, whose last use it
         // is, rather than in a fresh one.
-        if inbig.is_empty() {
-            for (((o, &n), &v), &l2) in over.iter_mut().zip(near).zip(&s.data).zip(&lm2.data) {
-                *o = (n == 0) & *o & (v >= 0.5 * (l2 - m) + m);
-            }
-        } else {
-            for ((((o, &n), &b), &v), &l2) in over.iter_mut().zip(near).zip(&inbig).zip(&s.data).zip(&lm2.data) {
-                *o = (n == 0) & !b & *o & (v >= 0.5 * (l2 - m) + m);
-            }
+        for (((o, &n), &v), &l2) in over.iter_mut().zip(near).zip(&s.data).zip(&lm2.data) {
+            *o = (n == 0) & *o & (v >= 0.5 * (l2 - m) + m);
         }
         drop(near_m);
         // SAFETY: a bool is a byte holding 0 or 1, so the plane read as
