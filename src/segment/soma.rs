@@ -50,7 +50,7 @@ pub struct SomaPx {
     /// Largest fraction of a small soma's surrounding ring above its half height.
     pub small_ring_max: f64,
     /// Side of the blocks in which the local noise threshold is measured
-    /// ([`local_threshold`]), pixels.
+    /// ([`local_threshold_rows`]), pixels.
     pub noise_window: f64,
     /// Whether the small pass measures its size floor on the extent (as
     /// the main pass does) rather than on the half-maximum core: for the
@@ -290,7 +290,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // brightest pixel within 1.5 r_min, so a region beyond that reach keeps
     // pixels that lie on the flank of a brighter object: a patch of dense
     // neurite mesh running down from a soma, a neurite widening into it.
-    // The intensity basin of a region's peak (see [`basin_plane`]) tells
+    // The intensity basin of a region's peak (see [`basins`]) tells
     // which maximum it belongs to, however far; a region whose own peak
     // lies below half that maximum's height is its flank, outside its
     // half-maximum contour, and not a soma. A dim soma beside a bright one
@@ -507,23 +507,17 @@ fn split_elongated(labels: &mut [u32], n: usize, w: usize, h: usize, r_min: f64)
     Ok(count)
 }
 
-/// Per-pixel noise threshold, never above `thr_max` (the image-wide one):
-/// the median plus `z` times 1.4826 MAD of `s` in blocks of `win` pixels
-/// (every second pixel of every second row when the block is 32 pixels or
-/// more; [`cv::robust_stats`], which subsamples further only past 400,000
-/// pixels), interpolated bilinearly between block centres. The MAD is kept
-/// at or above `sd_floor`, so a flat or saturated block does not let
-/// every pixel above its median through. Somata and neurites in a block
-/// are a minority of its pixels and move its median and MAD little.
-pub fn local_threshold(s: &Gray, win: usize, z: f32, sd_floor: f32, thr_max: f32) -> Vec<f32> {
-    let mut out = Vec::with_capacity(s.w * s.h);
-    local_threshold_rows(s, win, z, sd_floor, thr_max, |_, row| out.extend_from_slice(row));
-    out
-}
-
-/// [`local_threshold`] handed to `f` one row at a time (row index, the
-/// row's thresholds), for a caller that tests each pixel against its
-/// threshold once and needs no plane of them.
+/// Per-pixel noise threshold, never above `thr_max` (the image-wide one),
+/// handed to `f` one row at a time (row index, the row's thresholds), for
+/// a caller that tests each pixel against its threshold once and needs no
+/// plane of them: the median plus `z` times 1.4826 MAD of `s` in blocks of
+/// `win` pixels (every second pixel of every second row when the block is
+/// 32 pixels or more; [`cv::robust_stats`], which subsamples further only
+/// past 400,000 pixels), interpolated bilinearly between block centres.
+/// The MAD is kept at or above `sd_floor`, so a flat or saturated block
+/// does not let every pixel above its median through. Somata and neurites
+/// in a block are a minority of its pixels and move its median and MAD
+/// little.
 pub fn local_threshold_rows(s: &Gray, win: usize, z: f32, sd_floor: f32, thr_max: f32, mut f: impl FnMut(usize, &[f32])) {
     let (w, h) = (s.w, s.h);
     if w == 0 || h == 0 {
@@ -569,25 +563,7 @@ pub fn local_threshold_rows(s: &Gray, win: usize, z: f32, sd_floor: f32, thr_max
     }
 }
 
-/// The peak of the intensity basin of every pixel, as a plane (a pixel at
-/// or below `thr` is its own peak). Pixels above `thr` are flooded in
-/// decreasing order, 4-connected, building the max-tree by union-find:
-/// where two basins meet, the lower joins the higher unless its peak rises
-/// at least `dynamic` above the meeting point (the saddle), so noise bumps
-/// and shoulders join the maximum they sit on and a separate maximum keeps
-/// its own basin. Ties are broken by pixel index, so the result is
-/// deterministic. Pixel indices are kept in 32 bits: on an image of 2^32
-/// pixels or more (far beyond the default limits) every pixel is its own
-/// peak, and no region is taken for a flank.
-pub fn basin_plane(s: &Gray, thr: f32, dynamic: f32) -> Vec<f32> {
-    let b = basins(s, thr, dynamic);
-    (0..s.data.len()).map(|i| b.peak(s, i)).collect()
-}
-
-/// [`basin_plane`] as each pixel's basin and each basin's peak, read at the
-/// pixels asked for: the soma stage reads it only at the pixels of its
-/// masks, a few percent of the image, and the plane of peaks (a full pass
-/// and 16 MB of fresh pages at 2048 x 2048) is not made.
+/// The basins of [`basins`]: each pixel's basin and each basin's peak.
 pub struct Basins {
     /// Basin of each pixel, `u32::MAX` for a pixel that is its own peak;
     /// empty when every pixel is.
@@ -606,7 +582,20 @@ impl Basins {
     }
 }
 
-/// See [`basin_plane`].
+/// The peak of the intensity basin of every pixel (a pixel at or below
+/// `thr` is its own peak), as each pixel's basin and each basin's peak,
+/// read at the pixels asked for ([`Basins::peak`]): the soma stage reads it
+/// only at the pixels of its masks, a few percent of the image, and the
+/// plane of peaks (a full pass and 16 MB of fresh pages at 2048 x 2048) is
+/// not made. Pixels above `thr` are flooded in
+/// decreasing order, 4-connected, building the max-tree by union-find:
+/// where two basins meet, the lower joins the higher unless its peak rises
+/// at least `dynamic` above the meeting point (the saddle), so noise bumps
+/// and shoulders join the maximum they sit on and a separate maximum keeps
+/// its own basin. Ties are broken by pixel index, so the result is
+/// deterministic. Pixel indices are kept in 32 bits: on an image of 2^32
+/// pixels or more (far beyond the default limits) every pixel is its own
+/// peak, and no region is taken for a flank.
 pub fn basins(s: &Gray, thr: f32, dynamic: f32) -> Basins {
     let (w, h) = (s.w, s.h);
     if w * h >= u32::MAX as usize {
@@ -1472,6 +1461,12 @@ mod peanut {
 mod flank {
     use super::*;
 
+    /// The peak of every pixel's basin, as a plane.
+    fn basin_plane(s: &Gray, thr: f32, dynamic: f32) -> Vec<f32> {
+        let b = basins(s, thr, dynamic);
+        (0..s.data.len()).map(|i| b.peak(s, i)).collect()
+    }
+
     /// A bright soft disc (radius 8 px, height 30) at (30, 30) on
     /// deterministic pseudo-noise, and a dim patch (radius 7 px) centred at
     /// (51, 30) whose brightness is `patch(x)`.
@@ -1622,6 +1617,13 @@ mod radix {
 #[cfg(test)]
 mod local_threshold_tests {
     use super::*;
+
+    /// The thresholds of [`local_threshold_rows`] as a plane.
+    fn local_threshold(s: &Gray, win: usize, z: f32, sd_floor: f32, thr_max: f32) -> Vec<f32> {
+        let mut out = Vec::with_capacity(s.w * s.h);
+        local_threshold_rows(s, win, z, sd_floor, thr_max, |_, row| out.extend_from_slice(row));
+        out
+    }
 
     /// A field whose right half carries texture ten times the left half's
     /// (a dense mesh beside sparse substrate): the threshold on the left
