@@ -843,6 +843,7 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, ext_raw: &[u8], 
     let opened = opened.data_typed::<u8>().map_err(cv_err)?;
     let cc = super::ccl::components8(opened, w, h);
     let n = cc.comps.len();
+    // Each region's pixels (its area and box are `cc`'s).
     let mut members: Vec<Vec<usize>> = vec![Vec::new(); n];
     let mut near_soma = vec![false; n];
     for r in &cc.runs {
@@ -865,7 +866,7 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, ext_raw: &[u8], 
     let a_cluster_max = 4.0 * a_max;
     let cand: Vec<usize> = (1..n)
         .filter(|&c| {
-            let a = members[c].len();
+            let a = cc.comps[c].area;
             !near_soma[c] && a > disc_area && (a as f64) < a_cluster_max
         })
         .collect();
@@ -886,13 +887,13 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, ext_raw: &[u8], 
     let cand: Vec<usize> = cand
         .into_iter()
         .filter(|&c| {
-            let px = &members[c];
-            if px.len() as f64 >= a_min {
+            if cc.comps[c].area as f64 >= a_min {
                 return true;
             }
             if !p.extent {
                 return false;
             }
+            let px = &members[c];
             let mut seen: std::collections::HashSet<usize> = px.iter().copied().collect();
             // A pixel of another region is not taken, nor one of this
             // region (already seen): only pixels outside the opened mask.
@@ -908,14 +909,7 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, ext_raw: &[u8], 
     let mut out = Vec::new();
     for c in cand {
         let px = &members[c];
-        let (mut x0, mut y0, mut x1, mut y1) = (w, h, 0, 0);
-        for &i in px {
-            let (x, y) = (i % w, i / w);
-            x0 = x0.min(x);
-            y0 = y0.min(y);
-            x1 = x1.max(x);
-            y1 = y1.max(y);
-        }
+        let super::ccl::Comp { area, x0, y0, x1, y1 } = cc.comps[c];
         // Local planes with a margin of 3 pixels: the region (1), the rest (0).
         let (bx0, by0) = (x0.saturating_sub(3), y0.saturating_sub(3));
         let (bx1, by1) = ((x1 + 4).min(w), (y1 + 4).min(h));
@@ -924,7 +918,7 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, ext_raw: &[u8], 
         for &i in px {
             local[(i / w - by0) * bw + (i % w - bx0)] = 1;
         }
-        let a = px.len() as f64;
+        let a = area as f64;
         let whole = local_dt(&local, 1, bw, bh)?;
         let inscribed = deepest(&whole);
         let single = a < a_max && compact(inscribed, a);
