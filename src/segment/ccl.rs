@@ -41,20 +41,7 @@ impl Components {
     /// The indices into `runs` of each component's runs, in raster order
     /// (a stable counting sort by component): `starts[l]..starts[l + 1]` of `order`.
     pub fn by_comp(&self) -> (Vec<usize>, Vec<u32>) {
-        let mut starts = vec![0usize; self.comps.len() + 1];
-        for r in &self.runs {
-            starts[r.comp as usize + 1] += 1;
-        }
-        for l in 0..self.comps.len() {
-            starts[l + 1] += starts[l];
-        }
-        let mut at = starts.clone();
-        let mut order = vec![0u32; self.runs.len()];
-        for (k, r) in self.runs.iter().enumerate() {
-            order[at[r.comp as usize]] = k as u32;
-            at[r.comp as usize] += 1;
-        }
-        (starts, order)
+        super::cv::bucket_order(self.runs.iter().map(|r| r.comp as usize), self.comps.len())
     }
 }
 

@@ -178,6 +178,27 @@ pub fn nonzero_indices<T: Word>(m: &[T]) -> Vec<usize> {
     out
 }
 
+/// A stable counting sort of `n` buckets: `keys` yields each item's bucket
+/// (below `n`), and is run twice (counting, then placing). Returns
+/// `(starts, order)`: the items of bucket `b`, in the order `keys` yields
+/// them, are `order[starts[b]..starts[b + 1]]`.
+pub fn bucket_order(keys: impl Iterator<Item = usize> + Clone, n: usize) -> (Vec<usize>, Vec<u32>) {
+    let mut starts = vec![0usize; n + 1];
+    for b in keys.clone() {
+        starts[b + 1] += 1;
+    }
+    for b in 0..n {
+        starts[b + 1] += starts[b];
+    }
+    let mut at = starts.clone();
+    let mut order = vec![0u32; starts[n]];
+    for (k, b) in keys.enumerate() {
+        order[at[b]] = k as u32;
+        at[b] += 1;
+    }
+    (starts, order)
+}
+
 /// The bits of `v` as an unsigned integer ordered as `f32::total_cmp` orders
 /// the values: sorting and selecting on these compares plain integers.
 #[inline]
@@ -261,6 +282,16 @@ mod tests {
         let offsets: Vec<usize> = nonzero_blocks(&wide).map(|(at, _)| at).collect();
         assert_eq!(nonzero_blocks_mut(&mut copy).map(|(at, _)| at).collect::<Vec<_>>(), offsets);
         assert_eq!(offsets, [0, 48, 64, 192, 304, 320, 336]);
+    }
+
+    /// The counting sort keeps each bucket's items in the order they came.
+    #[test]
+    fn bucket_order_is_a_stable_sort() {
+        let keys = [2usize, 0, 2, 1, 0, 2, 3, 0];
+        let (starts, order) = bucket_order(keys.iter().copied(), 5);
+        assert_eq!(starts, [0, 3, 4, 7, 8, 8]);
+        assert_eq!(order, [1, 4, 7, 3, 0, 2, 5, 6]);
+        assert_eq!(bucket_order(std::iter::empty(), 2), (vec![0, 0, 0], Vec::new()));
     }
 
     /// The median is the middle element of a full sort, ties and signed zeros included.

@@ -119,51 +119,33 @@ pub fn detect(flat: &Gray, exclude: Option<&[u8]>, um_per_px: f64, p: StripePx) 
     let ring_of = |fx: f64, fy: f64| -> usize { ((fx * fx + fy * fy).sqrt() * scale).round() as usize };
     let nr = ring_of(hu as f64 / pw as f64, hv as f64 / ph as f64) + 2;
     // The half plane searched (v in 0..=hv, u in -hu..hu, without v = 0,
-    // u <= 0), in that order: each frequency's ring, power and period
-    // (in downsampled pixels) are made once, from the same expressions the
-    // ring medians and the search read.
+    // u <= 0), in that order: each frequency's ring and power are made
+    // once, from the same expressions the ring medians and the search
+    // read. A frequency not searched is put in an extra ring, `nr`, whose
+    // median is not taken.
     let fxs: Vec<f64> = (-hu..hu).map(|u| u as f64 / pw as f64).collect();
     let cells = (hv as usize + 1) * fxs.len();
-    let mut ring = vec![0u32; cells];
+    let mut ring = vec![nr as u32; cells];
     let mut pow = vec![0f64; cells];
-    let mut per = vec![0f64; cells];
-    let mut count = vec![0usize; nr];
     let searched = |v: i64, u: i64| v > 0 || u > 0;
+    // The period of a frequency, in downsampled pixels.
+    let period = |fx: f64, fy: f64| 1.0 / (fx * fx + fy * fy).sqrt();
     for v in 0..=hv {
         let fy = v as f64 / ph as f64;
         for (k, u) in (-hu..hu).enumerate() {
             if !searched(v, u) {
                 continue;
             }
-            let fx = fxs[k];
             let i = v as usize * fxs.len() + k;
-            let r = ring_of(fx, fy);
-            ring[i] = r as u32;
+            ring[i] = ring_of(fxs[k], fy) as u32;
             pow[i] = power(u, v);
-            per[i] = 1.0 / (fx * fx + fy * fy).sqrt();
-            count[r] += 1;
         }
     }
-    // Each ring's powers in one block of a flat array, for its median.
-    let mut start: Vec<usize> = Vec::with_capacity(nr + 1);
-    start.push(0);
-    for &c in &count {
-        start.push(start.last().copied().unwrap_or(0) + c);
-    }
-    let mut flat_rings = vec![0f32; start[nr]];
-    let mut fill = start.clone();
-    for v in 0..=hv {
-        for (k, u) in (-hu..hu).enumerate() {
-            if searched(v, u) {
-                let i = v as usize * fxs.len() + k;
-                let r = ring[i] as usize;
-                flat_rings[fill[r]] = pow[i] as f32;
-                fill[r] += 1;
-            }
-        }
-    }
-    let ring_med: Vec<f64> = (0..nr).map(|r| cv::median(&flat_rings[start[r]..start[r + 1]]) as f64).collect();
-    drop(flat_rings);
+    // Each ring's powers by a counting sort of the frequencies, each ring's
+    // median selected from them as they are read (one copy of the powers).
+    let (start, order) = cv::bucket_order(ring.iter().map(|&r| r as usize), nr + 1);
+    let ring_med: Vec<f64> = (0..nr).map(|r| cv::median_of(order[start[r]..start[r + 1]].iter().map(|&i| pow[i as usize] as f32)) as f64).collect();
+    drop(order);
     // Periods in downsampled pixels allowed: at least min_period, at most a
     // third of the smaller edge (three periods must be seen).
     let min_p = p.min_period_px / f as f64;
@@ -187,9 +169,14 @@ pub fn detect(flat: &Gray, exclude: Option<&[u8]>, um_per_px: f64, p: StripePx) 
     let mut best: Option<(f64, f64, i64, i64)> = None; // (power, snr, u, v)
     let mut best_ratio: Option<(f64, i64, i64)> = None;
     for v in 0..=hv {
+        let fy = v as f64 / ph as f64;
         for (k, u) in (-hu..hu).enumerate() {
             let i = v as usize * fxs.len() + k;
-            if !searched(v, u) || per[i] < min_p || per[i] > max_p {
+            if !searched(v, u) {
+                continue;
+            }
+            let per = period(fxs[k], fy);
+            if per < min_p || per > max_p {
                 continue;
             }
             let s = pow[i] / ring_med[ring[i] as usize].max(1e-30);
@@ -311,37 +298,37 @@ fn row_sums_body(g: &[f32], w: usize, h: usize, tables: &[f64], nf: usize, rows:
         // ROWS rows at a time: each sum is still one chain of additions in
         // x order, but the rows' chains are independent, so the additions'
         // latency overlaps instead of bounding the loop (one row's chains
-        // are only as many as its sums' vector registers).
+        // are only as many as its sums' vector registers). The rows left
+        // over are summed one at a time by the same code.
         let mut y = 0;
         while y + ROWS <= h {
-            let mut acc = [[0f64; 2 * GROUP]; ROWS];
-            let lines: [&[f32]; ROWS] = std::array::from_fn(|r| &g[(y + r) * w..(y + r + 1) * w]);
-            for (x, t) in tab.chunks_exact(2 * GROUP).enumerate() {
-                for (a, line) in acc.iter_mut().zip(&lines) {
-                    let v = line[x] as f64;
-                    for (a, &t) in a.iter_mut().zip(t) {
-                        *a += v * t;
-                    }
-                }
-            }
-            for (r, a) in acc.iter().enumerate() {
-                for t in 0..GROUP.min(nf - c * GROUP) {
-                    rows[(c * GROUP + t) * h + y + r] = (a[t], a[GROUP + t]);
-                }
-            }
+            rows_at::<ROWS>(g, w, h, tab, c, nf, y, rows);
             y += ROWS;
         }
         for y in y..h {
-            let mut acc = [0f64; 2 * GROUP];
-            for (&v, t) in g[y * w..(y + 1) * w].iter().zip(tab.chunks_exact(2 * GROUP)) {
-                let v = v as f64;
-                for (a, &t) in acc.iter_mut().zip(t) {
-                    *a += v * t;
-                }
+            rows_at::<1>(g, w, h, tab, c, nf, y, rows);
+        }
+    }
+}
+
+/// Rows `y..y + R` of [`row_sums_body`] against the group `c` of
+/// frequencies (its table `tab`), side by side.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn rows_at<const R: usize>(g: &[f32], w: usize, h: usize, tab: &[f64], c: usize, nf: usize, y: usize, rows: &mut [(f64, f64)]) {
+    let mut acc = [[0f64; 2 * GROUP]; R];
+    let lines: [&[f32]; R] = std::array::from_fn(|r| &g[(y + r) * w..(y + r + 1) * w]);
+    for (x, t) in tab.chunks_exact(2 * GROUP).enumerate() {
+        for (a, line) in acc.iter_mut().zip(&lines) {
+            let v = line[x] as f64;
+            for (a, &t) in a.iter_mut().zip(t) {
+                *a += v * t;
             }
-            for t in 0..GROUP.min(nf - c * GROUP) {
-                rows[(c * GROUP + t) * h + y] = (acc[t], acc[GROUP + t]);
-            }
+        }
+    }
+    for (r, a) in acc.iter().enumerate() {
+        for t in 0..GROUP.min(nf - c * GROUP) {
+            rows[(c * GROUP + t) * h + y + r] = (a[t], a[GROUP + t]);
         }
     }
 }
