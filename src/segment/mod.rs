@@ -291,12 +291,12 @@ fn segment_cow(img: std::borrow::Cow<Gray>, um_per_px: f64, modality: Modality, 
     drop(positive);
     let rs = rs.max(1e-6);
     let min_px = (px(p.neurite_min_length_um, um_per_px) * 2.0).ceil() as usize;
-    let mask = neurite::hysteresis(&r, rm + p.neurite_low_z as f32 * rs, rm + p.neurite_high_z as f32 * rs, min_px)?;
+    let mask = neurite::hysteresis(&r, rm + p.neurite_low_z as f32 * rs, rm + p.neurite_high_z as f32 * rs, min_px);
     drop(r);
     lap("ridge+hysteresis", &mut timings);
     let mut sk = neurite::thin(&mask, w, h);
     neurite::prune(&mut sk, w, h, px(p.spur_length_um, um_per_px).ceil() as usize);
-    neurite::drop_short(&mut sk, w, h, px(p.neurite_min_length_um, um_per_px).ceil() as usize)?;
+    neurite::drop_short(&mut sk, w, h, px(p.neurite_min_length_um, um_per_px).ceil() as usize);
     lap("thin+prune", &mut timings);
     let mut terr = within(attach);
     let chord = px(p.chord_um, um_per_px).round().max(3.0) as usize;

@@ -135,7 +135,7 @@ fn hessian_max_body(g: &[f32], w: usize, h: usize, s2_scale: f32, best: &mut [f3
 
 /// Hysteresis: keep 8-connected components of `r > low` that contain a pixel
 /// `r > high` and at least `min_px` pixels.
-pub fn hysteresis(r: &Gray, low: f32, high: f32, min_px: usize) -> Result<Vec<u8>> {
+pub fn hysteresis(r: &Gray, low: f32, high: f32, min_px: usize) -> Vec<u8> {
     let (w, h) = (r.w, r.h);
     // The components by their runs (see [`super::ccl`]), not by OpenCV's
     // label plane; the low mask itself becomes the output, the runs of the
@@ -157,7 +157,7 @@ pub fn hysteresis(r: &Gray, low: f32, high: f32, min_px: usize) -> Result<Vec<u8
             m[at + run.x0 as usize..at + run.x1 as usize].fill(0);
         }
     }
-    Ok(m)
+    m
 }
 
 /// The 8-neighbourhood of the pixel at index `i` (not on the image border)
@@ -336,7 +336,7 @@ pub fn prune(sk: &mut [u8], w: usize, h: usize, spur_px: usize) {
 
 /// Remove skeleton pieces (8-connected) with fewer than `min_px` pixels:
 /// noise ridges survive hysteresis as short isolated strokes.
-pub fn drop_short(sk: &mut [u8], w: usize, h: usize, min_px: usize) -> Result<()> {
+pub fn drop_short(sk: &mut [u8], w: usize, h: usize, min_px: usize) {
     // By runs (see [`super::ccl`]): no label plane.
     let cc = super::ccl::components8(sk, w, h);
     for run in &cc.runs {
@@ -345,7 +345,6 @@ pub fn drop_short(sk: &mut [u8], w: usize, h: usize, min_px: usize) -> Result<()
             sk[at + run.x0 as usize..at + run.x1 as usize].fill(0);
         }
     }
-    Ok(())
 }
 
 #[cfg(test)]
