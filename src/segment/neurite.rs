@@ -367,21 +367,81 @@ mod tests {
         assert!(r.at(40, 15) > 5.0 * r.at(40, 42).max(1e-3), "{} {}", r.at(40, 15), r.at(40, 42));
     }
 
-    /// The one-pass Hessian is OpenCV's: on a noise image taller and wider
-    /// than a vector's lanes, the ridge from the Gaussian blur and
-    /// OpenCV's three Sobel filters (scale 1/4, reflected edges) agrees
-    /// with it to float rounding at every pixel, edges included (a wrong
-    /// stencil or edge rule would be off by the values' own size), and the
-    /// vector instantiations give the portable body's bits.
-    #[test]
-    fn one_pass_hessian_is_opencvs_sobel_hessian() {
-        let (w, h) = (70, 41);
+    /// A `w` x `h` plane of pseudo-random values in [0, 1).
+    fn noise(w: usize, h: usize, seed: u32) -> Gray {
         let mut z = Gray::new(w, h);
-        let mut v = 12345u32;
+        let mut v = seed;
         for p in z.data.iter_mut() {
             v = v.wrapping_mul(1664525).wrapping_add(1013904223);
             *p = (v >> 8) as f32 / (1u32 << 24) as f32;
         }
+        z
+    }
+
+    /// The ridge score `weight * (-l2 - |l1|)+` of `g` from OpenCV's three
+    /// Sobel filters (scale 1/4, reflected edges).
+    fn sobel_ridge(g: &Mat, weight: f32) -> Vec<f32> {
+        let d = |dx: i32, dy: i32| {
+            let mut out = Mat::default();
+            opencv::imgproc::sobel(g, &mut out, opencv::core::CV_32F, dx, dy, 3, 0.25, 0.0, opencv::core::BORDER_REFLECT).unwrap();
+            out.data_typed::<f32>().unwrap().to_vec()
+        };
+        let (xx, yy, xy) = (d(2, 0), d(0, 2), d(1, 1));
+        (0..xx.len())
+            .map(|i| {
+                let (a, b, c) = (xx[i], yy[i], xy[i]);
+                let mean = 0.5 * (a + b);
+                let rad = (0.25 * (a - b) * (a - b) + c * c).sqrt();
+                weight * (-(mean - rad) - (mean + rad).abs()).max(0.0)
+            })
+            .collect()
+    }
+
+    /// The one-pass Hessian of `g` at `weight` over a plane already holding
+    /// values (below and above the scores, so the select is exercised) is
+    /// the larger of those and OpenCV's score, to float rounding (a wrong
+    /// stencil or edge rule would be off by the values' own size; -l2 -
+    /// |l1| is -(xx + yy) or the discriminant's root, sums in which a few
+    /// ulps of derivatives of order one can cancel); and every
+    /// instantiation this CPU runs gives the portable body's bits.
+    fn check_hessian(g: &Mat, w: usize, h: usize, weight: f32) {
+        let own = sobel_ridge(g, weight);
+        let top = own.iter().fold(0.0f32, |a, &b| a.max(b));
+        assert!(top > 0.0, "{w} x {h}");
+        let base: Vec<f32> = (0..w * h).map(|i| top * ((i * 7 % 5) as f32 / 4.0)).collect();
+        let gd = g.data_typed::<f32>().unwrap();
+        let mut rows = HessianRows::new(w);
+        let mut plain = base.clone();
+        hessian_max_body(gd, w, h, weight, &mut plain, &mut rows);
+        for (i, (&p, (&b, &o))) in plain.iter().zip(base.iter().zip(&own)).enumerate() {
+            assert!((p - b.max(o)).abs() <= 1e-4 * top, "{w} x {h}, pixel ({}, {}): {p} against {}", i % w, i / w, b.max(o));
+        }
+        #[cfg(target_arch = "x86_64")]
+        for (ok, f) in [
+            (std::arch::is_x86_feature_detected!("avx2"), hessian_max_avx2 as unsafe fn(&[f32], usize, usize, f32, &mut [f32], &mut HessianRows)),
+            (std::arch::is_x86_feature_detected!("avx512f"), hessian_max_avx512),
+        ] {
+            if ok {
+                let mut out = base.clone();
+                unsafe { f(gd, w, h, weight, &mut out, &mut rows) };
+                assert!(out.iter().zip(&plain).all(|(a, b)| a.to_bits() == b.to_bits()));
+            }
+        }
+        let mut out = base.clone();
+        hessian_max(gd, w, h, weight, &mut out, &mut rows);
+        assert!(out.iter().zip(&plain).all(|(a, b)| a.to_bits() == b.to_bits()));
+    }
+
+    /// The one-pass Hessian is OpenCV's: on a noise image taller and wider
+    /// than a vector's lanes, at each scale's blurred plane (the plane
+    /// itself at scale 0, whose ridge [`ridge`] weighs by 0, so it is
+    /// checked at weight 1), see [`check_hessian`]; and the ridge from
+    /// the Gaussian blur and OpenCV's Sobel filters, maximised over the
+    /// scales, agrees with [`ridge`] at every pixel, edges included.
+    #[test]
+    fn one_pass_hessian_is_opencvs_sobel_hessian() {
+        let (w, h) = (70, 41);
+        let z = noise(w, h, 12345);
         let scales = [0.0, 1.0, 2.5];
         let got = ridge(&z, &scales).unwrap();
         let src = cv::to_mat(&z).unwrap();
@@ -393,46 +453,61 @@ mod tests {
             } else {
                 src.copy_to(&mut g).unwrap();
             }
-            let d = |dx: i32, dy: i32| {
-                let mut out = Mat::default();
-                opencv::imgproc::sobel(&g, &mut out, opencv::core::CV_32F, dx, dy, 3, 0.25, 0.0, opencv::core::BORDER_REFLECT).unwrap();
-                out.data_typed::<f32>().unwrap().to_vec()
-            };
-            let (xx, yy, xy) = (d(2, 0), d(0, 2), d(1, 1));
-            let s2 = (s * s) as f32;
-            for i in 0..w * h {
-                let (a, b, c) = (xx[i], yy[i], xy[i]);
-                let mean = 0.5 * (a + b);
-                let rad = (0.25 * (a - b) * (a - b) + c * c).sqrt();
-                let r = s2 * (-(mean - rad) - (mean + rad).abs()).max(0.0);
-                want[i] = if r > want[i] { r } else { want[i] };
+            for (w, r) in want.iter_mut().zip(sobel_ridge(&g, (s * s) as f32)) {
+                *w = if r > *w { r } else { *w };
             }
-            // The portable body and every instantiation this CPU runs.
-            let gd = g.data_typed::<f32>().unwrap();
-            let mut base = vec![0.5f32 * s2; w * h];
-            let mut rows = HessianRows::new(w);
-            let mut plain = base.clone();
-            hessian_max_body(gd, w, h, s2, &mut plain, &mut rows);
-            #[cfg(target_arch = "x86_64")]
-            for (ok, f) in [
-                (std::arch::is_x86_feature_detected!("avx2"), hessian_max_avx2 as unsafe fn(&[f32], usize, usize, f32, &mut [f32], &mut HessianRows)),
-                (std::arch::is_x86_feature_detected!("avx512f"), hessian_max_avx512),
-            ] {
-                if ok {
-                    let mut out = base.clone();
-                    unsafe { f(gd, w, h, s2, &mut out, &mut rows) };
-                    assert!(out.iter().zip(&plain).all(|(a, b)| a.to_bits() == b.to_bits()));
-                }
-            }
-            hessian_max(gd, w, h, s2, &mut base, &mut rows);
-            assert!(base.iter().zip(&plain).all(|(a, b)| a.to_bits() == b.to_bits()));
+            check_hessian(&g, w, h, if s > 0.0 { (s * s) as f32 } else { 1.0 });
         }
         let top = want.iter().fold(0.0f32, |a, &b| a.max(b));
         assert!(top > 0.0);
         for (i, (a, b)) in got.data.iter().zip(&want).enumerate() {
-            // -l2 - |l1| is -(xx + yy) or the discriminant's root, both sums
-            // in which a few ulps of derivatives of order one can cancel.
             assert!((a - b).abs() <= 1e-4 * top, "pixel ({}, {}): {a} against {b} (largest {top})", i % w, i / w);
+        }
+    }
+
+    /// Planes narrower or shorter than the stencils (one, two, three
+    /// pixels) and empty ones: the ridge filter gives a plane of the
+    /// image's size, finite and non-negative, and its one-pass Hessian is
+    /// OpenCV's there too (both reflect the edges, a one-pixel edge onto
+    /// itself).
+    #[test]
+    fn ridge_handles_tiny_and_odd_images() {
+        for (k, (w, h)) in [(1, 1), (3, 5), (5, 3), (2, 7), (7, 2), (1, 6), (6, 1)].into_iter().enumerate() {
+            let z = noise(w, h, 7 + k as u32);
+            let r = ridge(&z, &[0.7, 1.0, 2.5]).unwrap();
+            assert_eq!((r.w, r.h, r.data.len()), (w, h, w * h));
+            assert!(r.data.iter().all(|v| v.is_finite() && *v >= 0.0), "{w} x {h}: {:?}", r.data);
+            // A one-pixel plane has no curvature to score.
+            if w * h > 1 {
+                let mut g = Mat::default();
+                cv::to_mat(&z).unwrap().copy_to(&mut g).unwrap();
+                check_hessian(&g, w, h, 1.0);
+            } else {
+                assert_eq!(r.data, [0.0]);
+            }
+        }
+        for (w, h) in [(0, 0), (0, 4), (4, 0)] {
+            assert!(ridge(&Gray::new(w, h), &[1.0]).unwrap().data.is_empty());
+        }
+    }
+
+    /// The whole pipeline on planes smaller than any soma or stripe period
+    /// (down to one pixel), in every modality: it runs, and reports an
+    /// empty culture of the image's size, with planes of the image's size.
+    #[test]
+    fn segment_pipeline_handles_tiny_and_odd_images() {
+        use super::super::{segment, Modality, Params, PatternSource};
+        for (k, (w, h)) in [(1, 1), (3, 5), (5, 3), (2, 7), (7, 2), (1, 6), (17, 9)].into_iter().enumerate() {
+            let z = noise(w, h, 99 + k as u32);
+            for modality in [Modality::Auto, Modality::Phase, Modality::Dhm, Modality::Brightfield, Modality::Fluorescence] {
+                let seg = segment(&z, 1.0, modality, &Params::default(), PatternSource::Image).unwrap();
+                let c = &seg.culture;
+                assert_eq!((seg.w, seg.h, c.size_um), (w, h, [w as f64, h as f64]));
+                assert_eq!((seg.soma_labels.len(), seg.skeleton.len()), (w * h, w * h));
+                assert!(c.somata.is_empty() && c.stripes.is_none(), "{w} x {h} {modality:?}");
+                let o = c.observed.as_ref().unwrap();
+                assert!(o.connections.is_empty() && o.soma_count == 0 && o.neurite_length_um.is_finite() && o.neurite_length_um >= 0.0, "{w} x {h} {modality:?}");
+            }
         }
     }
 
