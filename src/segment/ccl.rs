@@ -41,7 +41,7 @@ impl Components {
     /// The indices into `runs` of each component's runs, in raster order
     /// (a stable counting sort by component): `starts[l]..starts[l + 1]` of `order`.
     pub fn by_comp(&self) -> (Vec<usize>, Vec<u32>) {
-        super::cv::bucket_order(self.runs.iter().map(|r| r.comp as usize), self.comps.len())
+        super::cv::bucket_sort(self.runs.iter().zip(0u32..).map(|(r, k)| (r.comp as usize, k)), self.comps.len())
     }
 }
 

@@ -178,25 +178,25 @@ pub fn nonzero_indices<T: Word>(m: &[T]) -> Vec<usize> {
     out
 }
 
-/// A stable counting sort of `n` buckets: `keys` yields each item's bucket
-/// (below `n`), and is run twice (counting, then placing). Returns
-/// `(starts, order)`: the items of bucket `b`, in the order `keys` yields
-/// them, are `order[starts[b]..starts[b + 1]]`.
-pub fn bucket_order(keys: impl Iterator<Item = usize> + Clone, n: usize) -> (Vec<usize>, Vec<u32>) {
+/// A stable counting sort into `n` buckets: `items` yields each item's
+/// bucket (below `n`) and value, and is run twice (counting, then
+/// placing). Returns `(starts, sorted)`: the values of bucket `b`, in the
+/// order `items` yields them, are `sorted[starts[b]..starts[b + 1]]`.
+pub fn bucket_sort<T: Copy + Default>(items: impl Iterator<Item = (usize, T)> + Clone, n: usize) -> (Vec<usize>, Vec<T>) {
     let mut starts = vec![0usize; n + 1];
-    for b in keys.clone() {
+    for (b, _) in items.clone() {
         starts[b + 1] += 1;
     }
     for b in 0..n {
         starts[b + 1] += starts[b];
     }
     let mut at = starts.clone();
-    let mut order = vec![0u32; starts[n]];
-    for (k, b) in keys.enumerate() {
-        order[at[b]] = k as u32;
+    let mut sorted = vec![T::default(); starts[n]];
+    for (b, v) in items {
+        sorted[at[b]] = v;
         at[b] += 1;
     }
-    (starts, order)
+    (starts, sorted)
 }
 
 /// The bits of `v` as an unsigned integer ordered as `f32::total_cmp` orders
@@ -228,6 +228,12 @@ pub fn median(v: &[f32]) -> f32 {
 /// comparing the floats, and a sample made on the fly is not copied again.
 pub fn median_of(it: impl Iterator<Item = f32>) -> f32 {
     let mut keys: Vec<u32> = it.map(total_order_bits).collect();
+    median_of_bits(&mut keys)
+}
+
+/// [`median`] of the values whose [`total_order_bits`] are `keys`,
+/// selected in place (their order is changed).
+pub fn median_of_bits(keys: &mut [u32]) -> f32 {
     if keys.is_empty() {
         return 0.0;
     }
@@ -286,12 +292,12 @@ mod tests {
 
     /// The counting sort keeps each bucket's items in the order they came.
     #[test]
-    fn bucket_order_is_a_stable_sort() {
+    fn bucket_sort_is_a_stable_sort() {
         let keys = [2usize, 0, 2, 1, 0, 2, 3, 0];
-        let (starts, order) = bucket_order(keys.iter().copied(), 5);
+        let (starts, order) = bucket_sort(keys.iter().copied().zip(0u32..), 5);
         assert_eq!(starts, [0, 3, 4, 7, 8, 8]);
         assert_eq!(order, [1, 4, 7, 3, 0, 2, 5, 6]);
-        assert_eq!(bucket_order(std::iter::empty(), 2), (vec![0, 0, 0], Vec::new()));
+        assert_eq!(bucket_sort(std::iter::empty::<(usize, u8)>(), 2), (vec![0, 0, 0], Vec::new()));
     }
 
     /// The median is the middle element of a full sort, ties and signed zeros included.
@@ -306,5 +312,7 @@ mod tests {
             assert_eq!(median(&v).to_bits(), s[n / 2].to_bits(), "n {n}");
         }
         assert_eq!(median(&[]), 0.0);
+        let mut none: [u32; 0] = [];
+        assert_eq!(median_of_bits(&mut none), 0.0);
     }
 }

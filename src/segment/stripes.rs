@@ -141,11 +141,12 @@ pub fn detect(flat: &Gray, exclude: Option<&[u8]>, um_per_px: f64, p: StripePx) 
             pow[i] = power(u, v);
         }
     }
-    // Each ring's powers by a counting sort of the frequencies, each ring's
-    // median selected from them as they are read (one copy of the powers).
-    let (start, order) = cv::bucket_order(ring.iter().map(|&r| r as usize), nr + 1);
-    let ring_med: Vec<f64> = (0..nr).map(|r| cv::median_of(order[start[r]..start[r + 1]].iter().map(|&i| pow[i as usize] as f32)) as f64).collect();
-    drop(order);
+    // Each ring's powers in one block (a counting sort of the frequencies
+    // by ring), as the sort keys of their medians, which are selected in
+    // place: the powers are copied once.
+    let (start, mut keys) = cv::bucket_sort(ring.iter().zip(&pow).map(|(&r, &p)| (r as usize, cv::total_order_bits(p as f32))), nr + 1);
+    let ring_med: Vec<f64> = (0..nr).map(|r| cv::median_of_bits(&mut keys[start[r]..start[r + 1]]) as f64).collect();
+    drop(keys);
     // Periods in downsampled pixels allowed: at least min_period, at most a
     // third of the smaller edge (three periods must be seen).
     let min_p = p.min_period_px / f as f64;
