@@ -41,20 +41,7 @@ impl Components {
     /// The indices into `runs` of each component's runs, in raster order
     /// (a stable counting sort by component): `starts[l]..starts[l + 1]` of `order`.
     pub fn by_comp(&self) -> (Vec<usize>, Vec<u32>) {
-        let mut starts = vec![0usize; self.comps.len() + 1];
-        for r in &self.runs {
-            starts[r.comp as usize + 1] += 1;
-        }
-        for l in 0..self.comps.len() {
-            starts[l + 1] += starts[l];
-        }
-        let mut at = starts.clone();
-        let mut order = vec![0u32; self.runs.len()];
-        for (k, r) in self.runs.iter().enumerate() {
-            order[at[r.comp as usize]] = k as u32;
-            at[r.comp as usize] += 1;
-        }
-        (starts, order)
+        super::cv::bucket_sort(self.runs.iter().zip(0u32..).map(|(r, k)| (r.comp as usize, k)), self.comps.len())
     }
 }
 
@@ -145,8 +132,9 @@ pub fn components8(m: &[u8], w: usize, h: usize) -> Components {
     }
     let mut comps = vec![Comp { area: 0, x0: usize::MAX, y0: usize::MAX, x1: 0, y1: 0 }; n as usize + 1];
     comps[0] = Comp { area: 0, x0: 0, y0: 0, x1: 0, y1: 0 };
+    // Every provisional label's final number is in `fin`, its root's.
     for r in &mut runs {
-        r.comp = fin[find(&mut parent, r.comp) as usize];
+        r.comp = fin[r.comp as usize];
         let c = &mut comps[r.comp as usize];
         c.area += (r.x1 - r.x0) as usize;
         c.x0 = c.x0.min(r.x0 as usize);

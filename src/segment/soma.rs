@@ -50,7 +50,7 @@ pub struct SomaPx {
     /// Largest fraction of a small soma's surrounding ring above its half height.
     pub small_ring_max: f64,
     /// Side of the blocks in which the local noise threshold is measured
-    /// ([`local_threshold`]), pixels.
+    /// ([`local_threshold_rows`]), pixels.
     pub noise_window: f64,
     /// Whether the small pass measures its size floor on the extent (as
     /// the main pass does) rather than on the half-maximum core: for the
@@ -135,35 +135,30 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // A region far larger than any soma is bright substrate (a stripe, a
     // glial carpet) that the background window could not follow, perhaps
     // with somata on it: its median becomes the local background and the
-    // noise and half-maximum tests are applied again above it.
-    // Pixels of those regions (empty when there are none).
-    let mut inbig: Vec<bool> = Vec::new();
+    // noise and half-maximum tests are applied again above it. The
+    // shoulder cut below leaves those regions as they are: their pixels
+    // are cleared in the plane of the noise test, whose only later use
+    // that cut is, rather than marked in a plane of their own.
     {
         // Only the regions found too large by their area have their pixels
         // gathered (from their runs, in raster order); most images have none.
         let cc = super::ccl::components8(&mask, w, h);
         let big = std::f64::consts::PI * p.r_max * p.r_max;
         let mut members: Vec<Option<Vec<usize>>> = cc.comps.iter().enumerate().map(|(l, c)| (l > 0 && c.area as f64 > big).then(Vec::new)).collect();
-        if members.iter().any(Option::is_some) {
-            inbig = vec![false; w * h];
-            for r in &cc.runs {
-                if let Some(px) = &mut members[r.comp as usize] {
-                    for i in r.y as usize * w + r.x0 as usize..r.y as usize * w + r.x1 as usize {
-                        px.push(i);
-                        inbig[i] = true;
-                    }
-                }
+        for r in &cc.runs {
+            if let Some(px) = &mut members[r.comp as usize] {
+                px.extend(r.y as usize * w + r.x0 as usize..r.y as usize * w + r.x1 as usize);
             }
         }
         for px in members.iter().flatten() {
-            let vals: Vec<f32> = px.iter().map(|&i| s.data[i]).collect();
-            let base = cv::median(&vals);
+            let base = cv::median_of(px.iter().map(|&i| s.data[i]));
             for &i in px {
                 let v = s.data[i];
                 let keep = v - base > p.threshold_z as f32 * sd && v >= 0.5 * (local_max.data[i] - base) + base;
                 if !keep {
                     mask[i] = 0;
                 }
+                over[i] = false;
             }
         }
     }
@@ -192,13 +187,10 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     let mut shoulder_m = Mat::default();
     let mut shoulder: &[u8] = &[];
     if p.shoulders {
-        // Blocks of 64 pixels outside the opened mask (most of the image)
-        // are passed over whole.
-        for (c, block) in mask.chunks_mut(64).enumerate() {
-            if block.iter().fold(0u8, |a, &v| a | v) == 0 {
-                continue;
-            }
-            for (i, v) in (c * 64..).zip(block.iter_mut()) {
+        // Blocks outside the opened mask (most of the image) are passed
+        // over whole.
+        for (at, block) in cv::nonzero_blocks_mut(&mut mask) {
+            for (i, v) in (at..).zip(block.iter_mut()) {
                 if *v != 0 && s.data[i] < 0.5 * (basins.peak(&s, i) - m) + m {
                     *v = 0;
                 }
@@ -212,18 +204,13 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         let outside = Gray { w, h, data: s.data.iter().zip(near).map(|(&v, &n)| if n != 0 { m } else { v }).collect() };
         let lm2 = window_max(&outside)?;
         drop(outside);
-        // Bright substrate measured above its own median stays as it was.
-        // The tests are combined without branches, so the loops vectorise.
+        // Bright substrate measured above its own median stays as it was
+        // (its pixels were cleared in `over` when it was measured). The
+        // tests are combined without branches, so the loop vectorises.
         // The cut is made in the plane of the noise test, whose last use it
         // is, rather than in a fresh one.
-        if inbig.is_empty() {
-            for (((o, &n), &v), &l2) in over.iter_mut().zip(near).zip(&s.data).zip(&lm2.data) {
-                *o = (n == 0) & *o & (v >= 0.5 * (l2 - m) + m);
-            }
-        } else {
-            for ((((o, &n), &b), &v), &l2) in over.iter_mut().zip(near).zip(&inbig).zip(&s.data).zip(&lm2.data) {
-                *o = (n == 0) & !b & *o & (v >= 0.5 * (l2 - m) + m);
-            }
+        for (((o, &n), &v), &l2) in over.iter_mut().zip(near).zip(&s.data).zip(&lm2.data) {
+            *o = (n == 0) & *o & (v >= 0.5 * (l2 - m) + m);
         }
         drop(near_m);
         // SAFETY: a bool is a byte holding 0 or 1, so the plane read as
@@ -232,17 +219,10 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
         opencv::imgproc::morphology_ex_def(&cv::mask_to_mat(cut, w, h)?, &mut shoulder_m, opencv::imgproc::MORPH_OPEN, &cv::disc(r_open)?).map_err(cv_err)?;
         // Read in its Mat, not copied out.
         shoulder = shoulder_m.data_typed::<u8>().map_err(cv_err)?;
-        for (c, block) in shoulder.chunks(64).enumerate() {
-            if block.iter().fold(0u8, |a, &v| a | v) == 0 {
-                continue;
-            }
-            for (i, &v) in (c * 64..).zip(block) {
-                if v != 0 {
-                    mask[i] = 1;
-                    local_max.data[i] = lm2.data[i];
-                }
-            }
-        }
+        cv::for_each_nonzero(shoulder, |i, _| {
+            mask[i] = 1;
+            local_max.data[i] = lm2.data[i];
+        });
     }
     drop(over);
     let mask = mask;
@@ -278,37 +258,27 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     let mut peak_at = vec![0usize; n + 1];
     let mut touches = vec![false; n + 1];
     for y in 0..h {
-        // Runs of 16 background pixels are passed over whole (an OR of
-        // their labels, which vectorises): somata cover a few percent of
-        // the image. The pixels of regions are met in raster order still.
-        for x0 in (0..w).step_by(16) {
-            let run = &labels[y * w + x0..y * w + (x0 + 16).min(w)];
-            if run.iter().fold(0u32, |a, &l| a | l) == 0 {
-                continue;
+        // Blocks of background pixels are passed over whole (see
+        // [`cv::nonzero_blocks`]): somata cover a few percent of the
+        // image. The pixels of regions are met in raster order still.
+        cv::for_each_nonzero(&labels[y * w..(y + 1) * w], |x, l| {
+            let (i, l) = (y * w + x, l as usize);
+            inscribed[l] = inscribed[l].max(dt.data[i]);
+            sx[l] += x as f64 + 0.5;
+            sy[l] += y as f64 + 0.5;
+            area[l] += 1;
+            if s.data[i] > peak[l] {
+                peak[l] = s.data[i];
+                peak_at[l] = i;
             }
-            for x in x0..(x0 + 16).min(w) {
-                let i = y * w + x;
-                let l = labels[i] as usize;
-                if l == 0 {
-                    continue;
-                }
-                inscribed[l] = inscribed[l].max(dt.data[i]);
-                sx[l] += x as f64 + 0.5;
-                sy[l] += y as f64 + 0.5;
-                area[l] += 1;
-                if s.data[i] > peak[l] {
-                    peak[l] = s.data[i];
-                    peak_at[l] = i;
-                }
-                for j in [(x + 1 < w).then(|| i + 1), (y + 1 < h).then(|| i + w)].into_iter().flatten() {
-                    let k = labels[j] as usize;
-                    if k != 0 && k != l {
-                        touches[l] = true;
-                        touches[k] = true;
-                    }
+            for j in [(x + 1 < w).then(|| i + 1), (y + 1 < h).then(|| i + w)].into_iter().flatten() {
+                let k = labels[j] as usize;
+                if k != 0 && k != l {
+                    touches[l] = true;
+                    touches[k] = true;
                 }
             }
-        }
+        });
     }
     drop(dt);
     // Contrast with the surroundings: the brightest pixel of a region against
@@ -320,7 +290,7 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     // brightest pixel within 1.5 r_min, so a region beyond that reach keeps
     // pixels that lie on the flank of a brighter object: a patch of dense
     // neurite mesh running down from a soma, a neurite widening into it.
-    // The intensity basin of a region's peak (see [`basin_plane`]) tells
+    // The intensity basin of a region's peak (see [`basins`]) tells
     // which maximum it belongs to, however far; a region whose own peak
     // lies below half that maximum's height is its flank, outside its
     // half-maximum contour, and not a soma. A dim soma beside a bright one
@@ -330,47 +300,10 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
     let basin: Vec<f32> = peak_at.iter().map(|&i| basins.peak(&s, i)).collect();
     drop(basins);
     let flank = |l: usize| -> bool { l > 0 && peak[l] < 0.5 * (basin[l] - m) + m };
-    // The ring is the growth of [`super::graph::territory`] by two pixels
-    // (the same seeds in index order, the same neighbour order, so each
-    // pixel takes the same soma), made in the label plane itself: the
-    // pixels taken are listed as they are reached and cleared afterwards,
-    // rather than a copy of the plane made and scanned. Only the ring's
-    // median and size are used, which do not depend on the order its
-    // pixels are listed in.
-    let mut seeds: Vec<usize> = Vec::new();
-    for (c, block) in labels.chunks(16).enumerate() {
-        if block.iter().fold(0u32, |a, &l| a | l) != 0 {
-            seeds.extend((c * 16..).zip(block).filter(|(_, &l)| l != 0).map(|(i, _)| i));
-        }
-    }
-    let mut ring: Vec<Vec<f32>> = vec![Vec::new(); n + 1];
-    {
-        let mut level = seeds.clone();
-        let (mut next, mut taken) = (Vec::new(), Vec::new());
-        for _ in 0..2 {
-            next.clear();
-            for &i in &level {
-                let (x, y, l) = (i % w, i / w, labels[i]);
-                for (dx, dy) in super::neurite::OFFS {
-                    let (nx, ny) = (x as i64 + dx, y as i64 + dy);
-                    if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
-                        continue;
-                    }
-                    let j = ny as usize * w + nx as usize;
-                    if labels[j] == 0 {
-                        labels[j] = l;
-                        next.push(j);
-                    }
-                }
-            }
-            taken.extend_from_slice(&next);
-            std::mem::swap(&mut level, &mut next);
-        }
-        for j in taken {
-            ring[labels[j] as usize].push(s.data[j]);
-            labels[j] = 0;
-        }
-    }
+    // The labelled pixels in index order: the seeds of the ring's growth
+    // and of the extent's.
+    let seeds = cv::nonzero_indices(&labels);
+    let ring = ring_values(&mut labels, w, h, &seeds, &s, n);
     let stands_out = |l: usize| -> bool {
         if ring[l].is_empty() {
             return true;
@@ -437,11 +370,9 @@ pub fn detect(z: &Gray, p: SomaPx) -> Result<Somata> {
             blobs.push(Blob { label: new, x_px: sx[l] / a, y_px: sy[l] / a, area_px: area[l], inscribed_px: inscribed[l] as f64 });
         }
     }
-    // In place, passing over runs of 16 background pixels (label 0 stays 0).
-    for block in labels.chunks_mut(16) {
-        if block.iter().fold(0u32, |a, &l| a | l) != 0 {
-            block.iter_mut().for_each(|l| *l = remap[*l as usize]);
-        }
+    // In place, passing over blocks of background pixels (label 0 stays 0).
+    for (_, block) in cv::nonzero_blocks_mut(&mut labels) {
+        block.iter_mut().for_each(|l| *l = remap[*l as usize]);
     }
     if p.r_small < p.r_min {
         let small = small_somata(&s, &mm, &ext_raw, &labels, SmallPx { r_small: p.r_small, r_max: p.r_min, r_open_main: r_open, m, sd, threshold_z: p.threshold_z, ring_max: p.small_ring_max, extent: p.small_extent })?;
@@ -482,24 +413,20 @@ fn split_elongated(labels: &mut [u32], n: usize, w: usize, h: usize, r_min: f64)
     let mut mom = vec![[0f64; 6]; n + 1];
     let mut bbox = vec![(usize::MAX, usize::MAX, 0usize, 0usize); n + 1];
     for y in 0..h {
-        // Runs of 16 background pixels are passed over whole; the pixels
+        // Blocks of background pixels are passed over whole; the pixels
         // of regions are met in raster order still.
-        for x in (0..w).step_by(16).filter(|&x0| labels[y * w + x0..y * w + (x0 + 16).min(w)].iter().fold(0u32, |a, &l| a | l) != 0).flat_map(|x0| x0..(x0 + 16).min(w)) {
-            let l = labels[y * w + x] as usize;
-            if l == 0 {
-                continue;
-            }
+        cv::for_each_nonzero(&labels[y * w..(y + 1) * w], |x, l| {
             let (fx, fy) = (x as f64, y as f64);
-            let m = &mut mom[l];
+            let m = &mut mom[l as usize];
             m[0] += 1.0;
             m[1] += fx;
             m[2] += fy;
             m[3] += fx * fx;
             m[4] += fy * fy;
             m[5] += fx * fy;
-            let b = &mut bbox[l];
+            let b = &mut bbox[l as usize];
             *b = (b.0.min(x), b.1.min(y), b.2.max(x), b.3.max(y));
-        }
+        });
     }
     let mut count = n;
     for l in 1..=n {
@@ -580,23 +507,17 @@ fn split_elongated(labels: &mut [u32], n: usize, w: usize, h: usize, r_min: f64)
     Ok(count)
 }
 
-/// Per-pixel noise threshold, never above `thr_max` (the image-wide one):
-/// the median plus `z` times 1.4826 MAD of `s` in blocks of `win` pixels
-/// (every second pixel of every second row when the block is 32 pixels or
-/// more; [`cv::robust_stats`], which subsamples further only past 400,000
-/// pixels), interpolated bilinearly between block centres. The MAD is kept
-/// at or above `sd_floor`, so a flat or saturated block does not let
-/// every pixel above its median through. Somata and neurites in a block
-/// are a minority of its pixels and move its median and MAD little.
-pub fn local_threshold(s: &Gray, win: usize, z: f32, sd_floor: f32, thr_max: f32) -> Vec<f32> {
-    let mut out = Vec::with_capacity(s.w * s.h);
-    local_threshold_rows(s, win, z, sd_floor, thr_max, |_, row| out.extend_from_slice(row));
-    out
-}
-
-/// [`local_threshold`] handed to `f` one row at a time (row index, the
-/// row's thresholds), for a caller that tests each pixel against its
-/// threshold once and needs no plane of them.
+/// Per-pixel noise threshold, never above `thr_max` (the image-wide one),
+/// handed to `f` one row at a time (row index, the row's thresholds), for
+/// a caller that tests each pixel against its threshold once and needs no
+/// plane of them: the median plus `z` times 1.4826 MAD of `s` in blocks of
+/// `win` pixels (every second pixel of every second row when the block is
+/// 32 pixels or more; [`cv::robust_stats`], which subsamples further only
+/// past 400,000 pixels), interpolated bilinearly between block centres.
+/// The MAD is kept at or above `sd_floor`, so a flat or saturated block
+/// does not let every pixel above its median through. Somata and neurites
+/// in a block are a minority of its pixels and move its median and MAD
+/// little.
 pub fn local_threshold_rows(s: &Gray, win: usize, z: f32, sd_floor: f32, thr_max: f32, mut f: impl FnMut(usize, &[f32])) {
     let (w, h) = (s.w, s.h);
     if w == 0 || h == 0 {
@@ -642,25 +563,7 @@ pub fn local_threshold_rows(s: &Gray, win: usize, z: f32, sd_floor: f32, thr_max
     }
 }
 
-/// The peak of the intensity basin of every pixel, as a plane (a pixel at
-/// or below `thr` is its own peak). Pixels above `thr` are flooded in
-/// decreasing order, 4-connected, building the max-tree by union-find:
-/// where two basins meet, the lower joins the higher unless its peak rises
-/// at least `dynamic` above the meeting point (the saddle), so noise bumps
-/// and shoulders join the maximum they sit on and a separate maximum keeps
-/// its own basin. Ties are broken by pixel index, so the result is
-/// deterministic. Pixel indices are kept in 32 bits: on an image of 2^32
-/// pixels or more (far beyond the default limits) every pixel is its own
-/// peak, and no region is taken for a flank.
-pub fn basin_plane(s: &Gray, thr: f32, dynamic: f32) -> Vec<f32> {
-    let b = basins(s, thr, dynamic);
-    (0..s.data.len()).map(|i| b.peak(s, i)).collect()
-}
-
-/// [`basin_plane`] as each pixel's basin and each basin's peak, read at the
-/// pixels asked for: the soma stage reads it only at the pixels of its
-/// masks, a few percent of the image, and the plane of peaks (a full pass
-/// and 16 MB of fresh pages at 2048 x 2048) is not made.
+/// The basins of [`basins`]: each pixel's basin and each basin's peak.
 pub struct Basins {
     /// Basin of each pixel, `u32::MAX` for a pixel that is its own peak;
     /// empty when every pixel is.
@@ -679,7 +582,20 @@ impl Basins {
     }
 }
 
-/// See [`basin_plane`].
+/// The peak of the intensity basin of every pixel (a pixel at or below
+/// `thr` is its own peak), as each pixel's basin and each basin's peak,
+/// read at the pixels asked for ([`Basins::peak`]): the soma stage reads it
+/// only at the pixels of its masks, a few percent of the image, and the
+/// plane of peaks (a full pass and 16 MB of fresh pages at 2048 x 2048) is
+/// not made. Pixels above `thr` are flooded in
+/// decreasing order, 4-connected, building the max-tree by union-find:
+/// where two basins meet, the lower joins the higher unless its peak rises
+/// at least `dynamic` above the meeting point (the saddle), so noise bumps
+/// and shoulders join the maximum they sit on and a separate maximum keeps
+/// its own basin. Ties are broken by pixel index, so the result is
+/// deterministic. Pixel indices are kept in 32 bits: on an image of 2^32
+/// pixels or more (far beyond the default limits) every pixel is its own
+/// peak, and no region is taken for a flank.
 pub fn basins(s: &Gray, thr: f32, dynamic: f32) -> Basins {
     let (w, h) = (s.w, s.h);
     if w * h >= u32::MAX as usize {
@@ -927,6 +843,7 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, ext_raw: &[u8], 
     let opened = opened.data_typed::<u8>().map_err(cv_err)?;
     let cc = super::ccl::components8(opened, w, h);
     let n = cc.comps.len();
+    // Each region's pixels (its area and box are `cc`'s).
     let mut members: Vec<Vec<usize>> = vec![Vec::new(); n];
     let mut near_soma = vec![false; n];
     for r in &cc.runs {
@@ -949,7 +866,7 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, ext_raw: &[u8], 
     let a_cluster_max = 4.0 * a_max;
     let cand: Vec<usize> = (1..n)
         .filter(|&c| {
-            let a = members[c].len();
+            let a = cc.comps[c].area;
             !near_soma[c] && a > disc_area && (a as f64) < a_cluster_max
         })
         .collect();
@@ -970,13 +887,13 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, ext_raw: &[u8], 
     let cand: Vec<usize> = cand
         .into_iter()
         .filter(|&c| {
-            let px = &members[c];
-            if px.len() as f64 >= a_min {
+            if cc.comps[c].area as f64 >= a_min {
                 return true;
             }
             if !p.extent {
                 return false;
             }
+            let px = &members[c];
             let mut seen: std::collections::HashSet<usize> = px.iter().copied().collect();
             // A pixel of another region is not taken, nor one of this
             // region (already seen): only pixels outside the opened mask.
@@ -992,14 +909,7 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, ext_raw: &[u8], 
     let mut out = Vec::new();
     for c in cand {
         let px = &members[c];
-        let (mut x0, mut y0, mut x1, mut y1) = (w, h, 0, 0);
-        for &i in px {
-            let (x, y) = (i % w, i / w);
-            x0 = x0.min(x);
-            y0 = y0.min(y);
-            x1 = x1.max(x);
-            y1 = y1.max(y);
-        }
+        let super::ccl::Comp { area, x0, y0, x1, y1 } = cc.comps[c];
         // Local planes with a margin of 3 pixels: the region (1), the rest (0).
         let (bx0, by0) = (x0.saturating_sub(3), y0.saturating_sub(3));
         let (bx1, by1) = ((x1 + 4).min(w), (y1 + 4).min(h));
@@ -1008,7 +918,7 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, ext_raw: &[u8], 
         for &i in px {
             local[(i / w - by0) * bw + (i % w - bx0)] = 1;
         }
-        let a = px.len() as f64;
+        let a = area as f64;
         let whole = local_dt(&local, 1, bw, bh)?;
         let inscribed = deepest(&whole);
         let single = a < a_max && compact(inscribed, a);
@@ -1065,6 +975,27 @@ fn small_somata(s: &Gray, mm: &impl opencv::core::ToInputArray, ext_raw: &[u8], 
         }
     }
     Ok(out)
+}
+
+/// The values in `s` of the ring of each region of `labels` (1..=`n`):
+/// the pixels of no region within two 8-neighbour steps of it, each taken
+/// by the region [`super::graph::territory`] grown by two pixels gives it
+/// (the same growth, [`super::graph::grow_in_place`], from the same seeds
+/// in index order). It is made in the label plane itself: the pixels taken
+/// are listed as they are reached and cleared afterwards, rather than a
+/// copy of the plane made and scanned, so `labels` is as it was on return.
+/// `seeds` are the labelled pixels in index order. The values are listed
+/// in the order the pixels are reached; only the ring's median and size
+/// are used, which do not depend on it.
+fn ring_values(labels: &mut [u32], w: usize, h: usize, seeds: &[usize], s: &Gray, n: usize) -> Vec<Vec<f32>> {
+    let mut taken = Vec::new();
+    super::graph::grow_in_place(labels, w, h, seeds.iter().map(|&i| (i % w, i / w)).collect(), 2, |j, _| taken.push(j));
+    let mut ring: Vec<Vec<f32>> = vec![Vec::new(); n + 1];
+    for j in taken {
+        ring[labels[j] as usize].push(s.data[j]);
+        labels[j] = 0;
+    }
+    ring
 }
 
 /// Breadth-first growth from `seeds` over 4-neighbours, at most `steps`
@@ -1524,6 +1455,12 @@ mod peanut {
 mod flank {
     use super::*;
 
+    /// The peak of every pixel's basin, as a plane.
+    fn basin_plane(s: &Gray, thr: f32, dynamic: f32) -> Vec<f32> {
+        let b = basins(s, thr, dynamic);
+        (0..s.data.len()).map(|i| b.peak(s, i)).collect()
+    }
+
     /// A bright soft disc (radius 8 px, height 30) at (30, 30) on
     /// deterministic pseudo-noise, and a dim patch (radius 7 px) centred at
     /// (51, 30) whose brightness is `patch(x)`.
@@ -1675,6 +1612,13 @@ mod radix {
 mod local_threshold_tests {
     use super::*;
 
+    /// The thresholds of [`local_threshold_rows`] as a plane.
+    fn local_threshold(s: &Gray, win: usize, z: f32, sd_floor: f32, thr_max: f32) -> Vec<f32> {
+        let mut out = Vec::with_capacity(s.w * s.h);
+        local_threshold_rows(s, win, z, sd_floor, thr_max, |_, row| out.extend_from_slice(row));
+        out
+    }
+
     /// A field whose right half carries texture ten times the left half's
     /// (a dense mesh beside sparse substrate): the threshold on the left
     /// falls well below the image-wide one and below the right half's, and
@@ -1696,6 +1640,50 @@ mod local_threshold_tests {
         let (left, right) = (t[50 * w + 10], t[50 * w + 190]);
         assert!(left < 0.75 * thr && left < right, "{left} {right} vs {thr}");
         assert!(local_threshold(&Gray::new(0, 0), 50, 2.5, 0.0, 1.0).is_empty());
+    }
+}
+
+#[cfg(test)]
+mod ring {
+    use super::*;
+
+    /// The ring grown in the label plane is the growth of
+    /// [`super::super::graph::territory`] by two pixels less the regions,
+    /// pixel for pixel and soma for soma (pixels within reach of two
+    /// regions included), and the plane is left as it was: seeded random
+    /// labelled discs, touching and cut by the image edges, on odd sizes.
+    #[test]
+    fn ring_is_the_territory_of_two_pixels_less_the_regions() {
+        use rand::{Rng, SeedableRng};
+        for seed in 0..10u64 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let (w, h) = (rng.random_range(1..90), rng.random_range(1..70));
+            let n = rng.random_range(1..12usize);
+            let mut labels = vec![0u32; w * h];
+            for l in 1..=n as u32 {
+                let (cx, cy, r) = (rng.random_range(-5.0..w as f64 + 5.0), rng.random_range(-5.0..h as f64 + 5.0), rng.random_range(0.5..9.0));
+                for y in 0..h {
+                    for x in 0..w {
+                        if (x as f64 - cx).powi(2) + (y as f64 - cy).powi(2) <= r * r {
+                            labels[y * w + x] = l;
+                        }
+                    }
+                }
+            }
+            // Each pixel's value is its index, so the ring's values name its pixels.
+            let s = Gray { w, h, data: (0..w * h).map(|i| i as f32).collect() };
+            let mut plane = labels.clone();
+            let ring = ring_values(&mut plane, w, h, &cv::nonzero_indices(&labels), &s, n);
+            assert_eq!(plane, labels, "seed {seed}");
+            assert!(ring[0].is_empty());
+            let t = super::super::graph::territory(&labels, w, h, 2);
+            for (l, vals) in ring.iter().enumerate().skip(1) {
+                let mut got: Vec<usize> = vals.iter().map(|&v| v as usize).collect();
+                got.sort_unstable();
+                let want: Vec<usize> = (0..w * h).filter(|&j| labels[j] == 0 && t[j] == l as u32).collect();
+                assert_eq!(got, want, "seed {seed} soma {l}");
+            }
+        }
     }
 }
 
