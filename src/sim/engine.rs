@@ -533,9 +533,9 @@ fn answers(p: &Params, site: &SomaSite, k: usize, st: &mut SomaState, sensed: f6
 }
 
 /// The most pairs the Green's-function T may hold at once by
-/// [`Quanta::pairs_bound`] (16 bytes each: 2.1 GB); beyond, T stays on the
+/// [`Quanta::pairs_bound`] (12 bytes each: 1.6 GB); beyond, T stays on the
 /// lattice, whose memory `limits` bounds. Default parameters estimate
-/// 1.0 M for stripes-80 and 48 M for 10,000 somata (which hold about
+/// 0.8 M for stripes-80 and 40 M for 10,000 somata (which hold about
 /// 0.5 M).
 const MAX_T_PAIRS: f64 = (1u64 << 27) as f64;
 
@@ -649,6 +649,8 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             let emitters = prep.somata.iter().filter(|s| s.normal).count();
             g.reach_um() <= 8.0 * box_w.max(box_h) && g.pairs_bound(emitters, p.tau_t_s / tick) <= MAX_T_PAIRS
         });
+    // The foreign T at each soma this tick, with `Trigger::Green`.
+    let mut t_sums: Vec<f64> = Vec::new();
     let mut trigger = match green {
         Some(g) => Trigger::Green(g),
         None => Trigger::Lattice {
@@ -733,7 +735,12 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             }
         }
         match &mut trigger {
-            Trigger::Green(g) => g.expire(now),
+            Trigger::Green(g) => {
+                g.expire(now);
+                if chemo {
+                    g.sums(now, &mut t_sums);
+                }
+            }
             Trigger::Lattice { recent, .. } => recent.retain(t, quantum_life),
         }
         let bursting = |k: usize| prep.n_burst_units > 0 && t < burst_end[prep.burst_unit[k]];
@@ -749,7 +756,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
         // Whether soma `k` answers: the foreign quanta's sum against the
         // threshold, or the lattice T with the own walkers' share estimated.
         let answers_now = |k: usize, site: &SomaSite, st: &mut SomaState| match &trigger {
-            Trigger::Green(g) => g.exceeds(k, now, p.t_threshold),
+            Trigger::Green(_) => t_sums[k] > p.t_threshold,
             Trigger::Lattice { field, recent } => {
                 let sensed = field.value_if_above(dom, site.pos[0] / a0, site.pos[1] / a0, p.t_threshold);
                 answers(p, site, k, st, sensed, t, recent)

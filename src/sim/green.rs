@@ -12,31 +12,36 @@
 //! with its deposits and windowed reads): the plane is never built.
 //!
 //! This is the continuum solution the lattice field discretises; the test
-//! against the lattice propagator bounds the difference. Quanta are emitted
-//! at walker ticks and read at later ticks, so every term's age is a whole
-//! number of ticks and its prefactor, `1 / (4 D tau)` and reach come from
-//! tables. A term is dropped where it is below `eps` (the lattice's
-//! `fields.cutoff` over 10: ten dropped terms stay below what the lattice
-//! drops per tile), which bounds how far a quantum reaches at each age.
-//!
-//! Somata and quanta do not move, so each reading point keeps, in its
-//! inbox, its squared distance to every live quantum (and mirror image)
-//! within the largest reach and the quantum's emission tick, in emission
-//! order; the points sit in square buckets of an eighth of that reach, so
-//! emitting a quantum visits only the points near it. A point is read only
-//! when asked, and only against a threshold: a soma in its refractory time
-//! does not ask (about half of them in a dense culture), and since every
-//! term is positive the running sum can stop as soon as it passes the
-//! threshold, with the answer the full sum would give.
+//! against the lattice propagator bounds the difference. Quanta are emitted at walker ticks and read at later ticks,
+//! so every term's age is a whole number of ticks and its prefactor,
+//! `1 / (4 D tau)` and reach come from tables. A term is dropped where it is
+//! below `eps` (the lattice's `fields.cutoff` over 10: ten dropped terms
+//! stay below what the lattice drops per tile), which bounds
+//! how far a quantum reaches at each age. The reading points sit in square
+//! buckets of an eighth of the largest reach, so emitting a quantum visits
+//! only the points near it. Somata and quanta do not move, so each quantum
+//! keeps its distances to the points it can reach, nearest first, and a
+//! read at an age takes those within that age's reach.
 
 use super::expo;
+use rayon::prelude::*;
 use std::f64::consts::PI;
 
 /// Longest a quantum is kept, in ticks (the tables' length).
 const MAX_LIFE_TICKS: usize = 1 << 20;
 
-/// Terms summed per lane between two looks at the running sum.
-const LOOK_EVERY: usize = 2;
+/// One quantum, emitted at walker tick `tick`: its pairs are `len` entries
+/// from `start` of the arena ([`Quanta::r2`], [`Quanta::who`]). Its pairs do
+/// not change while it lives, so a read at age `a` takes the prefix of them
+/// within that age's reach, `within` long at the last read (the reach
+/// rises and falls with age, a few pairs a tick).
+#[derive(Debug, Clone, Copy)]
+struct Quantum {
+    tick: u64,
+    start: usize,
+    len: u32,
+    within: u32,
+}
 
 /// The fixed reading points, sorted into square buckets so that the points
 /// of a row of buckets are contiguous.
@@ -95,17 +100,6 @@ impl Readers {
     }
 }
 
-/// One reading point's pairs with the live quanta: squared distances from
-/// each quantum and its mirror images within the largest reach, and the
-/// quantum's emission tick, in emission order. Entries before `head` have
-/// expired (the tables no longer hold their age).
-#[derive(Debug, Clone, Default)]
-struct Inbox {
-    r2: Vec<f64>,
-    tick: Vec<u64>,
-    head: usize,
-}
-
 /// One agent's quanta: amount `q` (cu um^2), diffusion `d` (um^2/s),
 /// decay `lambda` (1/s).
 #[derive(Debug, Clone, Copy)]
@@ -122,21 +116,21 @@ pub struct Quanta {
     /// Box size (um).
     w: f64,
     h: f64,
-    /// Emission ticks of the live quanta, oldest first, and the pairs each
-    /// made.
-    live: std::collections::VecDeque<(u64, usize)>,
-    /// Per reading point, in the order given.
-    inbox: Vec<Inbox>,
-    /// Pairs in the inboxes, expired ones not yet swept included.
-    held: usize,
-    /// The next tick at which [`Quanta::expire`] sweeps the inboxes (a
-    /// sweep visits every point; reads pass over expired pairs anyway).
-    next_sweep: u64,
+    /// In emission order (oldest first).
+    live: std::collections::VecDeque<Quantum>,
+    /// The pairs of the live quanta, one block per quantum in emission
+    /// order: squared distances from the quantum and its mirror images to
+    /// the reading points within the largest reach (ascending within a
+    /// block) and those points. Contiguous, so a read streams through them.
+    /// Entry `i` sits at `i - base`.
+    r2: Vec<f64>,
+    who: Vec<u32>,
+    base: usize,
     readers: Readers,
     /// Per age in ticks (index 0 unused: a quantum adds nothing in the
-    /// tick it is emitted, nor once its age is past the tables):
-    /// `q / (4 pi D tau) exp(-lambda tau)`, `1 / (4 D tau)`, and the
-    /// squared reach where the term falls to `eps`.
+    /// tick it is emitted): `q / (4 pi D tau) exp(-lambda tau)`,
+    /// `1 / (4 D tau)`, and the squared reach where the term falls to
+    /// `eps`.
     pref: Vec<f64>,
     inv4dt: Vec<f64>,
     reach2: Vec<f64>,
@@ -170,19 +164,7 @@ impl Quanta {
         }
         let widest = reach2.iter().fold(0.0f64, |a, &r2| a.max(r2)).sqrt();
         let readers = Readers::new(points, w, h, (widest / 8.0).max(1e-3));
-        Quanta {
-            w,
-            h,
-            live: Default::default(),
-            inbox: vec![Inbox::default(); points.len()],
-            held: 0,
-            next_sweep: 0,
-            readers,
-            pref,
-            inv4dt,
-            reach2,
-            widest,
-        }
+        Quanta { w, h, live: Default::default(), r2: Vec::new(), who: Vec::new(), base: 0, readers, pref, inv4dt, reach2, widest }
     }
 
     /// Ticks a quantum is kept (its term is below `eps` afterwards).
@@ -195,45 +177,34 @@ impl Quanta {
         self.widest
     }
 
-    /// Ticks between two sweeps of the inboxes.
-    fn sweep_every(&self) -> u64 {
-        (self.life_ticks() / 4).max(1)
-    }
-
-    /// An upper estimate of the pairs held at once when `emitters` sources
-    /// each emit at most one quantum every `every` ticks: per quantum the
-    /// reading points within the largest reach (by their density, at most
-    /// all of them) times the mirror images along each axis, times the
-    /// quanta a life and the time between sweeps can hold.
+    /// An upper estimate of the pairs the live quanta hold at once when
+    /// `emitters` sources each emit at most one quantum every `every`
+    /// ticks: per quantum the reading points within the largest reach (by
+    /// their density, at most all of them) times the mirror images along
+    /// each axis, times the quanta a life can hold.
     pub fn pairs_bound(&self, emitters: usize, every: f64) -> f64 {
         let reach = self.reach_um();
         let n = self.readers.x.len() as f64;
         let near = n * (PI * reach * reach / (self.w * self.h)).min(1.0);
         let images = (1.0 + 2.0 * reach / self.w) * (1.0 + 2.0 * reach / self.h);
-        let kept = (self.life_ticks() + self.sweep_every()) as f64;
-        let live = emitters as f64 * (kept / every.max(1.0) + 1.0);
+        let live = emitters as f64 * (self.life_ticks() as f64 / every.max(1.0) + 1.0);
         near * images * live
-    }
-
-    /// Pairs held now (expired ones not yet swept included).
-    pub fn held(&self) -> usize {
-        self.held
     }
 
     /// Emit a quantum at walker tick `tick` at `pos` (um) for the reader
     /// `owner` (`u32::MAX`: for none), which does not read it. Ticks must
     /// not decrease.
     pub fn push(&mut self, tick: u64, pos: [f64; 2], owner: u32) {
-        debug_assert!(self.live.back().is_none_or(|q| q.0 <= tick));
+        debug_assert!(self.live.back().is_none_or(|q| q.tick <= tick));
         let r = &self.readers;
         let reach = self.reach_um();
         let reach2 = reach * reach;
+        let mut pairs: Vec<(f64, u32)> = Vec::new();
         let (mut xs, mut ys) = (Vec::new(), Vec::new());
         // The quantum's mirror images under the box's edges within reach of
         // the box, its own position first (|p - q'| = |p' - q|).
         images(pos[1], self.h, reach, &mut ys);
         images(pos[0], self.w, reach, &mut xs);
-        let mut made = 0;
         for &qy in &ys {
             let (j0, j1) = r.span(qy - reach, qy + reach, r.ny);
             for &qx in &xs {
@@ -246,44 +217,34 @@ impl Quanta {
                         let (dx, dy) = (r.x[k] - qx, r.y[k] - qy);
                         let d2 = dx * dx + dy * dy;
                         if d2 < reach2 && r.id[k] != owner {
-                            let b = &mut self.inbox[r.id[k] as usize];
-                            b.r2.push(d2);
-                            b.tick.push(tick);
-                            made += 1;
+                            pairs.push((d2, r.id[k]));
                         }
                     }
                 }
             }
         }
-        self.held += made;
-        self.live.push_back((tick, made));
+        // Nearest first; ties keep the order found (stable).
+        pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let start = self.base + self.r2.len();
+        self.r2.extend(pairs.iter().map(|p| p.0));
+        self.who.extend(pairs.iter().map(|p| p.1));
+        self.live.push_back(Quantum { tick, start, len: pairs.len() as u32, within: 0 });
     }
 
-    /// Drop the quanta too old to add anything at tick `now`; every
-    /// quarter of a life, their pairs too.
+    /// Drop the quanta too old to add anything at tick `now`.
     pub fn expire(&mut self, now: u64) {
         let life = self.life_ticks();
-        while self.live.front().is_some_and(|q| now - q.0 >= life) {
+        while self.live.front().is_some_and(|q| now - q.tick >= life) {
             self.live.pop_front();
         }
-        if now < self.next_sweep {
-            return;
+        // Drop the expired pairs once they are half the arena.
+        let first = self.live.front().map_or(self.base + self.r2.len(), |q| q.start);
+        let gone = first - self.base;
+        if gone > 0 && 2 * gone >= self.r2.len() {
+            self.r2.drain(..gone);
+            self.who.drain(..gone);
+            self.base = first;
         }
-        self.next_sweep = now + self.sweep_every();
-        let mut held = 0;
-        for b in &mut self.inbox {
-            while b.head < b.tick.len() && now - b.tick[b.head] >= life {
-                b.head += 1;
-            }
-            // Drop the expired pairs once they are half the inbox.
-            if b.head > 0 && 2 * b.head >= b.tick.len() {
-                b.r2.drain(..b.head);
-                b.tick.drain(..b.head);
-                b.head = 0;
-            }
-            held += b.tick.len();
-        }
-        self.held = held;
     }
 
     /// Quanta held.
@@ -295,125 +256,114 @@ impl Quanta {
         self.live.is_empty()
     }
 
-    /// The concentration at walker tick `now` at reading point `k`, of the
-    /// quanta not its own: its terms added in emission order (the quantum
-    /// before its images), the `i`-th pair the inbox holds into running sum
-    /// `i mod 8`, the eight sums added in a fixed tree, whatever lanes
-    /// compute them.
-    pub fn value(&self, k: usize, now: u64) -> f64 {
-        self.sum_until(k, now, f64::INFINITY)
-    }
-
-    /// Whether [`Quanta::value`] at point `k` and tick `now` exceeds
-    /// `threshold`, with the same answer. The terms are positive, so the
-    /// running sums only grow and the tree of them too (rounding is
-    /// monotone): the sum can stop once the tree passes the threshold.
-    pub fn exceeds(&self, k: usize, now: u64, threshold: f64) -> bool {
-        self.sum_until(k, now, threshold) > threshold
-    }
-
-    /// The sum of [`Quanta::value`], or an earlier tree of its running sums
-    /// once that exceeds `stop`.
-    fn sum_until(&self, k: usize, now: u64, stop: f64) -> f64 {
-        let b = &self.inbox[k];
-        let (r2, tick) = (&b.r2[b.head..], &b.tick[b.head..]);
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has AVX-512F (checked just above).
-            return unsafe { sum_until_avx512(self.tables(), r2, tick, now, stop) };
-        }
-        sum_until_portable(self.tables(), r2, tick, now, stop)
-    }
-
-    fn tables(&self) -> Tables<'_> {
-        Tables { pref: &self.pref, inv4dt: &self.inv4dt, reach2: &self.reach2 }
-    }
-}
-
-/// The per-age tables of [`Quanta`], all of one length.
-#[derive(Clone, Copy)]
-struct Tables<'a> {
-    pref: &'a [f64],
-    inv4dt: &'a [f64],
-    reach2: &'a [f64],
-}
-
-/// The running sums' fixed tree.
-#[inline(always)]
-fn tree8(v: [f64; 8]) -> f64 {
-    ((v[0] + v[1]) + (v[2] + v[3])) + ((v[4] + v[5]) + (v[6] + v[7]))
-}
-
-/// [`Quanta::sum_until`] lane by lane: pair `i` at age `now - tick[i]`
-/// (age 0, or one past the tables, adds nothing) adds
-/// `pref * exp(-r2 inv4dt)` within its age's reach.
-fn sum_until_portable(t: Tables, r2: &[f64], tick: &[u64], now: u64, stop: f64) -> f64 {
-    let life = t.pref.len() as u64;
-    let mut s = [0.0f64; 8];
-    for (c, (r2, tick)) in r2.chunks(8).zip(tick.chunks(8)).enumerate() {
-        for (l, (&d2, &tq)) in r2.iter().zip(tick).enumerate() {
-            let age = now.wrapping_sub(tq);
-            let a = if age < life { age as usize } else { 0 };
-            if d2 < t.reach2[a] {
-                s[l] += t.pref[a] * expo::exp(-d2 * t.inv4dt[a]);
+    /// The concentration at walker tick `now` at every reading point, of the
+    /// quanta not its own, into `out` (one per point, in their order). Each
+    /// point's terms are added quantum by quantum in emission order, nearest
+    /// image first, whatever lanes compute them. With many points the live
+    /// quanta are cut into `PARTS` runs of equal count, summed in parallel
+    /// and added run by run in order: the cut depends on the count alone,
+    /// so the sums are the same on any number of threads.
+    pub fn sums(&mut self, now: u64, out: &mut Vec<f64>) {
+        let n = self.readers.x.len();
+        out.clear();
+        out.resize(n, 0.0);
+        let life = self.life_ticks();
+        let (r2, who, base) = (&self.r2, &self.who, self.base);
+        let (pref, inv4dt, reach2) = (&self.pref, &self.inv4dt, &self.reach2);
+        let run = |quanta: &mut [Quantum], out: &mut [f64]| {
+            let mut terms = Vec::new();
+            for q in quanta {
+                let age = now.wrapping_sub(q.tick);
+                if age == 0 || age >= life {
+                    continue;
+                }
+                let a = age as usize;
+                let (r2, who) = (&r2[q.start - base..][..q.len as usize], &who[q.start - base..][..q.len as usize]);
+                // The prefix within this age's reach, moved on from the last.
+                let reach2 = reach2[a];
+                let mut within = q.within as usize;
+                while within < r2.len() && r2[within] < reach2 {
+                    within += 1;
+                }
+                while within > 0 && r2[within - 1] >= reach2 {
+                    within -= 1;
+                }
+                q.within = within as u32;
+                terms.resize(within, 0.0);
+                gaussians(pref[a], inv4dt[a], &r2[..within], &mut terms);
+                for (&k, &c) in who[..within].iter().zip(&terms) {
+                    out[k as usize] += c;
+                }
             }
+        };
+        let live = self.live.make_contiguous();
+        if n < PARALLEL_POINTS || live.len() < PARTS {
+            run(live, out);
+            return;
         }
-        if c % LOOK_EVERY == LOOK_EVERY - 1 {
-            let v = tree8(s);
-            if v > stop {
-                return v;
+        let per = live.len().div_ceil(PARTS);
+        let parts: Vec<Vec<f64>> = live
+            .par_chunks_mut(per)
+            .map(|quanta| {
+                let mut part = vec![0.0; n];
+                run(quanta, &mut part);
+                part
+            })
+            .collect();
+        for part in &parts {
+            for (o, v) in out.iter_mut().zip(part) {
+                *o += v;
             }
         }
     }
-    tree8(s)
 }
 
-/// [`sum_until_portable`] eight pairs at a time with AVX-512 (the tables
-/// gathered by age): the same operations lane for lane ([`expo::exp8`] is
-/// [`expo::exp`] bit for bit).
+/// Reading points from which [`Quanta::sums`] runs in parallel (a plan's 80
+/// somata gain nothing from it; 10,000 somata had it a serial 11% of the
+/// samples), and the runs it cuts the quanta into.
+const PARALLEL_POINTS: usize = 256;
+const PARTS: usize = 4;
+
+/// `out[k] = pref exp(-r2[k] inv4dt)`.
+fn gaussians(pref: f64, inv4dt: f64, r2: &[f64], out: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU has AVX-512F (checked just above).
+        return unsafe { gaussians_avx512(pref, inv4dt, r2, out) };
+    }
+    gaussians_portable(pref, inv4dt, r2, out)
+}
+
+/// [`gaussians`] one by one.
+fn gaussians_portable(pref: f64, inv4dt: f64, r2: &[f64], out: &mut [f64]) {
+    for (o, &d2) in out.iter_mut().zip(r2) {
+        *o = pref * expo::exp(-d2 * inv4dt);
+    }
+}
+
+/// [`gaussians_portable`] eight at a time with AVX-512: the same operations
+/// lane for lane ([`expo::exp8`] is [`expo::exp`] bit for bit).
 ///
 /// # Safety
 /// AVX-512F must be present.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn sum_until_avx512(t: Tables, r2: &[f64], tick: &[u64], now: u64, stop: f64) -> f64 {
+unsafe fn gaussians_avx512(pref: f64, inv4dt: f64, r2: &[f64], out: &mut [f64]) {
     use std::arch::x86_64::*;
-    let n = r2.len().min(tick.len());
-    let (vnow, life, sign) = (_mm512_set1_epi64(now as i64), _mm512_set1_epi64(t.pref.len() as i64), _mm512_set1_pd(-0.0));
-    let lanes = |v: __m512d| {
-        let mut o = [0.0f64; 8];
-        // SAFETY: o holds 8 doubles.
-        unsafe { _mm512_storeu_pd(o.as_mut_ptr(), v) };
-        o
-    };
-    let mut s = _mm512_setzero_pd();
-    let (mut k, mut c) = (0, 0);
+    let n = out.len().min(r2.len());
+    let (pref, u, sign) = (_mm512_set1_pd(pref), _mm512_set1_pd(inv4dt), _mm512_set1_pd(-0.0));
+    let mut k = 0;
     while k < n {
         let m: __mmask8 = if n - k >= 8 { 0xff } else { (1u8 << (n - k)) - 1 };
-        // SAFETY: lanes k .. k + 8 masked to those below n, in both slices;
-        // the gathered indices are ages below the tables' length, or 0.
+        // SAFETY: lanes k .. k + 8 masked to those below n, in both slices.
         unsafe {
             let d2 = _mm512_maskz_loadu_pd(m, r2.as_ptr().add(k));
-            let age = _mm512_sub_epi64(vnow, _mm512_maskz_loadu_epi64(m, tick.as_ptr().add(k).cast::<i64>()));
-            let valid = _mm512_mask_cmplt_epu64_mask(m, age, life);
-            let a = _mm512_maskz_mov_epi64(valid, age);
-            let within = _mm512_mask_cmp_pd_mask::<_CMP_LT_OQ>(valid, d2, _mm512_i64gather_pd::<8>(a, t.reach2.as_ptr()));
             // -d2 by its sign bit, as the portable negation.
-            let neg = _mm512_castsi512_pd(_mm512_xor_si512(_mm512_castpd_si512(d2), _mm512_castpd_si512(sign)));
-            let e = _mm512_mul_pd(neg, _mm512_i64gather_pd::<8>(a, t.inv4dt.as_ptr()));
-            let term = _mm512_mul_pd(_mm512_i64gather_pd::<8>(a, t.pref.as_ptr()), expo::exp8(e));
-            s = _mm512_mask_add_pd(s, within, s, term);
-        }
-        if c % LOOK_EVERY == LOOK_EVERY - 1 {
-            let v = tree8(lanes(s));
-            if v > stop {
-                return v;
-            }
+            let e = _mm512_mul_pd(_mm512_castsi512_pd(_mm512_xor_si512(_mm512_castpd_si512(d2), _mm512_castpd_si512(sign))), u);
+            _mm512_mask_storeu_pd(out.as_mut_ptr().add(k), m, _mm512_mul_pd(pref, expo::exp8(e)));
         }
         k += 8;
-        c += 1;
     }
-    tree8(lanes(s))
 }
 
 /// The images of coordinate `v` in `[0, len]` under the mirrors at 0 and
@@ -444,12 +394,6 @@ mod tests {
     const LAMBDA: f64 = 5e-4;
     const TICK: f64 = 26.1;
 
-    /// The value at every reading point.
-    fn sums(quanta: &Quanta, now: u64, out: &mut Vec<f64>) {
-        out.clear();
-        out.extend((0..quanta.inbox.len()).map(|k| quanta.value(k, now)));
-    }
-
     /// The lattice propagator (one exact kernel per tick) and the sum of
     /// Green's functions agree at every site where the field matters, in a
     /// box small enough for quanta to reflect from several edges: one in a
@@ -475,7 +419,7 @@ mod tests {
             // once the last is four ticks old.
             if now >= 14 {
                 let peak = (0..n * n).map(|k| field.at(&dom, k % n, k / n) as f64).fold(0.0, f64::max);
-                sums(&quanta, now, &mut green);
+                quanta.sums(now, &mut green);
                 for (k, &g) in green.iter().enumerate() {
                     let lattice = field.at(&dom, k % n, k / n) as f64;
                     if lattice > 0.01 * peak {
@@ -510,7 +454,7 @@ mod tests {
         quanta.push(0, [3.0, 140.0], u32::MAX);
         let mut field = Vec::new();
         for now in [1u64, 5, 40, 300] {
-            sums(&quanta, now, &mut field);
+            quanta.sums(now, &mut field);
             let mass: f64 = field.iter().sum::<f64>() * A0 * A0;
             let want = q * (-LAMBDA * now as f64 * TICK).exp();
             // The midpoint rule over a field whose width is at least 2.3 a0.
@@ -534,14 +478,14 @@ mod tests {
         quanta.push(4, [10000.0, 10000.0], 0);
         quanta.push(4, [10030.0, 9990.0], 1);
         let mut v = Vec::new();
-        sums(&quanta, 4, &mut v);
+        quanta.sums(4, &mut v);
         assert_eq!(v, vec![0.0; 3]);
         let tau = 6.0 * TICK;
         let g = |x: f64, y: f64| {
             let r2 = (at[0] - x).powi(2) + (at[1] - y).powi(2);
             q / (4.0 * PI * D * tau) * (-r2 / (4.0 * D * tau) - LAMBDA * tau).exp()
         };
-        sums(&quanta, 10, &mut v);
+        quanta.sums(10, &mut v);
         assert!((v[0] / g(10030.0, 9990.0) - 1.0).abs() < 1e-13, "{v:?}");
         assert_eq!(v[1], 0.0);
         assert!((v[2] / (g(10000.0, 10000.0) + g(10030.0, 9990.0)) - 1.0).abs() < 1e-13);
@@ -551,28 +495,34 @@ mod tests {
         assert_eq!(quanta.len(), 2);
         quanta.expire(4 + life);
         assert!(quanta.is_empty());
-        sums(&quanta, 4 + life, &mut v);
+        quanta.sums(4 + life, &mut v);
         assert_eq!(v, vec![0.0; 3]);
     }
 
-    /// Against the threshold, the early stop gives the full sum's answer:
-    /// at thresholds just below, at and just above each point's value and
-    /// each of its partial trees; and the sums are the free-space sums (no
-    /// edge within reach) to rounding.
+    /// With many points the quanta are summed in parallel runs: the same
+    /// bits on one thread and on four, and the free-space sums (no edge
+    /// within reach) to rounding.
     #[test]
-    fn exceeds_answers_as_the_full_sum() {
+    fn parallel_runs_are_thread_independent() {
         let (w, h) = (40000.0, 40000.0);
         let q = 5e5;
-        let points: Vec<[f64; 2]> = (0..100).map(|k| [19000.0 + 97.0 * (k % 10) as f64, 19000.0 + 89.0 * (k / 10) as f64]).collect();
+        let points: Vec<[f64; 2]> = (0..400).map(|k| [19000.0 + 97.0 * (k % 20) as f64, 19000.0 + 89.0 * (k / 20) as f64]).collect();
         let mut quanta = Quanta::new([w, h], Kinetics { q, d: D, lambda: LAMBDA }, TICK, 1e-5, &points);
-        let emitted: Vec<(u64, [f64; 2], u32)> = (0..57u64).map(|k| (k / 3, [19500.0 + 41.0 * (k % 7) as f64, 19400.0 + 53.0 * (k % 11) as f64], (k * 13 % 100) as u32)).collect();
+        assert!(points.len() >= PARALLEL_POINTS);
+        let emitted: Vec<(u64, [f64; 2], u32)> = (0..37u64).map(|k| (k / 3, [19500.0 + 41.0 * (k % 7) as f64, 19400.0 + 53.0 * (k % 11) as f64], (k * 13 % 400) as u32)).collect();
         for &(t, pos, owner) in &emitted {
             quanta.push(t, pos, owner);
         }
         let now = 40;
-        let mut checked = 0;
+        let on = |threads: usize, quanta: &mut Quanta| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            let mut v = Vec::new();
+            pool.install(|| quanta.sums(now, &mut v));
+            v
+        };
+        let (one, four) = (on(1, &mut quanta), on(4, &mut quanta));
+        assert_eq!(one.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), four.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
         for (k, p) in points.iter().enumerate() {
-            let v = quanta.value(k, now);
             let want: f64 = emitted
                 .iter()
                 .filter(|e| e.2 != k as u32)
@@ -582,19 +532,8 @@ mod tests {
                     q / (4.0 * PI * D * tau) * (-r2 / (4.0 * D * tau) - LAMBDA * tau).exp()
                 })
                 .sum();
-            assert!((v - want).abs() <= 1e-12 * want + 1e-5 * 57.0, "point {k}: {v} vs {want}");
-            // Every partial tree the sum can stop at, and the value itself.
-            let b = &quanta.inbox[k];
-            let mut stops: Vec<f64> = (1..=b.r2.len().div_ceil(8)).map(|c| sum_until_portable(quanta.tables(), &b.r2[..(8 * c).min(b.r2.len())], &b.tick, now, f64::INFINITY)).collect();
-            stops.push(v);
-            for s in stops {
-                for thr in [s.next_down(), s, s.next_up(), 0.5 * s] {
-                    assert_eq!(quanta.exceeds(k, now, thr), v > thr, "point {k}, threshold {thr}, value {v}");
-                    checked += 1;
-                }
-            }
+            assert!((one[k] - want).abs() <= 1e-12 * want + 1e-5 * 37.0, "point {k}: {} vs {want}", one[k]);
         }
-        assert!(checked > 1000);
     }
 
     /// The estimate of pairs held bounds what emitters at the assumed rate
@@ -614,37 +553,21 @@ mod tests {
                     quanta.push(now, [(10.0 + 397.0 * e as f64) % w, (5.0 + 311.0 * e as f64) % h], e as u32);
                 }
             }
-            most = most.max(quanta.held());
+            most = most.max(quanta.live.iter().map(|q| q.len as usize).sum());
         }
         assert!(most > 0 && most as f64 <= bound, "{most} pairs held, bound {bound}");
     }
 
-    /// The vector lanes give the portable sums' bits, tails included, with
-    /// pairs of every kind: within and beyond their age's reach, emitted
-    /// this tick, expired; and stop where the portable sums stop.
+    /// The vector lanes give the portable terms' bits, tails included.
     #[test]
-    fn lanes_match_the_portable_sums() {
-        let quanta = Quanta::new([20000.0, 20000.0], Kinetics { q: 5e5, d: D, lambda: LAMBDA }, TICK, 1e-5, &[]);
-        let life = quanta.life_ticks();
-        let now = life + 3;
-        let r2: Vec<f64> = (0..43).map(|k| (23.7 * k as f64).powi(2)).collect();
-        // Ages 0 (this tick), 1 .. life - 1, life (expired) and beyond.
-        let tick: Vec<u64> = (0..43u64).map(|k| now - (k * 29 % 43) * (life + 2) / 42).collect();
-        assert!(tick.contains(&now) && tick.iter().any(|&t| now - t >= life));
-        for len in [0, 1, 7, 8, 9, 16, 17, 43] {
-            for stop in [f64::INFINITY, 0.0, 1e-3, 0.05] {
-                let a = sum_until_portable(quanta.tables(), &r2[..len], &tick[..len], now, stop);
-                #[cfg(target_arch = "x86_64")]
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: the CPU has AVX-512F (checked just above).
-                    let b = unsafe { sum_until_avx512(quanta.tables(), &r2[..len], &tick[..len], now, stop) };
-                    assert_eq!(a.to_bits(), b.to_bits(), "{len} pairs, stop {stop}");
-                }
-                assert!(a >= 0.0 && a.is_finite());
-                if len == 43 && stop == f64::INFINITY {
-                    assert!(a > 0.0);
-                }
-            }
+    fn lanes_match_the_portable_terms() {
+        let r2: Vec<f64> = (0..27).map(|k| (13.7 * k as f64).powi(2)).collect();
+        for len in [0, 1, 7, 8, 9, 27] {
+            let (mut a, mut b) = (vec![0.5; len], vec![0.5; len]);
+            gaussians_portable(3.7, 1.0 / 2088.0, &r2[..len], &mut a);
+            gaussians(3.7, 1.0 / 2088.0, &r2[..len], &mut b);
+            assert_eq!(a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), b.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+            assert!(a.iter().all(|&v| v > 0.0 && v <= 3.7));
         }
     }
 
