@@ -437,9 +437,9 @@ const QUANTA_CELL_UM: f64 = 1500.0;
 
 /// The triggering agent T of a run, in one of two forms.
 enum Trigger {
-    /// Summed at the somata from its quanta (see `green`); a soma's sum
-    /// leaves out its own walkers' quanta.
-    Green(Quanta),
+    /// Summed at the somata from its quanta (see `green`), this tick's
+    /// sums one per soma; a soma's sum leaves out its own walkers' quanta.
+    Green { quanta: Quanta, sums: Vec<f64> },
     /// Stepped on the lattice, with the recent quanta of all walkers
     /// bucketed for the somata's estimate of their own walkers' share (see
     /// [`answers`]; each soma keeps its own in `SomaState::t_own`).
@@ -649,10 +649,8 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             let emitters = prep.somata.iter().filter(|s| s.normal).count();
             g.reach_um() <= 8.0 * box_w.max(box_h) && g.pairs_bound(emitters, p.tau_t_s / tick) <= MAX_T_PAIRS
         });
-    // The foreign T at each soma this tick, with `Trigger::Green`.
-    let mut t_sums: Vec<f64> = Vec::new();
     let mut trigger = match green {
-        Some(g) => Trigger::Green(g),
+        Some(quanta) => Trigger::Green { quanta, sums: Vec::new() },
         None => Trigger::Lattice {
             field: Field::new(dom, (p.d_t * p.dt_s / a2) as f32, (p.lambda_t * p.dt_s) as f32, p.cutoff as f32),
             recent: QuantaGrid::new(w_um, h_um, QUANTA_CELL_UM),
@@ -667,7 +665,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
         // `field::Batch`).
         let t_field = match &mut trigger {
             Trigger::Lattice { field, .. } => Some(field),
-            Trigger::Green(_) => None,
+            Trigger::Green { .. } => None,
         };
         for (f, d, lambda) in [(t_field, p.d_t, p.lambda_t), (Some(&mut a_field), p.d_a, p.lambda_a)] {
             let Some(f) = f else { continue };
@@ -735,10 +733,10 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             }
         }
         match &mut trigger {
-            Trigger::Green(g) => {
-                g.expire(now);
+            Trigger::Green { quanta, sums } => {
+                quanta.expire(now);
                 if chemo {
-                    g.sums(now, &mut t_sums);
+                    quanta.sums(now, sums);
                 }
             }
             Trigger::Lattice { recent, .. } => recent.retain(t, quantum_life),
@@ -756,7 +754,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
         // Whether soma `k` answers: the foreign quanta's sum against the
         // threshold, or the lattice T with the own walkers' share estimated.
         let answers_now = |k: usize, site: &SomaSite, st: &mut SomaState| match &trigger {
-            Trigger::Green(_) => t_sums[k] > p.t_threshold,
+            Trigger::Green { sums, .. } => sums[k] > p.t_threshold,
             Trigger::Lattice { field, recent } => {
                 let sensed = field.value_if_above(dom, site.pos[0] / a0, site.pos[1] / a0, p.t_threshold);
                 answers(p, site, k, st, sensed, t, recent)
@@ -912,7 +910,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
             // tau_T while it stays negative and too little A is sensed.
             if chemo && dedt < 0.0 && (!w.triggered || (t - w.last_t >= p.tau_t_s && a_here < p.a_threshold)) {
                 match &mut trigger {
-                    Trigger::Green(g) => g.push(now, w.pos, k as u32),
+                    Trigger::Green { quanta, .. } => quanta.push(now, w.pos, k as u32),
                     Trigger::Lattice { field, recent } => {
                         field.add_at(dom, lx, ly, (p.q_t / a2) as f32);
                         recent.push((t, w.pos, k));
