@@ -5,42 +5,8 @@
 #[path = "fuzz/mod.rs"]
 mod fuzz;
 
-use crate::common::{root, selfwire, TWO_CELLS};
+use crate::common::{root, selfwire, tiff_header, TWO_CELLS};
 use std::path::Path;
-
-/// A little-endian TIFF whose header claims a `w` x `h` 8-bit grey image in
-/// one strip of 10 bytes (the pixels are not there).
-fn tiff_header(w: u32, h: u32) -> Vec<u8> {
-    // (tag, type, value): type 3 SHORT, 4 LONG.
-    let entries: [(u16, u16, u32); 9] = [
-        (256, 4, w),
-        (257, 4, h),
-        (258, 3, 8),
-        (259, 3, 1),
-        (262, 3, 1),
-        (273, 4, 8 + 2 + 9 * 12 + 4),
-        (277, 3, 1),
-        (278, 4, h),
-        (279, 4, 10),
-    ];
-    let mut b = b"II*\0".to_vec();
-    b.extend_from_slice(&8u32.to_le_bytes());
-    b.extend_from_slice(&(entries.len() as u16).to_le_bytes());
-    for (tag, ty, v) in entries {
-        b.extend_from_slice(&tag.to_le_bytes());
-        b.extend_from_slice(&ty.to_le_bytes());
-        b.extend_from_slice(&1u32.to_le_bytes());
-        if ty == 3 {
-            b.extend_from_slice(&(v as u16).to_le_bytes());
-            b.extend_from_slice(&[0, 0]);
-        } else {
-            b.extend_from_slice(&v.to_le_bytes());
-        }
-    }
-    b.extend_from_slice(&0u32.to_le_bytes());
-    b.extend_from_slice(&[0u8; 10]);
-    b
-}
 
 /// A PNG whose (well-formed, correctly checksummed) header claims a `w` x
 /// `h` 8-bit grey image, with no pixel data.
@@ -94,9 +60,9 @@ fn write_inputs(dir: &Path) {
     // Images.
     w("empty.tif", b"");
     w("trunc.tif", &tif[..3000]);
-    w("huge.tif", &tiff_header(100_000, 100_000));
-    w("wide.tif", &tiff_header(20_000, 100));
-    w("big.tif", &tiff_header(15_000, 15_000));
+    w("huge.tif", &tiff_header(100_000, 100_000, 8, 1));
+    w("wide.tif", &tiff_header(20_000, 100, 8, 1));
+    w("big.tif", &tiff_header(15_000, 15_000, 8, 1));
     w("huge.png", &png_header(100_000, 100_000));
     w("big.png", &png_header(15_000, 15_000));
     png[29] ^= 0xFF; // the IHDR chunk's CRC

@@ -3,7 +3,7 @@
 //! size sources, bad input, and the real-image validation (skipped when
 //! `../shared/data/real/` is absent).
 
-use crate::common::{assert_bad_input, real_data, root, selfwire};
+use crate::common::{assert_bad_input, real_data, root, selfwire, tiff_header};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 
@@ -199,39 +199,6 @@ fn pixel_size_sources_and_missing_pixel_size() {
     let o = selfwire(d, &["segment", png.to_str().unwrap(), "-o", "c3.json", "--microscope", "nope", "--calibration", calib.to_str().unwrap()]);
     assert_bad_input(&o, "nope");
     assert!(!d.join("c3.json").exists());
-}
-
-/// A minimal little-endian TIFF header with one IFD; pixel data are not
-/// included, so the header alone must decide.
-fn tiff_header(w: u32, h: u32, bits: u16, sample_format: u16) -> Vec<u8> {
-    let mut b = b"II*\0".to_vec();
-    b.extend_from_slice(&8u32.to_le_bytes());
-    let tags: [(u16, u16, u32, u32); 9] = [
-        (256, 4, 1, w),
-        (257, 4, 1, h),
-        (258, 3, 1, bits as u32),
-        (259, 3, 1, 1),
-        (262, 3, 1, 1),
-        (273, 4, 1, 200),
-        (277, 3, 1, 1),
-        (279, 4, 1, 16),
-        (339, 3, 1, sample_format as u32),
-    ];
-    b.extend_from_slice(&(tags.len() as u16).to_le_bytes());
-    for (tag, ty, n, v) in tags {
-        b.extend_from_slice(&tag.to_le_bytes());
-        b.extend_from_slice(&ty.to_le_bytes());
-        b.extend_from_slice(&n.to_le_bytes());
-        if ty == 3 {
-            b.extend_from_slice(&(v as u16).to_le_bytes());
-            b.extend_from_slice(&[0, 0]);
-        } else {
-            b.extend_from_slice(&v.to_le_bytes());
-        }
-    }
-    b.extend_from_slice(&0u32.to_le_bytes());
-    b.resize(216, 0);
-    b
 }
 
 #[test]

@@ -48,3 +48,37 @@ pub fn assert_bad_input(out: &Output, needle: &str) {
     assert!(err.contains(needle), "expected {needle:?} in: {err}");
     assert_eq!(err.trim_end().lines().count(), 1, "not one line: {err}");
 }
+
+/// A minimal little-endian TIFF: one IFD claiming a `w` x `h` grey image of
+/// `bits` per sample and TIFF `sample_format`, and a strip of 16 bytes, far
+/// fewer than it claims: the header alone must decide.
+pub fn tiff_header(w: u32, h: u32, bits: u16, sample_format: u16) -> Vec<u8> {
+    let mut b = b"II*\0".to_vec();
+    b.extend_from_slice(&8u32.to_le_bytes());
+    let tags: [(u16, u16, u32, u32); 9] = [
+        (256, 4, 1, w),
+        (257, 4, 1, h),
+        (258, 3, 1, bits as u32),
+        (259, 3, 1, 1),
+        (262, 3, 1, 1),
+        (273, 4, 1, 200),
+        (277, 3, 1, 1),
+        (279, 4, 1, 16),
+        (339, 3, 1, sample_format as u32),
+    ];
+    b.extend_from_slice(&(tags.len() as u16).to_le_bytes());
+    for (tag, ty, n, v) in tags {
+        b.extend_from_slice(&tag.to_le_bytes());
+        b.extend_from_slice(&ty.to_le_bytes());
+        b.extend_from_slice(&n.to_le_bytes());
+        if ty == 3 {
+            b.extend_from_slice(&(v as u16).to_le_bytes());
+            b.extend_from_slice(&[0, 0]);
+        } else {
+            b.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    b.extend_from_slice(&0u32.to_le_bytes());
+    b.resize(216, 0);
+    b
+}
