@@ -71,16 +71,18 @@ fn barrier_is_overcome_only_with_communication() {
 #[test]
 fn saturated_medium_suppresses_triggering() {
     // Figure 13: no T quantum while dE/dt > 0, i.e. no first trigger short of
-    // L_c; in the saturated medium the uptake K(A) A of at least the background
-    // keeps dE/dt > 0 a further K(A) A / lambda of growth; wiring at least halved.
+    // L_c; in the saturated medium the uptake K A of at least the background
+    // keeps dE/dt > 0 a further K A / lambda of growth, more than the
+    // field's diagonal (the paper: dE/dt stays positive during the growth, no
+    // T is emitted); wiring at least halved.
     let v = scenario("saturated-medium", 12);
     for var in ["saturated", "control"] {
         assert!(f(&v, var, "min_trigger_excess_um") >= 0.0, "{v}");
     }
     let p = selfwire::sim::Params::default();
     let (c, _) = selfwire::sim::scenario::setup("saturated-medium", "saturated", 1, &p).unwrap();
-    let a = c.background.a;
-    let delay = p.k_abs * p.k_a / (p.k_a + a) * a / p.lambda_e;
+    let delay = p.k_abs * c.background.a / p.lambda_e;
+    assert!(delay >= c.size_um[0].hypot(c.size_um[1]), "uptake delay {delay} um is shorter than the field's diagonal");
     assert!(f(&v, "saturated", "min_trigger_excess_um") >= delay, "{v}: expected >= {delay} um");
     assert!(f(&v, "saturated", "connected_fraction") <= 0.5 * f(&v, "control", "connected_fraction"), "{v}");
     assert!(f(&v, "saturated", "t_quanta_per_walker") < f(&v, "control", "t_quanta_per_walker"), "{v}");

@@ -1,8 +1,9 @@
 //! Contact queries: which other cell's soma or neurite a moving growth cone
 //! touches. Somata sit in a kiddo k-d tree (static); neurite segments in a
 //! uniform grid of a0-sized cells, because they are inserted while walkers
-//! move, removed when neurites degenerate, and often share coordinates (a
-//! neurite along a stripe keeps one y), which a bucketed k-d tree handles badly.
+//! move (a degenerated neurite's segments stay in the grid; the engine's
+//! query filter passes over them) and often share coordinates (a neurite
+//! along a stripe keeps one y), which a bucketed k-d tree handles badly.
 
 use kiddo::{KdTree, SquaredEuclidean};
 

@@ -158,7 +158,11 @@ struct Walker {
     t_start: f64,
     t_end: f64,
     triggered: bool,
+    /// Start of the current interval tau_T after a trigger, and whether in
+    /// it the walker has sensed A at or above the threshold or had
+    /// dE/dt >= 0 (then it does not call again at the interval's end).
     last_t: f64,
+    heard: bool,
     t_quanta: u32,
     /// Neurite length and the walker's L_c when it first emitted T.
     first_trigger: Option<(f64, f64)>,
@@ -372,20 +376,18 @@ impl Still {
         let stripes = prep.culture.stripes;
         let axis = stripes.map(|st| st.angle_deg.to_radians());
         let on_stripe = stripes.map(|s| s.contains(pos[0], pos[1])).unwrap_or(false);
+        // P0 with the stripe factors, renormalised to P0's own total: the
+        // surface biases the walker's own distribution (paper, section 4.6)
+        // without changing its weight against the gradient terms. Moves that
+        // leave the culture or end on a barrier are closed afterwards, as
+        // walls are: they clip, they do not bias.
         let (mut open, mut base) = (0u16, [0.0f64; 12]);
         for n in 0..12 {
-            let th = heading + n as f64 * PI / 6.0;
-            let [c, s] = dirs[n];
-            let end = [pos[0] + p.step_um * c, pos[1] + p.step_um * s];
-            if end[0] < 0.0 || end[1] < 0.0 || end[0] > w_um || end[1] > h_um {
-                continue;
-            }
-            let (ei, ej) = (((end[0] / a0) as usize).min(dom.nx - 1), ((end[1] / a0) as usize).min(dom.ny - 1));
-            if !dom.is_open(ei, ej) {
-                continue;
-            }
             let mut b = p0[n];
             if let (Some(st), Some(ax)) = (stripes, axis) {
+                let th = heading + n as f64 * PI / 6.0;
+                let [c, s] = dirs[n];
+                let end = [pos[0] + p.step_um * c, pos[1] + p.step_um * s];
                 if on_stripe && along_axis(th, ax) {
                     b *= p.stripe_factor;
                 }
@@ -393,8 +395,24 @@ impl Still {
                     b *= p.off_stripe_factor;
                 }
             }
-            open |= 1 << n;
             base[n] = b;
+        }
+        if stripes.is_some() {
+            let (plain, biased): (f64, f64) = (p0.iter().sum(), base.iter().sum());
+            if biased > 0.0 {
+                base.iter_mut().for_each(|b| *b *= plain / biased);
+            }
+        }
+        for n in 0..12 {
+            let [c, s] = dirs[n];
+            let end = [pos[0] + p.step_um * c, pos[1] + p.step_um * s];
+            let inside = end[0] >= 0.0 && end[1] >= 0.0 && end[0] <= w_um && end[1] <= h_um;
+            let (ei, ej) = (((end[0] / a0) as usize).min(dom.nx - 1), ((end[1] / a0) as usize).min(dom.ny - 1));
+            if inside && dom.is_open(ei, ej) {
+                open |= 1 << n;
+            } else {
+                base[n] = 0.0;
+            }
         }
         Still { a_stat, ga_stat, r, gr, open, base }
     }
@@ -566,8 +584,10 @@ fn decide(prep: &Prepared, w: &Walker, connections: u32, here: Sensed, bursting:
     let p = &prep.p;
     let a_here = here.a;
     let gamma = p.feeding(w.ordinal, connections);
-    // K(A) = k_abs k_a / (k_a + A): uptake saturates like the receptors.
-    let dedt = gamma - p.omega - p.lambda_e * w.length + p.k_abs * p.k_a / (p.k_a + a_here) * a_here;
+    // K(A) A with a constant absorption coefficient K = k_abs (paper,
+    // section 3.5): in an attractant-rich medium the uptake keeps dE/dt
+    // positive (figure 13).
+    let dedt = gamma - p.omega - p.lambda_e * w.length + p.k_abs * a_here;
     // Direction probabilities.
     let x = (dedt / (p.lambda_e * p.gain_width_um)).clamp(-50.0, 50.0);
     let mut gain_a = p.g_a * sigmoid(-x);
@@ -829,6 +849,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                     t_end: t,
                     triggered: false,
                     last_t: f64::NEG_INFINITY,
+                    heard: false,
                     t_quanta: 0,
                     first_trigger: None,
                     head_before: [0.0; 2],
@@ -906,9 +927,27 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                 somata[k].next_start = t;
                 continue;
             }
-            // Triggering agent: first when dE/dt turns negative, then every
-            // tau_T while it stays negative and too little A is sensed.
-            if chemo && dedt < 0.0 && (!w.triggered || (t - w.last_t >= p.tau_t_s && a_here < p.a_threshold)) {
+            // Triggering agent: first when dE/dt turns negative; then, at the
+            // end of each interval tau_T, again unless during the interval
+            // the walker sensed enough A or dE/dt turned positive (paper,
+            // section 3.6: "if during tau_T the growth cone senses sufficient
+            // concentration of chemo-attractant, or dE/dt becomes positive,
+            // it will not emit another quantum"). Each interval end starts
+            // the next interval, whether it called or not.
+            if w.triggered && (a_here >= p.a_threshold || dedt >= 0.0) {
+                w.heard = true;
+            }
+            let calls = if !w.triggered {
+                chemo && dedt < 0.0
+            } else if t - w.last_t >= p.tau_t_s {
+                let unanswered = !w.heard;
+                w.last_t = t;
+                w.heard = false;
+                unanswered
+            } else {
+                false
+            };
+            if calls {
                 match &mut trigger {
                     Trigger::Green { quanta, .. } => quanta.push(now, w.pos, k as u32),
                     Trigger::Lattice { field, recent } => {
@@ -925,6 +964,7 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                 }
                 w.triggered = true;
                 w.last_t = t;
+                w.heard = false;
                 w.t_quanta += 1;
             }
             let (prob, total) = (d.prob, d.total);
@@ -1043,7 +1083,9 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
         })
         .collect();
     let alignment = prep.culture.stripes.and_then(|s| {
-        let paths: Vec<Vec<[f64; 2]>> = records.iter().filter(|w| w.fate != Fate::Degenerated).map(|w| w.path_um.clone()).collect();
+        // The neurites from where they leave the soma: a path's first point
+        // is the soma's centre, inside the soma.
+        let paths: Vec<Vec<[f64; 2]>> = records.iter().filter(|w| w.fate != Fate::Degenerated).map(|w| w.path_um[1..].to_vec()).collect();
         super::alignment(&paths, s.angle_deg)
     });
     Replicate {

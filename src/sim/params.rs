@@ -69,9 +69,9 @@ params! {
     tick_propagator: "lattice.tick_propagator", "0/1", 0.0, 1.0, true, "1: without barriers, advance T and A by the exact heat kernel of one walker tick; 0: explicit nine-point steps everywhere.";
     t_green: "lattice.t_green", "0/1", 0.0, 1.0, true, "1: without barriers, T is read at the somata as the sum of its quanta's Green's functions with mirror images for the no-flux edges (sim::green), and never stepped on the lattice; 0: T on the lattice everywhere.";
 
-    d_r: "fields.d_r", "um^2/s", 0.0, 1.0e4, false, "Diffusion coefficient of the chemo-repellent R.";
-    d_a: "fields.d_a", "um^2/s", 0.0, 1.0e4, false, "Diffusion coefficient of the chemo-attractant A.";
-    d_t: "fields.d_t", "um^2/s", 0.0, 1.0e4, false, "Diffusion coefficient of the triggering agent T.";
+    d_r: "fields.d_r", "um^2/s", 1.0e-3, 1.0e4, false, "Diffusion coefficient of the chemo-repellent R.";
+    d_a: "fields.d_a", "um^2/s", 1.0e-3, 1.0e4, false, "Diffusion coefficient of the chemo-attractant A.";
+    d_t: "fields.d_t", "um^2/s", 1.0e-3, 1.0e4, false, "Diffusion coefficient of the triggering agent T.";
     lambda_r: "fields.lambda_r", "1/s", 1.0e-9, 10.0, false, "Decay rate of R.";
     lambda_a: "fields.lambda_a", "1/s", 1.0e-9, 10.0, false, "Decay rate of A.";
     lambda_t: "fields.lambda_t", "1/s", 1.0e-9, 10.0, false, "Decay rate of T.";
@@ -80,7 +80,7 @@ params! {
     q_t: "fields.q_t", "cu um^2", 0.0, 1.0e12, false, "T quantum a walker emits.";
     q_agc: "fields.q_agc", "cu um^2", 0.0, 1.0e12, false, "A quantum a walker emits with each T quantum (0: off).";
     t_threshold: "fields.t_threshold", "cu", 0.0, 1.0e9, false, "T concentration above which a soma answers with A.";
-    tau_a_s: "fields.tau_a_s", "s", 0.0, 1.0e6, false, "Shortest interval between two A quanta of one soma.";
+    tau_a_s: "fields.tau_a_s", "s", 0.0, 1.0e6, false, "Shortest interval between two A quanta of one soma: while it senses T above the threshold, a soma answers once per tau_a_s.";
     cutoff: "fields.cutoff", "cu", 0.0, 1.0, false, "Transient concentrations below this are dropped (tile activity).";
 
     k_r: "receptor.k_r", "cu", 1.0e-12, 1.0e9, false, "Receptor constant K of R in S(C) = K/(K+C)^2.";
@@ -113,13 +113,13 @@ params! {
     omega: "energy.omega", "e/s", 0.0, 1.0e6, false, "Energy the growth cone consumes per second.";
     e0: "energy.e0", "e", 0.0, 1.0e12, false, "Internal energy every new walker starts with.";
     prime_s: "energy.prime_s", "s", 0.0, 1.0e7, false, "A soma charges a new walker for this long before it sprouts: E(0) = e0 + (Gamma(N) - Omega) prime_s.";
-    k_abs: "energy.k_abs", "e/(s cu)", 0.0, 1.0e9, false, "Absorption coefficient of chemo-attractant as energy at low A; K(A) = k_abs k_a / (k_a + A) saturates.";
+    k_abs: "energy.k_abs", "e/(s cu)", 0.0, 1.0e9, false, "Absorption coefficient K of chemo-attractant as energy: the uptake K A adds to dE/dt.";
     feeding_decay: "energy.feeding_decay", "1", 0.0, 100.0, false, "Gamma(N) - Omega = lambda L_c / (1 + feeding_decay N) after N neurites.";
     regulation_after: "energy.regulation_after", "connections", 0.0, 1000.0, true, "After this many connections feeding is multiplied (0: off).";
     regulation_factor: "energy.regulation_factor", "1", 0.0, 1000.0, false, "Factor on (Gamma - Omega) once regulation applies.";
 
-    stripe_factor: "stripes.factor", "1", 0.0, 1000.0, false, "P0 multiplier for the along-stripe directions on a stripe.";
-    off_stripe_factor: "stripes.off_stripe_factor", "1", 0.0, 1.0, false, "P0 multiplier for moves ending off the stripes (1: PLL everywhere; 0: stripes-only PLL).";
+    stripe_factor: "stripes.factor", "1", 0.0, 1000.0, false, "P0 multiplier for the along-stripe directions on a stripe; P0 is then renormalised to its own total.";
+    off_stripe_factor: "stripes.off_stripe_factor", "1", 0.0, 1.0, false, "P0 multiplier for moves ending off the stripes (1: PLL everywhere; 0: stripes-only PLL), before the renormalisation.";
 
     burst_period_s: "activity.burst_period_s", "s", 1.0, 1.0e7, false, "Mean interval between bursts.";
     burst_duration_s: "activity.burst_duration_s", "s", 0.0, 1.0e6, false, "Duration of one burst.";

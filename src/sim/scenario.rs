@@ -99,7 +99,11 @@ pub fn setup(name: &str, variant: &str, seed: u64, base: &Params) -> Result<(Cul
         ("saturated-medium", var) => {
             let mut c = two(v);
             if var == "saturated" {
-                c.background = Background { a: 5.0 };
+                // Artificially enriched: about a hundred times what answering
+                // somata make near themselves (1-30 cu), so the uptake K A
+                // keeps dE/dt positive for the whole growth (paper, section
+                // 4.4 and figure 13) and saturates the receptors.
+                c.background = Background { a: 2000.0 };
             }
             c
         }
@@ -157,7 +161,9 @@ pub fn setup(name: &str, variant: &str, seed: u64, base: &Params) -> Result<(Cul
                 angle_deg: if var == "parallel" { 0.0 } else { 90.0 },
                 period_um: 6.0 * a0,
                 width_um: a0,
-                // A stripe runs through both somata.
+                // Parallel: a stripe runs through both somata. Perpendicular:
+                // one runs through the left soma; the right one, 25 a0 away
+                // (no multiple of the period), sits between two stripes.
                 phase_um: if var == "parallel" { 29.5 * a0 } else { -38.0 * a0 },
             });
             c
@@ -172,7 +178,10 @@ pub fn setup(name: &str, variant: &str, seed: u64, base: &Params) -> Result<(Cul
                 "spacing-30" => Some(30.0),
                 _ => None,
             };
-            c.stripes = spacing.map(|s| Stripes { angle_deg: 0.0, period_um: s * a0, width_um: 2.0 * a0, phase_um: 0.0 });
+            // Stripes a0 wide (figure 15's comb): at a spacing of 5 a0 they
+            // cover 20% of the surface, the low end of the paper's 33%-20%
+            // (section 4.6).
+            c.stripes = spacing.map(|s| Stripes { angle_deg: 0.0, period_um: s * a0, width_um: a0, phase_um: 0.0 });
             c
         }
         ("histogram", var) => {
@@ -307,7 +316,8 @@ pub fn summarize(name: &str, net: &Network) -> Value {
     let al: Vec<f64> = reps
         .iter()
         .filter_map(|r| {
-            let paths: Vec<Vec<[f64; 2]>> = r.walkers.iter().filter(|w| w.fate != Fate::Degenerated).map(|w| w.path_um.clone()).collect();
+            // From where each neurite leaves its soma (see `engine::run`).
+            let paths: Vec<Vec<[f64; 2]>> = r.walkers.iter().filter(|w| w.fate != Fate::Degenerated).map(|w| w.path_um.get(1..).unwrap_or_default().to_vec()).collect();
             super::alignment(&paths, ax)
         })
         .collect();
