@@ -375,14 +375,13 @@ fn calibrate_recovers_lc_of_a_simulated_culture() {
 }
 
 /// The stripe anisotropy (`stripes.factor`, the P0 multiplier along the
-/// stripes) is identified by the alignment: on 40 cells with stripes 20 um
-/// wide every 50 um, the simulated alignment is about 0.10 at a factor of
-/// 1.5, 0.29 at 3 and 0.45 at 6, with a replicate spread of 0.03. Three
-/// fields at a factor of 3 then pin the factor to about +-0.45 (one standard
-/// deviation), so the stated tolerance is 40 % (2.6 standard deviations),
-/// and the 95 % profile interval must cover the truth. Measured here: 3.68
-/// (2.70-4.95) with L_c 101 um (76-128 um); on another culture 2.62
-/// (2.10-3.23) with L_c 102 um.
+/// stripes, P0 renormalised after it) is identified by the alignment: on 40
+/// cells with stripes 20 um wide every 50 um, three fields at a factor of 3
+/// (observed alignment 0.13) give 3.38 (95 % profile interval 2.10-5.32)
+/// with L_c 95 um (88-103 um), fifteenth session. Before P0 was
+/// renormalised the alignment was about 0.10 at 1.5, 0.29 at 3 and 0.45 at
+/// 6 and the fit gave 3.68 (2.70-4.95). The stated tolerance is 40 %, and
+/// the 95 % profile interval must cover the truth.
 #[test]
 fn calibrate_recovers_the_stripe_anisotropy_of_a_simulated_culture() {
     let d = tempfile::tempdir().unwrap();
