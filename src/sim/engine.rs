@@ -1125,6 +1125,60 @@ mod tests {
         }
     }
 
+    /// On a stripe the two along-axis directions carry `stripes.factor` times
+    /// their P0 and the whole is renormalised to P0's total; moves ending off
+    /// the stripes are damped by `off_stripe_factor` before that; closed
+    /// directions (leaving the culture) are zero afterwards, not renormalised.
+    #[test]
+    fn stripes_bias_p0_and_keep_its_total() {
+        use crate::culture::{Culture, Soma, SomaKind, Stripes};
+        let mut c = Culture::new(400.0, 400.0);
+        c.somata.push(Soma { id: 0, x_um: 200.0, y_um: 200.0, radius_um: 5.0, kind: SomaKind::Normal });
+        // Horizontal stripes 20 um wide every 60 um, one over y in [190, 210).
+        c.stripes = Some(Stripes { angle_deg: 0.0, period_um: 60.0, width_um: 20.0, phase_um: 190.0 });
+        let mut p = Params::default();
+        p.stripe_factor = 4.0;
+        let prep = Prepared::new(&c, &p).unwrap();
+        let p0 = prep.p.p0();
+        let total: f64 = p0.iter().sum();
+        // Mid-stripe, heading along +x: directions 0 and 6 lie on the axis.
+        let (pos, heading) = ([100.0, 200.0], 0.0);
+        let st = Still::new(&prep, &p0, pos, heading, &directions(heading));
+        assert_eq!(st.open, 0xfff);
+        let biased = total + 3.0 * (p0[0] + p0[6]);
+        for n in 0..12 {
+            let f = if n == 0 || n == 6 { 4.0 } else { 1.0 };
+            assert!((st.base[n] - f * p0[n] * total / biased).abs() < 1e-12, "direction {n}: {}", st.base[n]);
+        }
+        assert!((st.base.iter().sum::<f64>() - total).abs() < 1e-12);
+        // Off the stripes, unbiased.
+        let st = Still::new(&prep, &p0, [100.0, 300.0], heading, &directions(heading));
+        assert!(st.base.iter().zip(&p0).all(|(b, q)| (b - q).abs() < 1e-15));
+        // Stripes-only PLL: 1 um inside the stripe's lower edge, heading +y,
+        // the moves ending below y = 210 stay (forward ends at 213.9: out).
+        let mut p = p;
+        p.off_stripe_factor = 0.0;
+        let prep = Prepared::new(&c, &p).unwrap();
+        let heading = PI / 2.0;
+        let dirs = directions(heading);
+        let pos = [100.0, 209.0];
+        let st = Still::new(&prep, &p0, pos, heading, &dirs);
+        for n in 0..12 {
+            let on = pos[1] + prep.p.step_um * dirs[n][1] < 210.0;
+            assert_eq!(st.base[n] > 0.0, on, "direction {n}");
+        }
+        assert!((st.base.iter().sum::<f64>() - total).abs() < 1e-12);
+        // Near the culture's edge the closed directions are zero and the rest
+        // keep their (unrenormalised) weights.
+        let mut p = Params::default();
+        p.stripe_factor = 1.0;
+        let prep = Prepared::new(&c, &p).unwrap();
+        let st = Still::new(&prep, &p0, [2.0, 300.0], PI, &directions(PI));
+        assert_eq!(st.base[0], 0.0);
+        assert!(st.open & 1 == 0);
+        assert_eq!(st.base[3], p0[3]);
+    }
+
     /// The batched own-A discount is `green` and its gradient summed over
     /// the quanta (up to the last bits of `exp`), skips quanta not yet
     /// emitted, and its AVX-512 lanes give the portable lanes' bits.

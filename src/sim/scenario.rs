@@ -152,10 +152,8 @@ pub fn setup(name: &str, variant: &str, seed: u64, base: &Params) -> Result<(Cul
         }
         ("stripes-two-cell", var) => {
             p.max_neurites = 3.0;
-            // Figure 15's narrow stripes steer only where the surface between
-            // them is less adhesive than the stripes (PLL printed on a weakly
-            // adhesive background): moves off the stripes are damped tenfold.
-            p.off_stripe_factor = 0.1;
+            // PLL everywhere, the stripes printed on it (paper, section 4.6:
+            // walkers cross the surface between the stripes).
             let mut c = two(n);
             c.stripes = Some(Stripes {
                 angle_deg: if var == "parallel" { 0.0 } else { 90.0 },
