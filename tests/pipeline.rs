@@ -345,3 +345,129 @@ fn run_batch_processes_good_images_and_reports_bad_ones() {
     assert_bad_input(&selfwire(p, &["run", "imgs/*.gif", "-o", "none"]), "no file matches");
     assert!(!p.join("none").exists());
 }
+
+/// Every file and folder under `d`, by relative path (to see that a refused
+/// run created nothing).
+fn tree(d: &Path) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut stack = vec![d.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        for e in std::fs::read_dir(&dir).unwrap().flatten() {
+            out.push(e.path().strip_prefix(d).unwrap().display().to_string());
+            if e.path().is_dir() {
+                stack.push(e.path());
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+/// Outputs that could not be written at the end (a directory where the file
+/// goes, a missing folder, the plot on the output's path) are refused before
+/// the journal exists or a unit runs: exit 2, one line, nothing created, no
+/// journal left to block the next run, and no missing folder made.
+#[test]
+fn sweeps_refuse_unwritable_outputs_before_creating_anything() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path();
+    let c = hand_culture();
+    write(p, "c.json", &c);
+    write(p, "obs.json", &observed_from(&hand_network(&c, 1, 3, 1), 0));
+    write(p, "obs2.json", &observed_from(&hand_network(&c, 2, 3, 1), 0));
+    std::fs::write(p.join("m.toml"), "replicates = 1\n[[culture]]\npath = \"obs.json\"\n[[culture]]\npath = \"obs2.json\"\n").unwrap();
+    std::fs::create_dir(p.join("outdir")).unwrap();
+    let plan = ["plan", "c.json", "--spacings", "10", "--replicates", "1", "--quiet"];
+    let cal = ["calibrate", "obs.json", "--lc-grid", "60:240:3", "--replicates", "2", "--quiet"];
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        ([&plan[..], &["-o", "outdir"]].concat(), "outdir: --output: is a directory"),
+        ([&plan[..], &["-o", "p.json", "--plot", "nodir/p.png"]].concat(), "nodir/p.png: --plot: the folder nodir does not exist"),
+        ([&plan[..], &["-o", "nodir/p.json"]].concat(), "No such file or directory"),
+        ([&plan[..], &["-o", "p.json", "--plot", "./p.json"]].concat(), "--output and --plot name the same file"),
+        (vec!["validate", "m.toml", "--quiet", "-o", "outdir"], "outdir: --output: is a directory"),
+        (vec!["validate", "m.toml", "--quiet", "-o", "nodir/v.json"], "nodir/v.json: --output: the folder nodir does not exist"),
+        ([&cal[..], &["-o", "outdir"]].concat(), "outdir: --output: is a directory"),
+        ([&cal[..], &["-o", "f.json", "--plot", "nodir/f.png"]].concat(), "nodir/f.png: --plot"),
+        ([&cal[..], &["-o", "nodir/f.json"]].concat(), "nodir/f.json: --output"),
+        // DIR of run may be new, but never its parent.
+        (vec!["run", "--culture", "obs.json", "--replicates", "1", "-o", "nodir/job"], "nodir/job: --output: the folder nodir does not exist"),
+    ];
+    let before = tree(p);
+    for (args, needle) in &cases {
+        assert_bad_input(&selfwire(p, args), needle);
+        assert_eq!(tree(p), before, "{args:?} left files behind");
+    }
+    // Nothing blocks the next run: no journal needs --resume.
+    let out = selfwire(p, &[&plan[..], &["-o", "p.json", "--plot", "p.png"]].concat());
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(p.join("p.json").is_file() && p.join("p.png").is_file() && !p.join("p.json.parts").exists());
+}
+
+/// Sweep values are checked before any work against the limits the rest of
+/// selfwire keeps: the replicate cap, the units of a sweep, distinct values,
+/// the parameter ranges of `sim::params` (naming the flag) and stripe
+/// periods that fit the field and the stripes' width.
+#[test]
+fn sweeps_refuse_values_out_of_range_duplicates_and_too_many_units() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path();
+    let c = hand_culture();
+    write(p, "c.json", &c);
+    write(p, "obs.json", &observed_from(&hand_network(&c, 1, 3, 1), 0));
+    write(p, "obs2.json", &observed_from(&hand_network(&c, 2, 3, 1), 0));
+    let manifest = |head: &str, spacing: &str| {
+        format!("{head}\n[[culture]]\npath = \"obs.json\"\n{spacing}\n[[culture]]\npath = \"obs2.json\"\n")
+    };
+    std::fs::write(p.join("reps.toml"), manifest("replicates = 100001", "")).unwrap();
+    std::fs::write(p.join("narrow.toml"), manifest("replicates = 1", "spacing_um = 5")).unwrap();
+    std::fs::write(p.join("far.toml"), manifest("replicates = 1", "spacing_um = 1e7")).unwrap();
+    let eleven = "1,2,3,4,5,6,7,8,9,10,11";
+    let cases: [(&[&str], &str); 17] = [
+        (&["plan", "c.json", "--spacings", "5", "--replicates", "100001", "-o", "o.json"], "--replicates = 100001: must be between 1 and 100000"),
+        (&["calibrate", "obs.json", "--replicates", "100001", "-o", "o.json"], "--replicates = 100001: must be between 1 and 100000"),
+        (&["run", "--culture", "obs.json", "--replicates", "100001", "-o", "job"], "--replicates = 100001: must be between 1 and 100000"),
+        (&["validate", "reps.toml", "-o", "o.json"], "replicates = 100001: must be between 1 and 100000"),
+        (&["plan", "c.json", "--spacings", eleven, "--replicates", "100000", "-o", "o.json"], "needs 1100000 units (11 spacings x 1 widths x 100000 replicates), limit is 1000000 units"),
+        (
+            &["calibrate", "obs.json", "--fit", "lc,anisotropy", "--lc-grid", "20:600:100", "--anisotropy-grid", "1:5:100", "--replicates", "1000", "-o", "o.json"],
+            "limit is 1000000 units",
+        ),
+        (&["plan", "c.json", "--spacings", "5,5", "-o", "o.json"], "--spacings = 5,5: 5 and 5 are the same length (50 um)"),
+        (&["plan", "c.json", "--spacings", "5,50um", "-o", "o.json"], "5 and 50um are the same length"),
+        (&["plan", "c.json", "--spacings", "6", "--widths", "2,20um", "-o", "o.json"], "--widths = 2,20um: 2 and 20um are the same length"),
+        (&["plan", "c.json", "--spacings", "1e9", "-o", "o.json"], "--spacings = 10000000000 um: longer than the diagonal of the field of c.json (1414 um)"),
+        (&["calibrate", "obs.json", "--lc-grid", "1e9,2e9,3e9", "-o", "o.json"], "--lc-grid = 1000000000: out of range [0, 1000000] um (the range of energy.lc_um in --params)"),
+        (&["calibrate", "obs.json", "--lc-grid", "1e-9,100,200", "-o", "o.json"], "--lc-grid = 0.000000001: L_c must be at least one walker step"),
+        (
+            &["calibrate", "obs.json", "--fit", "lc,anisotropy", "--anisotropy-grid", "1e9,2e9,3e9", "-o", "o.json"],
+            "--anisotropy-grid = 1000000000: out of range [0, 1000] 1 (the range of stripes.factor in --params)",
+        ),
+        (&["validate", "narrow.toml", "-o", "o.json"], "narrow.toml: culture[0].spacing_um = 5: narrower than the stripes"),
+        (&["validate", "far.toml", "-o", "o.json"], "far.toml: culture[0].spacing_um = 10000000 um: longer than the diagonal"),
+        (&["plan", "c.json", "--spacings", "0", "-o", "o.json"], "--spacings = 0: must be > 0"),
+        (&["plan", "c.json", "--spacings", "5", "--replicates", "0", "-o", "o.json"], "--replicates = 0: must be between 1 and 100000"),
+    ];
+    for (args, needle) in cases {
+        assert_bad_input(&selfwire(p, args), needle);
+        assert!(!p.join("o.json").exists() && !p.join("o.json.parts").exists() && !p.join("job").exists(), "{args:?} wrote output");
+    }
+}
+
+/// `plan --plot` and `calibrate --plot` draw different things and say so.
+#[test]
+fn plan_and_calibrate_describe_their_own_plots() {
+    let d = tempfile::tempdir().unwrap();
+    let help = |cmd: &str| {
+        let out = selfwire(d.path(), &[cmd, "--help"]);
+        assert_eq!(out.status.code(), Some(0));
+        let text = String::from_utf8_lossy(&out.stdout).to_string();
+        // The --plot line and its description, up to the next flag.
+        let mut lines = text.lines().skip_while(|l| !l.trim_start().starts_with("--plot"));
+        let first = lines.next().expect("--plot in the help").to_string();
+        let rest: Vec<&str> = lines.take_while(|l| !l.trim_start().starts_with('-')).collect();
+        format!("{first} {}", rest.join(" ")).split_whitespace().collect::<Vec<_>>().join(" ")
+    };
+    let (plan, cal) = (help("plan"), help("calibrate"));
+    assert!(plan.contains("alignment against stripe spacing") && !plan.contains("calibration"), "{plan}");
+    assert!(cal.contains("calibration objective") && !cal.contains("spacing"), "{cal}");
+}

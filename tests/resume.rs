@@ -266,3 +266,46 @@ fn calibrate_shards_gather_and_the_gather_runs_missing_units() {
     assert_eq!(std::fs::read(p.join("fit.json")).unwrap(), std::fs::read(p.join("ref.json")).unwrap(), "gathered fit differs");
     assert!(!journal.exists());
 }
+
+/// A batch `--resume` continues only its own job: an OUT whose summary or
+/// finished image folders another job wrote (another seed, replicate count,
+/// parameters, image content or pixel size) is refused with one line and
+/// left as it was, never mixed with the new job's folders. That holds for a
+/// finished batch (with summary.json) and an interrupted one (without).
+#[test]
+fn batch_resume_refuses_an_out_of_another_job() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path();
+    std::fs::create_dir(p.join("imgs")).unwrap();
+    let sample = root().join("samples/phase_stripes.tif");
+    std::fs::copy(&sample, p.join("imgs/a.tif")).unwrap();
+    std::fs::copy(&sample, p.join("imgs/b.tif")).unwrap();
+    let job = |reps: &'static str, seed: &'static str| vec!["run", "imgs", "-o", "out", "--replicates", reps, "--seed", seed, "--quiet", "--resume"];
+    ok(&selfwire(p, &job("1", "0")));
+    let before = files(&p.join("out/a"));
+    let summary = std::fs::read(p.join("out/summary.json")).unwrap();
+    std::fs::write(p.join("lc.toml"), "[energy]\nlc_um = 200\n").unwrap();
+    let mut params = job("1", "0");
+    params.extend(["--params", "lc.toml"]);
+    let check = |args: &[&str], needle: &str| {
+        assert_bad_input(&selfwire(p, args), needle);
+        assert!(files(&p.join("out/a")) == before, "{args:?} changed out/a");
+        let names: Vec<String> = std::fs::read_dir(p.join("out")).unwrap().flatten().map(|e| e.file_name().to_string_lossy().to_string()).collect();
+        assert!(names.iter().all(|n| !n.ends_with(".parts")), "{args:?} left a journal: {names:?}");
+    };
+    check(&job("2", "0"), &format!("out/summary.json: written by a different job (selfwire {}, seed 0, 1 replicates", selfwire::VERSION));
+    check(&job("1", "9"), "this job is selfwire");
+    check(&params, "other parameters");
+    assert_eq!(std::fs::read(p.join("out/summary.json")).unwrap(), summary);
+    // An interrupted batch has no summary yet: the finished folders decide.
+    std::fs::remove_file(p.join("out/summary.json")).unwrap();
+    check(&job("3", "9"), "out/a/net.json: written by a different job");
+    // The same job, but an image changed since, or its pixel size would.
+    std::fs::copy(root().join("samples/phase_plain.tif"), p.join("imgs/b.tif")).unwrap();
+    check(&job("1", "0"), "out/b/culture.json: written by a different job (another content of imgs/b.tif");
+    std::fs::copy(&sample, p.join("imgs/b.tif")).unwrap();
+    // The job itself resumes: nothing to redo, the summary as before.
+    ok(&selfwire(p, &job("1", "0")));
+    assert_eq!(std::fs::read(p.join("out/summary.json")).unwrap(), summary);
+    assert!(files(&p.join("out/a")) == before);
+}

@@ -37,6 +37,10 @@ pub struct Args {
     /// Output fit file (selfwire.calibration/1).
     #[arg(short, long)]
     pub output: PathBuf,
+    /// Also write a PNG of the calibration objective (chi-square) against
+    /// L_c, with the fitted profile and its 95% interval.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
     #[command(flatten)]
     pub sweep: super::plan::SweepArgs,
 }
@@ -47,6 +51,8 @@ pub fn run(a: Args) -> Result<i32> {
         "lc,anisotropy" | "anisotropy,lc" => true,
         other => anyhow::bail!("--fit = {other:?}: expected `lc` or `lc,anisotropy`"),
     };
+    super::plan::check_outputs(&a.output, a.plot.as_deref())?;
+    selfwire::plan::check_replicates(std::path::Path::new(""), "--replicates", a.replicates)?;
     let params = super::plan::load_params(&a.sweep.params)?;
     let a0 = knobs::a0_um(&params);
     let lc_grid = match &a.lc_grid {
@@ -75,6 +81,7 @@ pub fn run(a: Args) -> Result<i32> {
     let paths: Vec<&std::path::Path> = a.observed.iter().map(|p| p.as_path()).collect();
     let statistics = Statistic::parse_list(&a.statistics)?;
     let spec = CalibrateSpec { lc_grid_um: lc_grid, anisotropy_grid, replicates: a.replicates, seed: a.sweep.seed, params, statistics };
+    calibrate::check_grids(&spec)?;
     let n = (obs.len() * spec.lc_grid_um.len() * spec.anisotropy_grid.as_ref().map_or(1, |g| g.len())) as u64 * spec.replicates;
     // The measurement changes what a unit's result means, so it names the journal's kind.
     let kind = if a.through_segmentation { "calibrate-through-segmentation" } else { "calibrate" };
@@ -92,14 +99,11 @@ pub fn run(a: Args) -> Result<i32> {
     let Some(cal) = super::plan::finish_sweep(&sj, cal, a.sweep.quiet)? else {
         return Ok(0);
     };
-    let png = match &a.sweep.plot {
-        Some(_) => Some(selfwire::report::calibration_png(&cal)?),
+    let png = match &a.plot {
+        Some(p) => Some((p.as_path(), selfwire::report::calibration_png(&cal)?)),
         None => None,
     };
-    if let (Some(p), Some(png)) = (&a.sweep.plot, &png) {
-        selfwire::io::write_atomic(p, png)?;
-    }
-    selfwire::io::write_json(&a.output, &cal)?;
+    super::plan::write_outputs(&a.output, &cal, png)?;
     if let Err(e) = sj.finish() {
         eprintln!("warning: {e}");
     }

@@ -5,7 +5,7 @@ use selfwire::plan::journal::{Shard, SweepJournal};
 use selfwire::plan::{self, knobs, Objective, PlanSpec};
 use selfwire::sim::Params;
 use std::io::IsTerminal;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -26,6 +26,10 @@ pub struct Args {
     /// Output plan file (selfwire.plan/1).
     #[arg(short, long)]
     pub output: PathBuf,
+    /// Also write a PNG of mean alignment against stripe spacing (one line
+    /// per width, with 95% intervals).
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
     #[command(flatten)]
     pub sweep: SweepArgs,
 }
@@ -39,10 +43,6 @@ pub struct SweepArgs {
     /// Model parameter overrides (TOML).
     #[arg(long)]
     pub params: Option<PathBuf>,
-    /// Also write the result's plot (alignment against spacing; the
-    /// calibration objective) as a PNG.
-    #[arg(long)]
-    pub plot: Option<PathBuf>,
     /// Continue an interrupted run from its journal `OUTPUT.parts`.
     #[arg(long)]
     pub resume: bool,
@@ -118,6 +118,29 @@ pub fn finish_sweep<T>(sj: &SweepJournal, r: selfwire::Result<T>, quiet: bool) -
     }
 }
 
+/// Refuse, before the journal exists or a unit runs, outputs that could not
+/// be written at the end: `-o` and an optional `--plot` (see
+/// [`selfwire::plan::outputs`]).
+pub fn check_outputs(output: &Path, plot: Option<&Path>) -> Result<()> {
+    let mut outs: Vec<(&str, &Path)> = vec![("--output", output)];
+    if let Some(p) = plot {
+        outs.push(("--plot", p));
+    }
+    selfwire::plan::outputs::check_files(&outs)?;
+    Ok(())
+}
+
+/// Write the output file and its optional plot together (both or neither).
+pub fn write_outputs<T: serde::Serialize>(output: &Path, value: &T, plot: Option<(&Path, Vec<u8>)>) -> Result<()> {
+    let json = selfwire::io::json_bytes(output, value)?;
+    let mut files: Vec<(&Path, &[u8])> = vec![(output, &json)];
+    if let Some((p, png)) = &plot {
+        files.push((p, png));
+    }
+    selfwire::io::write_files(&files)?;
+    Ok(())
+}
+
 /// Default parameters, or the defaults overridden by a TOML file.
 pub fn load_params(p: &Option<PathBuf>) -> Result<Params> {
     Ok(match p {
@@ -127,6 +150,8 @@ pub fn load_params(p: &Option<PathBuf>) -> Result<Params> {
 }
 
 pub fn run(a: Args) -> Result<i32> {
+    check_outputs(&a.output, a.plot.as_deref())?;
+    plan::check_replicates(Path::new(""), "--replicates", a.replicates)?;
     let params = load_params(&a.sweep.params)?;
     let objective = Objective::parse(&a.objective)?;
     let culture = selfwire::Culture::load(&a.culture)?;
@@ -136,9 +161,6 @@ pub fn run(a: Args) -> Result<i32> {
         Some(w) => plan::parse_lengths(w, a0, "--widths")?,
         None => vec![culture.stripes.map(|s| s.width_um).unwrap_or(2.0 * a0)],
     };
-    if a.replicates == 0 {
-        anyhow::bail!("--replicates = 0: must be >= 1");
-    }
     let spec = PlanSpec { spacings_um: spacings, widths_um: widths, replicates: a.replicates, seed: a.sweep.seed, objective, params };
     let n = (spec.spacings_um.len() * spec.widths_um.len()) as u64 * spec.replicates;
     let sj = SweepJournal::new(&a.output, a.sweep.resume, a.sweep.shard.shard, "plan", a.sweep.seed, a.replicates, &[&a.culture])?;
@@ -149,14 +171,11 @@ pub fn run(a: Args) -> Result<i32> {
     let Some(p) = finish_sweep(&sj, p, a.sweep.quiet)? else {
         return Ok(0);
     };
-    let png = match &a.sweep.plot {
-        Some(_) => Some(selfwire::report::plan_png(&p)?),
+    let png = match &a.plot {
+        Some(path) => Some((path.as_path(), selfwire::report::plan_png(&p)?)),
         None => None,
     };
-    if let (Some(path), Some(png)) = (&a.sweep.plot, &png) {
-        selfwire::io::write_atomic(path, png)?;
-    }
-    selfwire::io::write_json(&a.output, &p)?;
+    write_outputs(&a.output, &p, png)?;
     if let Err(e) = sj.finish() {
         eprintln!("warning: {e}");
     }

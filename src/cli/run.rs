@@ -51,10 +51,8 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> Result<i32> {
+    selfwire::plan::check_replicates(Path::new(""), "--replicates", a.replicates)?;
     let params = super::plan::load_params(&a.params)?;
-    if a.replicates == 0 {
-        anyhow::bail!("--replicates = 0: must be >= 1");
-    }
     let pixel_size = match (&a.microscope, a.um_per_px) {
         (Some(m), _) => PixelSizeArg::Microscope(m.clone()),
         (None, Some(v)) if v.is_finite() && v > 0.0 && v < 1000.0 => PixelSizeArg::UmPerPx(v),
@@ -118,7 +116,17 @@ fn run_batch(a: &Args, j: &Job, file_job: &dyn Fn(&Path) -> FileJob) -> Result<i
             pb.suspend(|| eprintln!("[{}/{n}] {what}", i + 1));
         }
     };
-    let s = batch::run_batch(&images, &a.output, j, a.resume, &seg, &|| pb.inc(1), &on_image)?;
+    // A finished image's pixel size, unless the file stated it, came from
+    // the flags; resuming with other flags would mix two jobs.
+    let pixel_size = |p: &selfwire::culture::Provenance| match p.pixel_size_source.as_str() {
+        "cli" => a.um_per_px == Some(p.um_per_px) && a.microscope.is_none(),
+        s if s.starts_with("microscope:") => {
+            a.microscope.as_deref() == s.strip_prefix("microscope:")
+                && a.microscope.as_ref().and_then(|m| segment::microscope(&a.calibration, m).ok()).is_some_and(|m| m.um_per_px == p.um_per_px)
+        }
+        _ => true,
+    };
+    let s = batch::run_batch(&images, &a.output, j, a.resume, &seg, &pixel_size, &|| pb.inc(1), &on_image)?;
     pb.finish_and_clear();
     print!("{}", batch::table(&s));
     Ok(if s.failed > 0 { 1 } else { 0 })

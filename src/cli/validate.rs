@@ -26,6 +26,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> Result<i32> {
+    super::plan::check_outputs(&a.output, None)?;
     let params = super::plan::load_params(&a.params)?;
     let m = Manifest::load(&a.manifest)?;
     let mut inputs: Vec<&std::path::Path> = vec![&a.manifest];
@@ -38,7 +39,7 @@ pub fn run(a: Args) -> Result<i32> {
     let Some(v) = super::plan::finish_sweep(&sj, v, a.quiet)? else {
         return Ok(0);
     };
-    selfwire::io::write_json(&a.output, &v)?;
+    super::plan::write_outputs(&a.output, &v, None)?;
     if let Err(e) = sj.finish() {
         eprintln!("warning: {e}");
     }

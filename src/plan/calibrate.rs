@@ -336,6 +336,22 @@ pub fn parse_grid(spec: &str, what: &str, geometric_spacing: bool) -> Result<Vec
     Ok(g)
 }
 
+/// Refuse grid values the simulator would refuse, naming the flag: L_c and
+/// the anisotropy within their ranges in `sim::params::SPECS` (as in a
+/// `--params` file), and L_c no shorter than one walker step d (a neurite
+/// shorter than one move is no neurite: the fit would read "L_c = 0 um").
+pub fn check_grids(spec: &CalibrateSpec) -> Result<()> {
+    knobs::check_sweep_values("--lc-grid", knobs::LC_KEY, &spec.lc_grid_um)?;
+    let d = knobs::step_um(&spec.params);
+    if let Some(&lc) = spec.lc_grid_um.iter().find(|&&lc| lc < d) {
+        return Err(Error::invalid("", "--lc-grid", lc, format!("L_c must be at least one walker step (walker.step_um = {d} um)")));
+    }
+    if let Some(g) = &spec.anisotropy_grid {
+        knobs::check_sweep_values("--anisotropy-grid", knobs::ANISOTROPY_KEY, g)?;
+    }
+    Ok(())
+}
+
 /// One grid point's outcome.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GridPoint {
@@ -725,6 +741,13 @@ where
     if spec.replicates < 2 {
         return Err(Error::invalid("", "--replicates", spec.replicates, "calibration needs >= 2 replicates per grid point"));
     }
+    super::check_replicates(Path::new(""), "--replicates", spec.replicates)?;
+    check_grids(spec)?;
+    let na = spec.anisotropy_grid.as_ref().map_or(1, |g| g.len());
+    super::check_units(
+        obs.len() as u128 * spec.lc_grid_um.len() as u128 * na as u128 * spec.replicates as u128,
+        &format!("{} observations x {} L_c x {na} anisotropy x {} replicates", obs.len(), spec.lc_grid_um.len(), spec.replicates),
+    )?;
     let fit_an = spec.anisotropy_grid.is_some();
     let mut statistics = spec.statistics.clone();
     if fit_an && !statistics.contains(&Statistic::Alignment) {
@@ -776,7 +799,8 @@ where
                 let mut p = spec.params;
                 knobs::set_lc_um(&mut p, lc);
                 if let Some(a) = an {
-                    knobs::set_anisotropy(&mut p, *a)?;
+                    // Checked by check_grids; an error here still names the flag.
+                    knobs::set_anisotropy(&mut p, *a).map_err(|e| Error::invalid("", "--anisotropy-grid", a, crate::io::one_line(&e.to_string())))?;
                 }
                 variants.push(Variant { culture: ob.culture.clone(), params: p });
             }

@@ -209,7 +209,13 @@ impl Journal {
                     }
                 }
             } else {
-                crate::io::create_dir(dir)?;
+                // Only the journal itself is created: a missing parent folder
+                // (a mistyped output path) is an error, never made here.
+                match std::fs::create_dir(dir) {
+                    Ok(()) => {}
+                    Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && dir.is_dir() => {}
+                    Err(source) => return Err(Error::Io { path: dir.to_path_buf(), source }),
+                }
                 crate::io::write_json(&job_path, &job)?;
             }
         }

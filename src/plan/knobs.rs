@@ -49,3 +49,27 @@ pub fn scenario(name: &str, variant: &str, seed: u64) -> Result<(Culture, Params
 pub fn load_params(path: &std::path::Path) -> Result<Params> {
     Params::load(path)
 }
+
+/// Refuse sweep values (a grid given with `flag`) that the parameter `key`
+/// would refuse in a `--params` file: its range is read from the simulator's
+/// own table (`sim::params::SPECS`), so the two never disagree, and the
+/// error names the flag rather than the parameter.
+pub fn check_sweep_values(flag: &str, key: &str, values: &[f64]) -> Result<()> {
+    let Some(spec) = crate::sim::params::SPECS.iter().find(|s| s.key == key) else {
+        return Ok(());
+    };
+    if let Some(&v) = values.iter().find(|&&v| !(spec.min..=spec.max).contains(&v)) {
+        return Err(crate::error::Error::invalid(
+            "",
+            flag,
+            v,
+            format!("out of range [{}, {}] {} (the range of {key} in --params)", spec.min, spec.max, spec.unit),
+        ));
+    }
+    Ok(())
+}
+
+/// The walker step d, um: the shortest neurite growth there is.
+pub fn step_um(p: &Params) -> f64 {
+    p.step_um
+}

@@ -14,6 +14,7 @@ pub mod bench;
 pub mod calibrate;
 pub mod journal;
 pub mod knobs;
+pub mod outputs;
 pub mod validate;
 
 use crate::compare::stats;
@@ -30,6 +31,40 @@ pub const PLAN_SCHEMA: &str = "selfwire.plan/1";
 
 /// Bootstrap resamples for the confidence intervals of sweep rows.
 pub const RESAMPLES: usize = 2000;
+
+/// Most replicates of any command (README, Limits): `run`, `plan`,
+/// `validate` and `calibrate` check it before any work.
+pub const MAX_REPLICATES: u64 = 100_000;
+
+/// Most units of one sweep (variants x replicates: spacings x widths x
+/// replicates for `plan`, cultures x replicates for `validate`, observations
+/// x L_c grid x anisotropy grid x replicates for `calibrate`). A unit is one
+/// simulation (about a second on a small culture), so a million is already
+/// days of a cluster's time, and the journal holds one file per unit.
+pub const MAX_UNITS: u64 = 1_000_000;
+
+/// Refuse a replicate count outside 1..=[`MAX_REPLICATES`]; `what` names the
+/// flag (or the manifest field), `path` the file it came from (empty for a flag).
+pub fn check_replicates(path: &std::path::Path, what: &str, n: u64) -> Result<()> {
+    if n == 0 || n > MAX_REPLICATES {
+        return Err(Error::invalid(path, what, n, format!("must be between 1 and {MAX_REPLICATES}")));
+    }
+    Ok(())
+}
+
+/// Refuse a sweep of more than [`MAX_UNITS`] units; `shape` says what
+/// multiplied to `units` (e.g. "3 spacings x 1 width x 10 replicates").
+pub fn check_units(units: u128, shape: &str) -> Result<()> {
+    if units > MAX_UNITS as u128 {
+        return Err(Error::Resource {
+            what: "sweep".into(),
+            needed: format!("{units} units ({shape})"),
+            limit: format!("{MAX_UNITS} units"),
+            hint: "give fewer values or replicates".into(),
+        });
+    }
+    Ok(())
+}
 
 /// One variant of a sweep: a culture with a parameter set.
 #[derive(Debug, Clone)]
@@ -204,7 +239,14 @@ pub fn parse_lengths(spec: &str, a0_um: f64, what: &str) -> Result<Vec<f64>> {
         if !(v.is_finite() && v > 0.0) {
             return Err(Error::invalid("", what, item, "must be > 0"));
         }
-        out.push(v * scale);
+        let um = v * scale;
+        // Two values naming one length (5 and 50um with a0 = 10 um) would
+        // run the same rows twice and compare a row with itself.
+        if let Some(k) = out.iter().position(|&o: &f64| (o - um).abs() <= 1e-9 * um) {
+            let first = spec.split(',').map(str::trim).nth(k).unwrap_or("");
+            return Err(Error::invalid("", what, spec, format!("{first} and {item} are the same length ({um} um); give each value once")));
+        }
+        out.push(um);
     }
     if out.is_empty() {
         return Err(Error::invalid("", what, spec, "no values given"));
@@ -395,6 +437,24 @@ pub fn recommend(rows: &[PlanRow], objective: Objective) -> Option<Recommendatio
     }
 }
 
+/// Refuse stripe periods a culture cannot show: one longer than the field's
+/// diagonal puts at most one stripe on the field, so it is no spacing at
+/// all (and a recommendation of it means nothing). `what` names the flag or
+/// field, `path` the culture.
+pub fn check_spacings(culture: &Culture, path: &std::path::Path, spacings_um: &[f64], what: &str) -> Result<()> {
+    let [w, h] = culture.size_um;
+    let diagonal = w.hypot(h);
+    if let Some(&s) = spacings_um.iter().find(|&&s| s > diagonal) {
+        return Err(Error::invalid(
+            "",
+            what,
+            format!("{s} um"),
+            format!("longer than the diagonal of the field of {} ({diagonal:.0} um), which would show at most one stripe", path.display()),
+        ));
+    }
+    Ok(())
+}
+
 /// Run a plan over `culture` with the unit runner `f` (the real simulator in
 /// [`plan`]; tests inject a model). `path` names the culture file.
 pub fn plan_with<F>(
@@ -410,9 +470,12 @@ where
     if culture.somata.is_empty() {
         return Err(Error::invalid(path, "somata", "[]", "the culture has no somata to simulate"));
     }
-    if spec.replicates == 0 {
-        return Err(Error::invalid("", "--replicates", 0, "must be >= 1"));
-    }
+    check_replicates(std::path::Path::new(""), "--replicates", spec.replicates)?;
+    check_spacings(culture, path, &spec.spacings_um, "--spacings")?;
+    check_units(
+        spec.spacings_um.len() as u128 * spec.widths_um.len() as u128 * spec.replicates as u128,
+        &format!("{} spacings x {} widths x {} replicates", spec.spacings_um.len(), spec.widths_um.len(), spec.replicates),
+    )?;
     let mut variants = Vec::new();
     let mut grid = Vec::new();
     let mut skipped = Vec::new();

@@ -66,9 +66,12 @@ impl Manifest {
         if raw.culture.len() < 2 {
             return Err(Error::invalid(path, "culture", format!("{} entries", raw.culture.len()), "list at least two cultures (a trend needs several spacings)"));
         }
-        if raw.replicates == 0 || raw.replicates > 100_000 {
-            return Err(Error::invalid(path, "replicates", raw.replicates, "must be between 1 and 100000"));
-        }
+        super::check_replicates(path, "replicates", raw.replicates)?;
+        super::check_units(
+            raw.culture.len() as u128 * raw.replicates as u128,
+            &format!("{} cultures x {} replicates", raw.culture.len(), raw.replicates),
+        )
+        .map_err(|e| Error::Parse { path: path.to_path_buf(), msg: e.to_string() })?;
         let base = path.parent().unwrap_or(Path::new("."));
         let mut entries = Vec::new();
         for (i, e) in raw.culture.iter().enumerate() {
@@ -90,6 +93,22 @@ impl Manifest {
                     return Err(Error::invalid(&p, "stripes", "null", "no stripes detected; give spacing_um in the manifest"))
                 }
             };
+            // The spacing is checked like plan's: the culture's stripes must
+            // fit in the period (simulate refuses a wider stripe), and the
+            // period must fit on the field.
+            let field = format!("culture[{i}].spacing_um");
+            if let Some(st) = c.stripes.filter(|st| st.width_um > spacing) {
+                return Err(Error::invalid(
+                    path,
+                    field,
+                    spacing,
+                    format!("narrower than the stripes of {} ({:.1} um wide); the period must be at least the width", p.display(), st.width_um),
+                ));
+            }
+            super::check_spacings(&c, &p, &[spacing], &field).map_err(|e| match e {
+                Error::Invalid { field, value, msg, .. } => Error::Invalid { path: path.to_path_buf(), field, value, msg },
+                e => e,
+            })?;
             entries.push((p, c, spacing));
         }
         Ok(Manifest { path: path.to_path_buf(), seed: raw.seed, replicates: raw.replicates, entries })
@@ -179,8 +198,8 @@ where
             let mut c = c.clone();
             c.observed = None;
             if let Some(st) = c.stripes.as_mut() {
+                // Manifest::load checked width <= spacing.
                 st.period_um = *s;
-                st.width_um = st.width_um.min(*s);
             }
             Variant { culture: super::with_stripes(&c, *s, c.stripes.map(|x| x.width_um).unwrap_or(s / 5.0)), params: *params }
         })

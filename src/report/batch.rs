@@ -188,23 +188,84 @@ pub fn folder_names(images: &[PathBuf]) -> Result<Vec<String>> {
 /// Turns one image into its culture and overlay PNG (segmentation).
 pub type Segmenter<'a> = dyn Fn(&Path) -> Result<(Culture, Vec<u8>)> + 'a;
 
+/// Whether a finished image folder's provenance agrees with the pixel size
+/// the batch is given now: a size the file states itself is the file's
+/// (checked with its checksum); one from the command line must be the same.
+pub type PixelSizeCheck<'a> = dyn Fn(&crate::culture::Provenance) -> bool + 'a;
+
+/// With `resume`, refuse (before any work) an OUT that another job wrote:
+/// its `summary.json`, or a finished image folder, with another seed,
+/// replicate count, parameters or selfwire version, or a finished folder of
+/// an image whose content or pixel size changed since. Without this a
+/// resumed batch would skip those folders and mix two jobs in one OUT.
+pub fn check_resumable(images: &[PathBuf], names: &[String], out: &Path, job: &Job, pixel_size: &PixelSizeCheck) -> Result<()> {
+    let params = job.params.to_json();
+    let refuse = |path: &Path, what: String| {
+        Error::Usage(format!(
+            "{}: written by a different job ({what}; this job is selfwire {}, seed {}, {} replicates); a resumed batch never mixes jobs: remove {} or choose a new output directory",
+            path.display(),
+            crate::VERSION,
+            job.seed,
+            job.replicates,
+            out.display()
+        ))
+    };
+    let summary_path = out.join("summary.json");
+    if summary_path.is_file() {
+        let s: serde_json::Value = crate::io::read_json(&summary_path)?;
+        if s["version"] != crate::VERSION || s["seed"] != job.seed || s["replicates"] != job.replicates || s["params"] != params {
+            return Err(refuse(&summary_path, format!("selfwire {}, seed {}, {} replicates{}", s["version"].as_str().unwrap_or("?"), s["seed"], s["replicates"], if s["params"] != params { ", other parameters" } else { "" })));
+        }
+    }
+    for (img, name) in images.iter().zip(names) {
+        let dir = out.join(name);
+        if !dir.join("report.html").is_file() {
+            continue;
+        }
+        let net_path = dir.join("net.json");
+        let net: serde_json::Value = crate::io::read_json(&net_path)?;
+        let reps = net["replicates"].as_array().map_or(0, |r| r.len()) as u64;
+        if net["version"] != crate::VERSION || net["seed"] != job.seed || reps != job.replicates || net["params"] != params {
+            return Err(refuse(&net_path, format!("selfwire {}, seed {}, {reps} replicates{}", net["version"].as_str().unwrap_or("?"), net["seed"], if net["params"] != params { ", other parameters" } else { "" })));
+        }
+        let culture_path = dir.join("culture.json");
+        let culture = Culture::load(&culture_path)?;
+        let sha = crate::segment::sha256_hex(&crate::io::read_bytes(img)?);
+        match &culture.provenance {
+            Some(p) if p.image_sha256 == sha && pixel_size(p) => {}
+            Some(p) if p.image_sha256 == sha => {
+                return Err(refuse(&culture_path, format!("{} at {} um per pixel ({})", img.display(), p.um_per_px, p.pixel_size_source)));
+            }
+            _ => return Err(refuse(&culture_path, format!("another content of {}", img.display()))),
+        }
+    }
+    Ok(())
+}
+
 /// Run the job on every image into `out/<name>/`, going on past failures,
 /// and write `out/summary.json`. `out` must be absent or empty unless
-/// `resume`. `on_image` hears about each image when it is done.
+/// `resume`, and with `resume` it must be this job's ([`check_resumable`]).
+/// `on_image` hears about each image when it is done.
+#[allow(clippy::too_many_arguments)]
 pub fn run_batch(
     images: &[PathBuf],
     out: &Path,
     job: &Job,
     resume: bool,
     segment: &Segmenter,
+    pixel_size: &PixelSizeCheck,
     progress: &(dyn Fn() + Sync),
     on_image: &dyn Fn(usize, &BatchEntry),
 ) -> Result<BatchSummary> {
+    crate::plan::outputs::check_dir("--output", out)?;
     if !resume {
         job::check_output_dir(out)?;
     }
     let names = folder_names(images)?;
-    crate::io::create_dir(out)?;
+    if resume {
+        check_resumable(images, &names, out, job, pixel_size)?;
+    }
+    crate::plan::outputs::create_dir("--output", out)?;
     let mut entries = Vec::new();
     for (i, (img, name)) in images.iter().zip(&names).enumerate() {
         let dir = out.join(name);

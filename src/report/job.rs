@@ -55,9 +55,11 @@ pub fn journal_dir(dir: &Path) -> PathBuf {
     journal::dir_for(dir)
 }
 
-/// Refuse, before any work, what `run_job` would refuse: a DIR that is not
-/// empty, and an interrupted job's journal without `resume`.
+/// Refuse, before any work, what `run_job` would refuse: a DIR whose parent
+/// folder does not exist (DIR itself is created, its parents never are), a
+/// DIR that is not empty, and an interrupted job's journal without `resume`.
 pub fn check_start(dir: &Path, resume: bool) -> Result<()> {
+    crate::plan::outputs::check_dir("--output", dir)?;
     check_output_dir(dir)?;
     journal::check_absent(&journal_dir(dir), resume)
 }
@@ -175,7 +177,7 @@ fn finish_job(
     let name = name.ok_or_else(|| Error::Usage(format!("{}: not a directory path", dir.display())))?;
     let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
-    crate::io::create_dir(&tmp)?;
+    std::fs::create_dir(&tmp).map_err(|source| Error::Io { path: tmp.clone(), source })?;
     let mut files = Vec::new();
     let result = (|| -> Result<()> {
         let mut put = |f: &str, bytes: &[u8]| -> Result<()> {
