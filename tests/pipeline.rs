@@ -389,8 +389,9 @@ fn sweeps_refuse_unwritable_outputs_before_creating_anything() {
         ([&cal[..], &["-o", "outdir"]].concat(), "outdir: --output: is a directory"),
         ([&cal[..], &["-o", "f.json", "--plot", "nodir/f.png"]].concat(), "nodir/f.png: --plot"),
         ([&cal[..], &["-o", "nodir/f.json"]].concat(), "nodir/f.json: --output"),
-        // DIR of run may be new, but never its parent.
+        // DIR of run and scenario run may be new, but never their parent.
         (vec!["run", "--culture", "obs.json", "--replicates", "1", "-o", "nodir/job"], "nodir/job: --output: the folder nodir does not exist"),
+        (vec!["scenario", "run", "two-cell", "--seeds", "1", "-o", "nodir/sc"], "nodir/sc: --output: the folder nodir does not exist"),
     ];
     let before = tree(p);
     for (args, needle) in &cases {
@@ -470,4 +471,23 @@ fn plan_and_calibrate_describe_their_own_plots() {
     let (plan, cal) = (help("plan"), help("calibrate"));
     assert!(plan.contains("alignment against stripe spacing") && !plan.contains("calibration"), "{plan}");
     assert!(cal.contains("calibration objective") && !cal.contains("spacing"), "{cal}");
+}
+
+/// A scenario's summary.json names the parameters it started from `params`,
+/// as every other output does (it was `base_params`); each variant's entry
+/// and net.json keep their own.
+#[test]
+fn scenario_summary_names_its_starting_parameters_params() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path();
+    std::fs::write(p.join("lc.toml"), "[energy]\nlc_um = 200\n").unwrap();
+    let out = selfwire(p, &["scenario", "run", "two-cell", "--seeds", "1", "--params", "lc.toml", "-o", "sc"]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let s = json(&p.join("sc"), "summary.json");
+    assert_eq!(s["schema"], "selfwire.scenario-summary/3");
+    assert!(s.get("base_params").is_none(), "{s}");
+    assert_eq!(s["params"], Params::load(&p.join("lc.toml")).unwrap().to_json());
+    assert_eq!(s["params"]["energy"]["lc_um"], 200.0);
+    let net = json(&p.join("sc"), "default.net.json");
+    assert_eq!(s["variants"]["default"]["params"], net["params"]);
 }

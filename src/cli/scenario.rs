@@ -63,12 +63,14 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             if seeds == 0 || seeds > 10_000 {
                 anyhow::bail!("--seeds = {seeds}: must be between 1 and 10000");
             }
+            // DIR may be new, but its parent must exist (never created).
+            selfwire::plan::outputs::check_dir("--output", &output)?;
             let sc = scenario::find(&name)?;
             let base = match &params {
                 Some(p) => Params::load(p)?,
                 None => Params::default(),
             };
-            io::create_dir(&output)?;
+            selfwire::plan::outputs::create_dir("--output", &output)?;
             let mut variants = serde_json::Map::new();
             for v in sc.variants {
                 let (culture, p) = scenario::setup(&name, v, seed, &base)?;
@@ -81,14 +83,16 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
                 variants.insert(v.to_string(), summary);
             }
             let summary = serde_json::json!({
-                "schema": "selfwire.scenario-summary/2",
+                "schema": "selfwire.scenario-summary/3",
                 "version": selfwire::VERSION,
                 "scenario": name,
                 "figure": sc.figure,
                 "seed": seed,
                 "seeds": seeds,
-                // The base the scenarios start from; each variant lists its own.
-                "base_params": base.to_json(),
+                // `params`, as in every other output: the parameters the
+                // scenario started from (the defaults or --params); each
+                // variant's net.json and entry below hold its own.
+                "params": base.to_json(),
                 "variants": variants,
             });
             io::write_json(&output.join("summary.json"), &summary)?;
