@@ -308,4 +308,13 @@ fn batch_resume_refuses_an_out_of_another_job() {
     ok(&selfwire(p, &job("1", "0")));
     assert_eq!(std::fs::read(p.join("out/summary.json")).unwrap(), summary);
     assert!(files(&p.join("out/a")) == before);
+
+    // A file that states no pixel size took it from --um-per-px: another
+    // value on resume is another job.
+    std::fs::create_dir(p.join("png")).unwrap();
+    std::fs::copy(root().join("samples/brightfield_plain.png"), p.join("png/bf.png")).unwrap();
+    let px = |um: &'static str| vec!["run", "png", "-o", "pout", "--replicates", "1", "--um-per-px", um, "--quiet", "--resume"];
+    ok(&selfwire(p, &px("1")));
+    assert_bad_input(&selfwire(p, &px("2")), "pout/bf/culture.json: written by a different job (png/bf.png at 1 um per pixel (cli)");
+    ok(&selfwire(p, &px("1")));
 }

@@ -73,3 +73,19 @@ pub fn check_sweep_values(flag: &str, key: &str, values: &[f64]) -> Result<()> {
 pub fn step_um(p: &Params) -> f64 {
     p.step_um
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sweep_values_take_the_simulators_ranges_and_name_the_flag() {
+        check_sweep_values("--lc-grid", LC_KEY, &[20.0, 1.0e6]).unwrap();
+        let e = check_sweep_values("--anisotropy-grid", ANISOTROPY_KEY, &[1.0, 1.0e9]).unwrap_err().to_string();
+        assert_eq!(e, "--anisotropy-grid = 1000000000: out of range [0, 1000] 1 (the range of stripes.factor in --params)");
+        // The same range as a --params file.
+        let spec = crate::sim::params::SPECS.iter().find(|s| s.key == LC_KEY).unwrap();
+        assert!(check_sweep_values("--lc-grid", LC_KEY, &[spec.max * 1.5]).is_err());
+        assert!(Params::default().set(LC_KEY, spec.max * 1.5).is_err());
+    }
+}

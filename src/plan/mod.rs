@@ -708,11 +708,22 @@ pub(crate) mod tests {
 
     #[test]
     fn lengths_and_objectives_parse() {
-        assert_eq!(parse_lengths("5, 10,50um,2a0", 10.0, "--spacings").unwrap(), vec![50.0, 100.0, 50.0, 20.0]);
+        assert_eq!(parse_lengths("5, 10,60um,2a0", 10.0, "--spacings").unwrap(), vec![50.0, 100.0, 60.0, 20.0]);
+        // A length given twice, also in two units, would run a row twice.
+        for dup in ["5,5", "5, 10,50um", "0.5,5um"] {
+            let e = parse_lengths(dup, 10.0, "--widths").unwrap_err().to_string();
+            assert!(e.starts_with("--widths = ") && e.contains("are the same length"), "{dup}: {e}");
+        }
         assert!(parse_lengths("5,x", 10.0, "--spacings").unwrap_err().to_string().contains("--spacings"));
         assert!(parse_lengths("0", 10.0, "--spacings").is_err());
         assert_eq!(Objective::parse("target-length=120um").unwrap(), Objective::TargetLength(120.0));
         assert_eq!(Objective::parse("max-alignment").unwrap(), Objective::MaxAlignment);
+        // The shared caps.
+        assert!(check_replicates(std::path::Path::new(""), "--replicates", MAX_REPLICATES).is_ok());
+        let e = check_replicates(std::path::Path::new(""), "--replicates", MAX_REPLICATES + 1).unwrap_err().to_string();
+        assert_eq!(e, "--replicates = 100001: must be between 1 and 100000");
+        assert!(check_units(MAX_UNITS as u128, "x").is_ok());
+        assert!(check_units(MAX_UNITS as u128 + 1, "x").unwrap_err().to_string().contains("limit is 1000000 units"));
         let e = Objective::parse("min-cost").unwrap_err().to_string();
         assert!(e.contains("unknown objective"), "{e}");
     }
