@@ -49,3 +49,43 @@ pub fn scenario(name: &str, variant: &str, seed: u64) -> Result<(Culture, Params
 pub fn load_params(path: &std::path::Path) -> Result<Params> {
     Params::load(path)
 }
+
+/// Refuse sweep values (a grid given with `flag`) that the parameter `key`
+/// would refuse in a `--params` file: its range is read from the simulator's
+/// own table (`sim::params::SPECS`), so the two never disagree, and the
+/// error names the flag rather than the parameter.
+pub fn check_sweep_values(flag: &str, key: &str, values: &[f64]) -> Result<()> {
+    let Some(spec) = crate::sim::params::SPECS.iter().find(|s| s.key == key) else {
+        return Ok(());
+    };
+    if let Some(&v) = values.iter().find(|&&v| !(spec.min..=spec.max).contains(&v)) {
+        return Err(crate::error::Error::invalid(
+            "",
+            flag,
+            v,
+            format!("out of range [{}, {}] {} (the range of {key} in --params)", spec.min, spec.max, spec.unit),
+        ));
+    }
+    Ok(())
+}
+
+/// The walker step d, um: the shortest neurite growth there is.
+pub fn step_um(p: &Params) -> f64 {
+    p.step_um
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sweep_values_take_the_simulators_ranges_and_name_the_flag() {
+        check_sweep_values("--lc-grid", LC_KEY, &[20.0, 1.0e6]).unwrap();
+        let e = check_sweep_values("--anisotropy-grid", ANISOTROPY_KEY, &[1.0, 1.0e9]).unwrap_err().to_string();
+        assert_eq!(e, "--anisotropy-grid = 1000000000: out of range [0, 1000] 1 (the range of stripes.factor in --params)");
+        // The same range as a --params file.
+        let spec = crate::sim::params::SPECS.iter().find(|s| s.key == LC_KEY).unwrap();
+        assert!(check_sweep_values("--lc-grid", LC_KEY, &[spec.max * 1.5]).is_err());
+        assert!(Params::default().set(LC_KEY, spec.max * 1.5).is_err());
+    }
+}
