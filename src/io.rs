@@ -104,14 +104,53 @@ fn staging_path(path: &Path) -> Result<PathBuf> {
     Ok(dir.join(format!(".{}.{}.tmp", name.to_string_lossy(), std::process::id())))
 }
 
-/// Write several outputs of one command as a group: every file is first
-/// staged in a temporary file beside its target (created, written, fsynced),
-/// and only when all are staged are they renamed into place. A command whose
-/// second output cannot be written (missing directory, no permission, full
-/// disk) thus leaves neither output behind, and an existing file is never
-/// left half-written. A rename can in principle still fail after another
-/// succeeded; then the files already renamed are removed as well.
+/// Refuse output paths that cannot all be written: two outputs naming the
+/// same file (the second would overwrite the first), or an output that is an
+/// existing directory. `outputs` pairs each path with the flag that named it,
+/// so the error says which. Commands call this before any work, and
+/// [`write_files`] checks the same again before it stages anything.
+pub fn check_outputs(outputs: &[(&str, &Path)]) -> Result<()> {
+    let mut seen: Vec<(&str, PathBuf)> = Vec::with_capacity(outputs.len());
+    for (flag, path) in outputs {
+        if path.is_dir() {
+            return Err(Error::Usage(format!("{}: {flag} is a directory; give a file path", path.display())));
+        }
+        let key = same_file_key(path);
+        if let Some((other, _)) = seen.iter().find(|(_, k)| *k == key) {
+            let who = if other == flag { "two outputs".to_string() } else { format!("{other} and {flag}") };
+            return Err(Error::Usage(format!("{}: {who} name the same file; give each output its own path", path.display())));
+        }
+        seen.push((flag, key));
+    }
+    Ok(())
+}
+
+/// A path's directory (resolved where it exists) joined with its file name,
+/// so `a.json` and `./a.json` compare equal.
+fn same_file_key(path: &Path) -> PathBuf {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let dir = std::fs::canonicalize(&dir).unwrap_or(dir);
+    match path.file_name() {
+        Some(n) => dir.join(n),
+        None => path.to_path_buf(),
+    }
+}
+
+/// Write several outputs of one command as a group, all or nothing: every
+/// file is first staged in a temporary file beside its target (created,
+/// written, fsynced), and only when all are staged are they renamed into
+/// place. A command whose second output cannot be written (missing
+/// directory, a directory in the way, no permission, full disk) thus leaves
+/// every existing file as it was and no new one behind. Before the renames
+/// each existing target is hard-linked to a backup beside it, so should a
+/// rename still fail after another succeeded, the files already replaced
+/// get their old content back (and new ones are removed).
 pub fn write_files(files: &[(&Path, &[u8])]) -> Result<()> {
+    let named: Vec<(&str, &Path)> = files.iter().map(|(p, _)| ("the output", *p)).collect();
+    check_outputs(&named)?;
     let mut staged: Vec<PathBuf> = Vec::with_capacity(files.len());
     let cleanup = |staged: &[PathBuf]| {
         for t in staged {
@@ -133,16 +172,58 @@ pub fn write_files(files: &[(&Path, &[u8])]) -> Result<()> {
         }
         staged.push(tmp);
     }
+    // Backups of the targets that exist, for the (rare) failure of a rename
+    // after an earlier one succeeded. Only groups need them.
+    let mut backups: Vec<Option<PathBuf>> = Vec::with_capacity(files.len());
+    for ((path, _), tmp) in files.iter().zip(&staged) {
+        let b = if files.len() > 1 && path.is_file() {
+            let b = tmp.with_extension("bak");
+            let _ = std::fs::remove_file(&b);
+            std::fs::hard_link(path, &b).ok().map(|()| b)
+        } else {
+            None
+        };
+        backups.push(b);
+    }
+    let drop_backups = |backups: &[Option<PathBuf>]| {
+        for b in backups.iter().flatten() {
+            let _ = std::fs::remove_file(b);
+        }
+    };
     for (k, ((path, _), tmp)) in files.iter().zip(&staged).enumerate() {
         if let Err(source) = std::fs::rename(tmp, path) {
             cleanup(&staged[k..]);
-            for (done, _) in &files[..k] {
-                let _ = std::fs::remove_file(done);
+            for ((done, _), backup) in files[..k].iter().zip(&backups) {
+                match backup {
+                    Some(b) => {
+                        let _ = std::fs::rename(b, done);
+                    }
+                    None => {
+                        let _ = std::fs::remove_file(done);
+                    }
+                }
             }
+            drop_backups(&backups);
             return Err(Error::Io { path: path.to_path_buf(), source });
         }
     }
+    drop_backups(&backups);
     Ok(())
+}
+
+/// A float for an error message: plain from 1e-4 up to a million (`0.001`,
+/// `250`), in exponent form otherwise (`1e8`, `1e308`, not 309 digits).
+pub fn num(v: f64) -> String {
+    let a = v.abs();
+    if v == 0.0 || !v.is_finite() || (1e-4..1e6).contains(&a) {
+        return format!("{v}");
+    }
+    // Seven significant digits, trailing zeros dropped: 8e300, not
+    // 7.999999999999999e300.
+    let s = format!("{v:.6e}");
+    let (mantissa, exp) = s.split_once('e').unwrap_or((&s, "0"));
+    let mantissa = if mantissa.contains('.') { mantissa.trim_end_matches('0').trim_end_matches('.') } else { mantissa };
+    format!("{mantissa}e{exp}")
 }
 
 /// Create, write and fsync the staging file `tmp`.
@@ -244,6 +325,42 @@ mod tests {
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
         write_files(&[(&a, b"1"), (&dir.path().join("c"), b"3")]).unwrap();
         assert_eq!(std::fs::read(&a).unwrap(), b"1");
+    }
+
+    #[test]
+    fn a_failing_member_leaves_existing_files_untouched() {
+        let dir = tempfile::tempdir().unwrap();
+        let a = dir.path().join("a.json");
+        std::fs::write(&a, b"ORIGINAL").unwrap();
+        let sub = dir.path().join("somedir");
+        std::fs::create_dir(&sub).unwrap();
+        let e = write_files(&[(&a, b"new"), (&sub, b"png")]).unwrap_err().to_string();
+        assert!(e.contains("somedir") && e.contains("directory"), "{e}");
+        assert_eq!(std::fs::read(&a).unwrap(), b"ORIGINAL");
+        // Two outputs naming one file are refused before anything is written.
+        let same = dir.path().join("./a.json");
+        let e = write_files(&[(&a, b"new"), (&same, b"other")]).unwrap_err().to_string();
+        assert!(e.contains("same file"), "{e}");
+        assert_eq!(std::fs::read(&a).unwrap(), b"ORIGINAL");
+        let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names.len(), 2, "{names:?}");
+        // A successful group replaces and leaves no backup or temporary file.
+        write_files(&[(&a, b"1"), (&dir.path().join("b"), b"2")]).unwrap();
+        assert_eq!(std::fs::read(&a).unwrap(), b"1");
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 3);
+    }
+
+    #[test]
+    fn numbers_in_messages_are_compact() {
+        assert_eq!(num(1e308), "1e308");
+        assert_eq!(num(1e-300), "1e-300");
+        assert_eq!(num(0.001), "0.001");
+        assert_eq!(num(250.0), "250");
+        assert_eq!(num(1e8), "1e8");
+        assert_eq!(num(-6.0), "-6");
+        assert_eq!(num(f64::NAN), "NaN");
+        assert_eq!(num(7.999999999999999e300), "8e300");
+        assert_eq!(num(-1.25e-7), "-1.25e-7");
     }
 
     #[test]
