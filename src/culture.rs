@@ -8,6 +8,7 @@
 //! field; angles in degrees from +x toward +y; stripe axes are axial (mod 180).
 
 use crate::error::{Error, Result};
+use crate::io::num;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -281,7 +282,7 @@ fn finite(path: &Path, field: &str, v: f64) -> Result<()> {
     if v.is_finite() {
         Ok(())
     } else {
-        Err(Error::invalid(path, field, v, "must be a finite number"))
+        Err(Error::invalid(path, field, num(v), "must be a finite number"))
     }
 }
 
@@ -290,9 +291,30 @@ fn positive(path: &Path, field: &str, v: f64) -> Result<()> {
     if v > 0.0 {
         Ok(())
     } else {
-        Err(Error::invalid(path, field, v, "must be > 0"))
+        Err(Error::invalid(path, field, num(v), "must be > 0"))
     }
 }
+
+/// A finite value within `[lo, hi]` (order parameters and fractions get a
+/// rounding allowance of 1e-9).
+fn within(path: &Path, field: &str, v: f64, lo: f64, hi: f64) -> Result<()> {
+    finite(path, field, v)?;
+    if v >= lo - 1e-9 && v <= hi + 1e-9 {
+        Ok(())
+    } else {
+        Err(Error::invalid(path, field, num(v), format!("must be in [{}, {}]", num(lo), num(hi))))
+    }
+}
+
+/// Largest stripe angle accepted, degrees either way. Angles are axial, so
+/// one turn either way writes every pattern; a value beyond it is a unit or
+/// typing error (and 1e300 degrees has no usable remainder).
+pub const MAX_STRIPE_ANGLE_DEG: f64 = 360.0;
+
+/// Largest stripe period accepted, as a multiple of the field's diagonal:
+/// beyond twice the diagonal the field holds at most one stripe edge and
+/// the pattern says nothing more.
+pub const MAX_PERIOD_PER_DIAGONAL: f64 = 2.0;
 
 impl Culture {
     /// An empty culture of the given size.
@@ -334,7 +356,7 @@ impl Culture {
             let f = format!("size_um[{i}]");
             positive(path, &f, v)?;
             if v > MAX_FIELD_UM {
-                return Err(Error::invalid(path, f, v, format!("must be <= {MAX_FIELD_UM}")));
+                return Err(Error::invalid(path, f, num(v), format!("must be <= {MAX_FIELD_UM}")));
             }
         }
         if self.somata.len() > MAX_SOMATA {
@@ -351,11 +373,17 @@ impl Culture {
             finite(path, &f("x_um"), s.x_um)?;
             finite(path, &f("y_um"), s.y_um)?;
             positive(path, &f("radius_um"), s.radius_um)?;
+            // A soma is a cell body a few um across; one wider than the
+            // field is a unit error, and would swamp the lattice.
+            if s.radius_um > w.min(h) / 2.0 {
+                let m = format!("larger than the field ({} x {} um) allows (at most half its shorter edge)", num(w), num(h));
+                return Err(Error::invalid(path, f("radius_um"), num(s.radius_um), m));
+            }
             if !(0.0..=w).contains(&s.x_um) {
-                return Err(Error::invalid(path, f("x_um"), s.x_um, format!("outside the field [0, {w}]")));
+                return Err(Error::invalid(path, f("x_um"), num(s.x_um), format!("outside the field [0, {}]", num(w))));
             }
             if !(0.0..=h).contains(&s.y_um) {
-                return Err(Error::invalid(path, f("y_um"), s.y_um, format!("outside the field [0, {h}]")));
+                return Err(Error::invalid(path, f("y_um"), num(s.y_um), format!("outside the field [0, {}]", num(h))));
             }
             ids.push(s.id);
         }
@@ -364,12 +392,17 @@ impl Culture {
             return Err(Error::invalid(path, "somata[].id", d[0], "duplicate id"));
         }
         if let Some(st) = &self.stripes {
-            finite(path, "stripes.angle_deg", st.angle_deg)?;
+            within(path, "stripes.angle_deg", st.angle_deg, -MAX_STRIPE_ANGLE_DEG, MAX_STRIPE_ANGLE_DEG)?;
             positive(path, "stripes.period_um", st.period_um)?;
+            let max_period = MAX_PERIOD_PER_DIAGONAL * w.hypot(h);
+            if st.period_um > max_period {
+                let m = format!("must be at most twice the field's diagonal ({:.0} um)", max_period.floor());
+                return Err(Error::invalid(path, "stripes.period_um", num(st.period_um), m));
+            }
             positive(path, "stripes.width_um", st.width_um)?;
-            finite(path, "stripes.phase_um", st.phase_um)?;
+            within(path, "stripes.phase_um", st.phase_um, -10.0 * MAX_FIELD_UM, 10.0 * MAX_FIELD_UM)?;
             if st.width_um > st.period_um {
-                return Err(Error::invalid(path, "stripes.width_um", st.width_um, "must not exceed period_um"));
+                return Err(Error::invalid(path, "stripes.width_um", num(st.width_um), "must not exceed period_um"));
             }
         }
         for (i, b) in self.barriers.iter().enumerate() {
@@ -395,12 +428,34 @@ impl Culture {
                 return Err(Error::invalid(path, f("x_um"), format!("({}, {})", s.x_um, s.y_um), "outside the field"));
             }
             if s.rate < 0.0 {
-                return Err(Error::invalid(path, f("rate"), s.rate, "must be >= 0"));
+                return Err(Error::invalid(path, f("rate"), num(s.rate), "must be >= 0"));
             }
         }
         finite(path, "background.A", self.background.a)?;
         if self.background.a < 0.0 {
-            return Err(Error::invalid(path, "background.A", self.background.a, "must be >= 0"));
+            return Err(Error::invalid(path, "background.A", num(self.background.a), "must be >= 0"));
+        }
+        if let Some(o) = &self.observed {
+            for (k, oc) in o.connections.iter().enumerate() {
+                for (name, id) in [("a", oc.a), ("b", oc.b)] {
+                    if ids.binary_search(&id).is_err() {
+                        return Err(Error::invalid(path, format!("observed.connections[{k}].{name}"), id, "no soma has this id"));
+                    }
+                }
+                if !(oc.length_um.is_finite() && oc.length_um >= 0.0) {
+                    let f = format!("observed.connections[{k}].length_um");
+                    return Err(Error::invalid(path, f, num(oc.length_um), "must be a finite number >= 0"));
+                }
+            }
+            if let Some(a) = &o.alignment {
+                within(path, "observed.alignment.order_parameter", a.order_parameter, -1.0, 1.0)?;
+                within(path, "observed.alignment.fraction_within_10deg", a.fraction_within_10deg, 0.0, 1.0)?;
+            }
+            within(path, "observed.neurite_length_um", o.neurite_length_um, 0.0, f64::MAX)?;
+            let bin = o.connection_length_histogram.bin_um;
+            if !(bin.is_finite() && bin > 0.0) {
+                return Err(Error::invalid(path, "observed.connection_length_histogram.bin_um", num(bin), "must be > 0"));
+            }
         }
         if let Some(act) = &self.activity {
             for (g, grp) in act.groups.iter().enumerate() {
@@ -465,6 +520,38 @@ mod tests {
         let mut c = two_cells();
         c.somata[1].id = 0;
         assert!(c.validate(Path::new("c")).unwrap_err().to_string().contains("duplicate"));
+    }
+
+    #[test]
+    fn out_of_range_values_are_refused_with_file_field_and_value() {
+        let check = |f: &dyn Fn(&mut Culture), needle: &str| {
+            let mut c = two_cells();
+            f(&mut c);
+            let e = c.validate(Path::new("c.json")).unwrap_err().to_string();
+            assert!(e.starts_with("c.json: ") && e.contains(needle), "{e}");
+            assert!(e.len() < 200, "{e}");
+        };
+        check(&|c| c.somata[0].radius_um = 1e6, "somata[0].radius_um = 1e6: larger than the field");
+        let st = Stripes { angle_deg: 0.0, period_um: 50.0, width_um: 10.0, phase_um: 0.0 };
+        check(&|c| c.stripes = Some(Stripes { period_um: 1e300, ..st }), "stripes.period_um = 1e300: must be at most twice");
+        check(&|c| c.stripes = Some(Stripes { angle_deg: 1e300, ..st }), "stripes.angle_deg = 1e300: must be in [-360, 360]");
+        check(&|c| c.somata[0].x_um = 1e308, "somata[0].x_um = 1e308: outside");
+        let obs = Observed {
+            connections: vec![],
+            contacts: Contacts::Soma,
+            connection_length_histogram: Histogram { bin_um: 25.0, counts: vec![] },
+            alignment: Some(Alignment { order_parameter: 7.0, fraction_within_10deg: 0.2 }),
+            neurite_length_um: 1.0,
+            soma_count: 2,
+        };
+        check(&|c| c.observed = Some(obs.clone()), "observed.alignment.order_parameter = 7: must be in [-1, 1]");
+        let bad_id = Observed { alignment: None, connections: vec![ObservedConnection { a: 0, b: 9, length_um: 3.0, contact: None }], ..obs.clone() };
+        check(&|c| c.observed = Some(bad_id.clone()), "observed.connections[0].b = 9: no soma has this id");
+        // In range: accepted.
+        let mut c = two_cells();
+        c.stripes = Some(Stripes { angle_deg: -170.0, ..st });
+        c.observed = Some(Observed { alignment: Some(Alignment { order_parameter: -1.0, fraction_within_10deg: 1.0 }), ..obs });
+        c.validate(Path::new("c.json")).unwrap();
     }
 
     #[test]

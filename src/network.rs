@@ -3,7 +3,10 @@
 //! parameters it ran with. Compare, plan, synthesis and rendering read it.
 
 use crate::culture::Culture;
+use crate::error::{Error, Result};
+use crate::io::num;
 use serde::{Deserialize, Serialize};
+use std::path::Path;
 
 /// Schema name of network files.
 pub const NETWORK_SCHEMA: &str = "selfwire.network/1";
@@ -152,11 +155,123 @@ impl WalkerRecord {
 }
 
 impl Network {
+    /// Read and validate a network file (the one check compare, synth and
+    /// calibrate all apply).
+    pub fn load(path: &Path) -> Result<Self> {
+        let n: Network = crate::io::read_json(path)?;
+        n.validate(path)?;
+        Ok(n)
+    }
+
+    /// Check a network read from a file; `path` names it in errors. The
+    /// schema, the culture (as [`Culture::validate`]), at least one
+    /// replicate, every connection and walker naming a soma of the culture,
+    /// finite non-negative lengths and alignments within [-1, 1].
+    pub fn validate(&self, path: &Path) -> Result<()> {
+        if self.schema != NETWORK_SCHEMA {
+            return Err(Error::invalid(path, "schema", format!("{:?}", self.schema), format!("expected \"{NETWORK_SCHEMA}\"")));
+        }
+        self.culture.validate(path).map_err(|e| match e {
+            Error::Invalid { path, field, value, msg } => Error::Invalid { path, field: format!("culture.{field}"), value, msg },
+            other => other,
+        })?;
+        if self.replicates.is_empty() {
+            return Err(Error::invalid(path, "replicates", "[]", "the network has no replicates"));
+        }
+        let mut ids: Vec<u32> = self.culture.somata.iter().map(|s| s.id).collect();
+        ids.sort_unstable();
+        let known = |id: u32| ids.binary_search(&id).is_ok();
+        for (r, rep) in self.replicates.iter().enumerate() {
+            for (k, c) in rep.connections.iter().enumerate() {
+                let f = |s: &str| format!("replicates[{r}].connections[{k}].{s}");
+                for (name, id) in [("from", c.from), ("to", c.to)] {
+                    if !known(id) {
+                        return Err(Error::invalid(path, f(name), id, "no soma has this id"));
+                    }
+                }
+                if !(c.length_um.is_finite() && c.length_um >= 0.0) {
+                    return Err(Error::invalid(path, f("length_um"), num(c.length_um), "must be a finite number >= 0"));
+                }
+                if c.walker >= rep.walkers.len() {
+                    return Err(Error::invalid(path, f("walker"), c.walker, format!("no such walker (the replicate has {})", rep.walkers.len())));
+                }
+            }
+            for (k, w) in rep.walkers.iter().enumerate() {
+                if !known(w.soma) {
+                    return Err(Error::invalid(path, format!("replicates[{r}].walkers[{k}].soma"), w.soma, "no soma has this id"));
+                }
+                if !(w.path_length_um.is_finite() && w.path_length_um >= 0.0) {
+                    let f = format!("replicates[{r}].walkers[{k}].path_length_um");
+                    return Err(Error::invalid(path, f, num(w.path_length_um), "must be a finite number >= 0"));
+                }
+                if let Some(p) = w.path_um.iter().flatten().find(|v| !v.is_finite()) {
+                    return Err(Error::invalid(path, format!("replicates[{r}].walkers[{k}].path_um"), num(*p), "must be finite"));
+                }
+            }
+            if let Some(a) = rep.alignment {
+                if !(a.is_finite() && a.abs() <= 1.0 + 1e-9) {
+                    return Err(Error::invalid(path, format!("replicates[{r}].alignment"), num(a), "must be in [-1, 1]"));
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// All connection lengths of all replicates, um.
     pub fn connection_lengths(&self) -> Vec<f64> {
         self.replicates
             .iter()
             .flat_map(|r| r.connections.iter().map(|c| c.length_um))
             .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::culture::{Soma, SomaKind};
+
+    fn net() -> Network {
+        let mut c = Culture::new(200.0, 200.0);
+        for (id, x) in [(1, 50.0), (2, 150.0)] {
+            c.somata.push(Soma { id, x_um: x, y_um: 100.0, radius_um: 6.0, kind: SomaKind::Normal });
+        }
+        let w = WalkerRecord::along(1, Fate::Connected, vec![[50.0, 100.0], [150.0, 100.0]]);
+        Network {
+            schema: NETWORK_SCHEMA.into(),
+            version: crate::VERSION.into(),
+            seed: 1,
+            params: serde_json::Value::Null,
+            lattice: LatticeInfo { a0_um: 10.0, sites: [20, 20], max_soma_shift_um: 0.0, shared_cell_somata: vec![] },
+            culture: c,
+            replicates: vec![Replicate {
+                replicate: 0,
+                seed: 1,
+                connections: vec![Connection { from: 1, to: 2, contact: Contact::Soma, t: 1.0, length_um: 100.0, walker: 0 }],
+                walkers: vec![w],
+                alignment: Some(0.2),
+                t_end_s: 1.0,
+                stop: "quiescent".into(),
+            }],
+        }
+    }
+
+    #[test]
+    fn validation_refuses_what_compare_and_synth_cannot_use() {
+        let p = Path::new("n.json");
+        net().validate(p).unwrap();
+        let check = |f: &dyn Fn(&mut Network), needle: &str| {
+            let mut n = net();
+            f(&mut n);
+            let e = n.validate(p).unwrap_err().to_string();
+            assert!(e.starts_with("n.json: ") && e.contains(needle), "{e}");
+        };
+        check(&|n| n.replicates.clear(), "replicates = []: the network has no replicates");
+        check(&|n| n.replicates[0].connections[0].from = 9, "replicates[0].connections[0].from = 9: no soma has this id");
+        check(&|n| n.replicates[0].walkers[0].soma = 7, "replicates[0].walkers[0].soma = 7: no soma has this id");
+        check(&|n| n.replicates[0].alignment = Some(5.0), "replicates[0].alignment = 5: must be in [-1, 1]");
+        check(&|n| n.replicates[0].connections[0].length_um = -1.0, "length_um = -1");
+        check(&|n| n.culture.somata[0].radius_um = 1e6, "culture.somata[0].radius_um = 1e6");
+        check(&|n| n.schema = "selfwire.network/9".into(), "schema");
     }
 }

@@ -264,6 +264,35 @@ fn compare_bad_input_fails_cleanly() {
 }
 
 #[test]
+fn compare_refuses_a_simulation_of_another_culture() {
+    let d = tempfile::tempdir().unwrap();
+    let c = hand_culture();
+    write(d.path(), "sim.json", &hand_network(&c, 2, 3, 2));
+    // Another culture on a field of the same size: refused, naming both files.
+    let mut other = c.clone();
+    other.somata[5].x_um = if other.somata[5].x_um > 500.0 { other.somata[5].x_um - 200.0 } else { other.somata[5].x_um + 200.0 };
+    write(d.path(), "other.json", &observed_from(&hand_network(&other, 1, 3, 1), 0));
+    let out = selfwire(d.path(), &["compare", "other.json", "sim.json", "-o", "x.json"]);
+    assert_bad_input(&out, "other.json and sim.json: not the same culture (soma 5");
+    // Fewer somata: refused too.
+    let mut fewer = c.clone();
+    fewer.somata.pop();
+    write(d.path(), "fewer.json", &observed_from(&hand_network(&fewer, 1, 3, 1), 0));
+    assert_bad_input(&selfwire(d.path(), &["compare", "fewer.json", "sim.json", "-o", "x.json"]), "59 somata observed, 60 simulated");
+    assert!(!d.path().join("x.json").exists());
+    // The same somata, each within a lattice cell (a0 = 10 um) of the
+    // simulated position: the same culture.
+    let mut near = observed_from(&hand_network(&c, 1, 3, 1), 0);
+    for s in &mut near.somata {
+        s.x_um += 3.0;
+        s.y_um -= 3.0;
+    }
+    write(d.path(), "near.json", &near);
+    let out = selfwire(d.path(), &["compare", "near.json", "sim.json", "-o", "x.json"]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+#[test]
 fn somata_sharing_a_lattice_cell_stay_vertices() {
     // Two somata 4 um apart share a 10 um cell; the simulator keeps both as
     // targets, so compare must accept connections to either of them.

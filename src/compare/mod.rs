@@ -214,6 +214,7 @@ pub fn load_input(path: &Path) -> Result<Input> {
         }
         crate::network::NETWORK_SCHEMA => {
             let n: Network = serde_json::from_value(v).map_err(parse)?;
+            n.validate(path)?;
             Ok(Input::Network(Box::new(n)))
         }
         other => Err(Error::invalid(
@@ -250,6 +251,10 @@ pub struct Options {
     /// Seed of the bootstrap RNG.
     pub seed: u64,
 }
+
+/// Most bootstrap resamples accepted (each is a mean over the replicates;
+/// a million already pins a 95% interval far below its own sampling error).
+pub const MAX_RESAMPLES: usize = 1_000_000;
 
 /// Histogram bin width when neither the user nor the observation gives one:
 /// two lattice constants, fine enough to resolve the paper's two length scales.
@@ -675,5 +680,48 @@ pub fn compare_files(observed: &Path, simulated: &Path, opts: &Options) -> Resul
         ));
     };
     let sim = Sample::from_network(net, simulated, obs.contacts)?;
+    let obs_culture = match &oi {
+        Input::Culture(c) => c.as_ref(),
+        Input::Network(n) => &n.culture,
+    };
+    same_somata(obs_culture, observed, net, simulated)?;
     compare(&obs, observed, &sim, simulated, &net.params, opts)
+}
+
+/// Refuse a simulation of another culture than the observed one: the same
+/// soma ids, each within half a lattice cell's diagonal (plus rounding) of
+/// its observed position, since the simulator maps somata onto a lattice
+/// of constant a0. Fields of equal size but other somata would otherwise be
+/// compared as if they were the same culture.
+pub fn same_somata(obs: &Culture, obs_path: &Path, net: &Network, sim_path: &Path) -> Result<()> {
+    let sim = &net.culture;
+    let both = format!("{} and {}", obs_path.display(), sim_path.display());
+    let fix = "simulate the observed culture";
+    // Fields of different sizes get `compare`'s own error, which says so.
+    if (0..2).any(|k| (obs.size_um[k] - sim.size_um[k]).abs() > 0.01 * obs.size_um[k].max(sim.size_um[k])) {
+        return Ok(());
+    }
+    if obs.somata.len() != sim.somata.len() {
+        return Err(Error::Usage(format!(
+            "{both}: not the same culture ({} somata observed, {} simulated); {fix}",
+            obs.somata.len(),
+            sim.somata.len()
+        )));
+    }
+    let a0 = if net.lattice.a0_um.is_finite() && net.lattice.a0_um > 0.0 { net.lattice.a0_um } else { 0.0 };
+    let tol = 0.5 * a0 * std::f64::consts::SQRT_2 + 1e-6 * obs.size_um[0].max(obs.size_um[1]) + 1e-9;
+    let by_id: BTreeMap<u32, &crate::culture::Soma> = sim.somata.iter().map(|s| (s.id, s)).collect();
+    for o in &obs.somata {
+        let Some(s) = by_id.get(&o.id) else {
+            return Err(Error::Usage(format!("{both}: not the same culture (soma {} is not in the simulation); {fix}", o.id)));
+        };
+        let d = (o.x_um - s.x_um).hypot(o.y_um - s.y_um);
+        if d > tol {
+            return Err(Error::Usage(format!(
+                "{both}: not the same culture (soma {} at ({:.1}, {:.1}) um observed, ({:.1}, {:.1}) um simulated); {fix}",
+                o.id, o.x_um, o.y_um, s.x_um, s.y_um
+            )));
+        }
+    }
+    Ok(())
 }
