@@ -449,3 +449,46 @@ fn palette_tiff_is_refused_clearly() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("grayscale"));
     assert!(!d.join("c.json").exists());
 }
+
+#[test]
+fn params_inline_score_schema_and_builtin_calibration() {
+    // Run outside the source tree: no calibration/ in the working directory.
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let img = samples().join("phase_plain.tif");
+    let truth = samples().join("phase_plain.truth.json");
+    // `--params` takes an inline JSON object, as the README shows.
+    let (scores, c) = segment_scored(d, &img, &truth, &["--params", r#"{"side_branches": true}"#]);
+    assert_eq!(c["observed"]["contacts"], "all", "inline --params not applied");
+    assert_eq!(c["provenance"]["params"]["segment"]["side_branches"], true);
+    // Segmentation draws no random numbers: the seed is stated as null.
+    assert!(c["provenance"]["params"].get("seed").is_some_and(Value::is_null), "{}", c["provenance"]["params"]);
+    // The scores carry schema, version and seed like every JSON output.
+    assert_eq!(scores["schema"], "selfwire.segment-score/1");
+    assert_eq!(scores["version"], env!("CARGO_PKG_VERSION"));
+    assert!(scores.get("seed").is_some_and(Value::is_null));
+    assert!(scores["somata"]["f1"].as_f64().unwrap() > 0.9, "{scores}");
+    // --microscope without --calibration falls back to the built-in copy and says so.
+    let png = samples().join("brightfield_plain.png");
+    let o = selfwire(d, &["segment", png.to_str().unwrap(), "-o", "m.json", "--microscope", "nikon-ti2-10x-orca-flash4"]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let m = json(&d.join("m.json"));
+    assert_eq!(m["provenance"]["um_per_px"], 0.65);
+    assert_eq!(m["provenance"]["params"]["calibration"], "built-in calibration/microscopes.toml");
+}
+
+#[test]
+fn synth_help_describes_every_flag() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = selfwire(dir.path(), &["synth", "--help"]);
+    assert_eq!(o.status.code(), Some(0));
+    let help = String::from_utf8_lossy(&o.stdout).to_string();
+    let lines: Vec<&str> = help.lines().collect();
+    for flag in ["--bit-depth", "--debris-per-mm2", "--photons", "--illumination", "--stripe-contrast", "--look", "--um-per-px", "--seed", "--touching-fraction"] {
+        let i = lines.iter().position(|l| l.trim_start().starts_with(flag)).unwrap_or_else(|| panic!("{flag} not in help:\n{help}"));
+        // Long help puts the description on the next line; without one,
+        // clap prints only the default there.
+        let next = lines.get(i + 1).map(|l| l.trim()).unwrap_or("");
+        assert!(!next.is_empty() && !next.starts_with('[') && !next.starts_with('-'), "{flag} has no description:\n{help}");
+    }
+}

@@ -52,6 +52,9 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             Ok(0)
         }
         What::Segment { peer, repeats } => {
+            if !(1..=1000).contains(&repeats) {
+                return Err(selfwire::Error::invalid("", "--repeats", repeats, "must be between 1 and 1000").into());
+            }
             let dir = tempfile_dir()?;
             let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers/segment_peer.py");
             let cmd: Option<Vec<String>> = peer.map(|p| vec![p.display().to_string(), script.display().to_string()]);

@@ -34,9 +34,11 @@ pub struct Args {
     /// Pixel size in um (used when the file states none).
     #[arg(long = "um-per-px")]
     pub um_per_px: Option<f64>,
-    /// Microscope calibration file.
+    /// Microscope calibration file (when the default is absent from the
+    /// working directory, the copy built into the binary is used).
     #[arg(long, default_value = "calibration/microscopes.toml")]
     pub calibration: PathBuf,
+    /// Imaging modality (auto: detected from the image).
     #[arg(long, value_enum, default_value = "auto")]
     pub modality: ModalityArg,
     /// Channel of an RGB image.
@@ -54,9 +56,10 @@ pub struct Args {
     /// Write the traced neurites as SWC.
     #[arg(long)]
     pub swc: Option<PathBuf>,
-    /// Segmentation parameters (JSON object; missing fields take defaults).
+    /// Segmentation parameters: a JSON object inline (`'{"side_branches": true}'`)
+    /// or a file holding one; missing fields take defaults.
     #[arg(long)]
-    pub params: Option<PathBuf>,
+    pub params: Option<String>,
     /// Score against a truth file (synth truth JSON or a soma label image)
     /// and print the scores as JSON on stdout.
     #[arg(long)]
@@ -117,11 +120,19 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         }
         (None, None) => PixelSizeArg::None,
     };
-    let params: Params = match &a.params {
-        Some(p) => selfwire::io::read_json(p)?,
-        None => Params::default(),
+    let mut outputs: Vec<(&str, &std::path::Path)> = vec![("-o", &a.output)];
+    if let Some(p) = &a.overlay {
+        outputs.push(("--overlay", p));
+    }
+    if let Some(p) = &a.swc {
+        outputs.push(("--swc", p));
+    }
+    selfwire::io::check_outputs(&outputs)?;
+    let (params, params_name) = match &a.params {
+        Some(p) => segment_params(p)?,
+        None => (Params::default(), PathBuf::from("params")),
     };
-    params.validate(a.params.as_deref().unwrap_or(std::path::Path::new("params")))?;
+    params.validate(&params_name)?;
     let job = FileJob {
         image: a.image.clone(),
         pixel_size,
@@ -150,6 +161,9 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         None => None,
     };
     let seg = segment::segment_file(&job)?;
+    if let (Some(t), Some(p)) = (&truth, &a.score) {
+        t.check_size(p, &a.image, seg.w, seg.h)?;
+    }
     // Outputs are rendered in memory first, then written.
     let overlay = match &a.overlay {
         Some(p) => {
@@ -176,9 +190,47 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         let parts: Vec<String> = seg.timings.iter().map(|(n, t)| format!("{n} {:.3}s", t)).collect();
         eprintln!("timings: {} (total {:.3}s)", parts.join(", "), total);
     }
-    if let Some(t) = truth {
+    if let (Some(t), Some(p)) = (truth, &a.score) {
         let s = t.score(&seg.culture);
-        println!("{}", serde_json::to_string(&s).context("serialising scores")?);
+        let report = segment::score::ScoreReport {
+            schema: segment::score::SCORE_SCHEMA,
+            version: selfwire::VERSION,
+            seed: None,
+            image: a.image.display().to_string(),
+            truth: p.display().to_string(),
+            scores: &s,
+        };
+        println!("{}", serde_json::to_string(&report).context("serialising scores")?);
     }
     Ok(0)
+}
+
+/// `--params`: an inline JSON object when the value starts with `{`, else a
+/// file holding one. Anything but an object (an array would fill the fields
+/// by position) is refused. Returns the parameters and the name errors use.
+fn segment_params(arg: &str) -> anyhow::Result<(Params, PathBuf)> {
+    let inline = arg.trim_start().starts_with('{');
+    let name = PathBuf::from(if inline { "--params" } else { arg });
+    let v: serde_json::Value = if inline {
+        serde_json::from_str(arg)
+            .map_err(|e| selfwire::Error::Parse { path: name.clone(), msg: format!("invalid JSON: {e}") })?
+    } else {
+        selfwire::io::read_json(&name)?
+    };
+    if !v.is_object() {
+        let kind = match &v {
+            serde_json::Value::Array(_) => "an array",
+            serde_json::Value::String(_) => "a string",
+            serde_json::Value::Number(_) => "a number",
+            serde_json::Value::Bool(_) => "a boolean",
+            _ => "null",
+        };
+        return Err(selfwire::Error::Parse {
+            path: name,
+            msg: format!("expected a JSON object of segmentation parameters, found {kind}"),
+        }
+        .into());
+    }
+    let p: Params = serde_json::from_value(v).map_err(|e| selfwire::Error::Parse { path: name.clone(), msg: format!("invalid parameters: {e}") })?;
+    Ok((p, name))
 }

@@ -43,6 +43,9 @@ pub struct BenchReport {
 
 /// Run the benchmark in `dir` (image and truth are written there).
 pub fn run(dir: &Path, seed: u64, repeats: usize, peer: Option<&[String]>) -> Result<BenchReport> {
+    if repeats == 0 {
+        return Err(crate::Error::invalid("", "repeats", repeats, "must be >= 1 (the best of the timed runs is reported)"));
+    }
     let spec = SceneSpec { somata: 800, size_um: [2048.0, 2048.0], ..SceneSpec::default() };
     let scene = synth::random_scene(&spec, seed);
     let rp = RenderParams::default();

@@ -279,8 +279,10 @@ fn tiff_pixel_size<R: std::io::Read + std::io::Seek>(
     }
     let unit = d.find_tag_unsigned::<u16>(Tag::ResolutionUnit).ok().flatten();
     if let (Some(3), Some(px_per_cm)) = (unit, xres) {
+        // Any stated value is passed on, out of range or not: the pixel-size
+        // resolution then says it is out of range instead of "no pixel size".
         let v = 1.0e4 / px_per_cm;
-        if v.is_finite() && v > 0.0 && v < 1.0e3 {
+        if v.is_finite() && v > 0.0 {
             return Some((v, "tiff-resolution"));
         }
     }
@@ -329,6 +331,17 @@ fn decode_other(path: &Path, bytes: &[u8], channel: Channel) -> Result<Loaded> {
         return Err(img_err(path, "truncated JPEG: no end-of-image marker after the last scan"));
     }
     check_dims(path, w, h)?;
+    // PNG allows 1, 2 and 4 bits per sample, which the decoder would expand
+    // to 8 quietly; TIFFs of those depths are refused, and so are these, with
+    // the same message (IHDR's bit depth is byte 24: signature 8, chunk
+    // length 4, type 4, width 4, height 4).
+    if format == ImageFormat::Png {
+        if let Some(&bits) = bytes.get(24) {
+            if bits < 8 {
+                return Err(img_err(path, format!("unsupported bit depth {bits} (8 or 16 bits per sample expected)")));
+            }
+        }
+    }
     // The channel count is known only after decoding; RGBA is the worst case.
     check_memory(path, w, h, 4, bytes.len())?;
     // The decoder's own allocation cap (512 MB by default) follows the

@@ -231,6 +231,53 @@ fn px(um: f64, um_per_px: f64) -> f64 {
     um / um_per_px
 }
 
+/// Longest length the pipeline derives from the pixel size, px: the
+/// background window's radius, the largest soma radius and the ridge
+/// filter's scales become kernels and windows of about this size, so
+/// bounding them bounds every allocation and the time of every filter
+/// (at the default 20 um background radius it allows pixels down to
+/// 0.02 um, below any light microscope's resolution).
+pub const MAX_SCALE_PX: f64 = 1024.0;
+
+/// Refuse a pixel size under which a kernel would not be bounded: a length
+/// the pipeline derives from it (background radius, largest soma radius,
+/// ridge scale) over [`MAX_SCALE_PX`]. (Images smaller than a soma are
+/// fine: they segment into an empty culture. The soma noise window is a
+/// block size, clamped to the image where used.) Returns the problem, for
+/// the caller to name the image and where the pixel size came from.
+pub fn check_scale(um_per_px: f64, p: &Params) -> std::result::Result<(), String> {
+    use crate::io::num;
+    if !(um_per_px.is_finite() && um_per_px > 0.0) {
+        return Err("not a finite number > 0".into());
+    }
+    let scale = p.neurite_scales_um.iter().copied().fold(0.0, f64::max);
+    for (name, um) in [
+        ("background_radius_um", p.background_radius_um),
+        ("soma_radius_max_um", p.soma_radius_max_um),
+        ("neurite_scales_um", scale),
+    ] {
+        let l = px(um, um_per_px);
+        if l > MAX_SCALE_PX {
+            return Err(format!("too small: {name} ({} um) would be {} px, over the limit of {} px", num(um), num(l.round()), MAX_SCALE_PX));
+        }
+    }
+    Ok(())
+}
+
+/// How a pixel-size source reads in an error message.
+fn source_words(src: &str) -> String {
+    match src {
+        "cli" => "from --um-per-px".into(),
+        "tiff-resolution" => "from the TIFF resolution tags".into(),
+        "tiff-imagej" => "from the ImageJ calibration".into(),
+        "tiff-ome" => "from the OME-XML PhysicalSizeX".into(),
+        other => match other.strip_prefix("microscope:") {
+            Some(name) => format!("from microscope {name}"),
+            None => format!("from {other}"),
+        },
+    }
+}
+
 /// Run the pipeline on a decoded image.
 pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, pattern: PatternSource) -> Result<Segmentation> {
     segment_cow(std::borrow::Cow::Borrowed(img), um_per_px, modality, p, pattern)
@@ -240,6 +287,7 @@ pub fn segment(img: &Gray, um_per_px: f64, modality: Modality, p: &Params, patte
 /// the preprocessing has made its planes from it, so its pixels are not
 /// held through the later stages (the peak of a run is within them).
 fn segment_cow(img: std::borrow::Cow<Gray>, um_per_px: f64, modality: Modality, p: &Params, pattern: PatternSource) -> Result<Segmentation> {
+    check_scale(um_per_px, p).map_err(|m| Error::invalid("", "um_per_px", crate::io::num(um_per_px), m))?;
     let (w, h) = (img.w, img.h);
     let mut timings = Vec::new();
     let mut t = std::time::Instant::now();
@@ -442,31 +490,71 @@ struct MicroscopeFile {
     microscope: std::collections::BTreeMap<String, Microscope>,
 }
 
-/// Look a microscope up in a calibration file.
+/// The default calibration file, relative to the working directory.
+pub const DEFAULT_CALIBRATION: &str = "calibration/microscopes.toml";
+
+/// `calibration/microscopes.toml` as compiled into the binary: used when the
+/// default file is asked for and the working directory has none (selfwire
+/// run outside its source tree).
+pub const BUILTIN_CALIBRATION: &str = include_str!("../../calibration/microscopes.toml");
+
+/// Which calibration a lookup of `file` reads: the file itself, or the
+/// built-in copy when `file` is the default path and absent. The name is
+/// recorded in provenance.
+pub fn calibration_used(file: &Path) -> String {
+    if file == Path::new(DEFAULT_CALIBRATION) && !file.exists() {
+        format!("built-in {DEFAULT_CALIBRATION}")
+    } else {
+        file.display().to_string()
+    }
+}
+
+/// Look a microscope up in a calibration file (the built-in copy for the
+/// default path when it is absent, see [`calibration_used`]).
 pub fn microscope(file: &Path, name: &str) -> Result<Microscope> {
-    let f: MicroscopeFile = crate::io::read_toml(file)?;
+    let f: MicroscopeFile = if file == Path::new(DEFAULT_CALIBRATION) && !file.exists() {
+        toml::from_str(BUILTIN_CALIBRATION).map_err(|e| Error::Parse {
+            path: file.to_path_buf(),
+            msg: format!("built-in copy: invalid TOML: {}", crate::io::one_line(&e.to_string())),
+        })?
+    } else {
+        crate::io::read_toml(file)?
+    };
     let m = f.microscope.get(name).cloned().ok_or_else(|| {
         let known: Vec<&str> = f.microscope.keys().map(String::as_str).collect();
         Error::Usage(format!("{}: no microscope named {name:?} (known: {})", file.display(), known.join(", ")))
     })?;
     if !(m.um_per_px.is_finite() && m.um_per_px > 0.0 && m.um_per_px < 1000.0) {
-        return Err(Error::invalid(file, format!("microscope.{name}.um_per_px"), m.um_per_px, "must be in (0, 1000)"));
+        return Err(Error::invalid(file, format!("microscope.{name}.um_per_px"), crate::io::num(m.um_per_px), "must be in (0, 1000)"));
     }
     Ok(m)
 }
 
 /// Pixel size by priority: the file's own calibration, then the named
-/// microscope, then the explicit value.
+/// microscope, then the explicit value. A pixel size the file states outside
+/// (0, 1000) um is not used: the flags stand in for it, and without them the
+/// error says the file's value is out of range.
 pub fn resolve_pixel_size(image: &Path, from_file: Option<(f64, &'static str)>, arg: &PixelSizeArg, calib: &Path) -> Result<(f64, String)> {
+    let mut bad_file = None;
     if let Some((v, src)) = from_file {
-        return Ok((v, src.to_string()));
+        if v.is_finite() && v > 0.0 && v < 1000.0 {
+            return Ok((v, src.to_string()));
+        }
+        bad_file = Some((v, src));
     }
     match arg {
         PixelSizeArg::Microscope(name) => Ok((microscope(calib, name)?.um_per_px, format!("microscope:{name}"))),
         PixelSizeArg::UmPerPx(v) => Ok((*v, "cli".into())),
         PixelSizeArg::None => Err(Error::Image {
             path: image.to_path_buf(),
-            msg: "the file states no pixel size; give one with --um-per-px F or --microscope NAME (see calibration/microscopes.toml)".into(),
+            msg: match bad_file {
+                Some((v, src)) => format!(
+                    "the pixel size the file states ({} um/px, {}) is out of range (0, 1000); give one with --um-per-px F or --microscope NAME",
+                    crate::io::num(v),
+                    source_words(src)
+                ),
+                None => "the file states no pixel size; give one with --um-per-px F or --microscope NAME (see calibration/microscopes.toml)".into(),
+            },
         }),
     }
 }
@@ -500,13 +588,32 @@ pub fn segment_file(job: &FileJob) -> Result<Segmentation> {
     drop(bytes);
     let load::Loaded { image, bit_depth, pixel_size } = loaded;
     let (um, src) = resolve_pixel_size(&job.image, pixel_size, &job.pixel_size, &job.calibration)?;
+    check_scale(um, &job.params).map_err(|m| Error::Image {
+        path: job.image.clone(),
+        msg: format!("pixel size {} um/px ({}) is {m}", crate::io::num(um), source_words(&src)),
+    })?;
     let pat = match &job.pattern {
         Some(pp) => {
             let b = crate::io::read_bytes(pp)?;
-            Some(load::decode(pp, &b, job.channel, 0)?.image)
+            let g = load::decode(pp, &b, job.channel, 0)?.image;
+            if (g.w, g.h) != (image.w, image.h) {
+                return Err(Error::Image {
+                    path: pp.clone(),
+                    msg: format!(
+                        "the pattern image is {} x {} px but the culture image {} is {} x {} px; they must show the same field",
+                        g.w,
+                        g.h,
+                        job.image.display(),
+                        image.w,
+                        image.h
+                    ),
+                });
+            }
+            Some(g)
         }
         None => None,
     };
+    let calibration = src.starts_with("microscope:").then(|| calibration_used(&job.calibration));
     let source = match &pat {
         Some(g) => PatternSource::Pattern(g),
         None => PatternSource::Image,
@@ -526,6 +633,10 @@ pub fn segment_file(job: &FileJob) -> Result<Segmentation> {
             "bit_depth": bit_depth,
             "pattern": job.pattern.as_ref().map(|p| p.display().to_string()),
             "stripe_snr": (seg.stripe_snr * 1000.0).round() / 1000.0,
+            "calibration": calibration,
+            // Segmentation draws no random numbers; the key is there
+            // because every output states its seed.
+            "seed": null,
             "segment": job.params,
         }),
     });
@@ -550,6 +661,24 @@ mod tests {
         p.soma_radius_max_um = 1.0;
         let e = p.validate(Path::new("p")).unwrap_err().to_string();
         assert!(e.contains("soma_radius_max_um"), "{e}");
+    }
+
+    #[test]
+    fn pixel_sizes_that_would_blow_up_a_kernel_are_refused() {
+        let p = Params::default();
+        check_scale(1.0, &p).unwrap();
+        check_scale(0.05, &p).unwrap();
+        let e = check_scale(0.001, &p).unwrap_err();
+        assert!(e.contains("background_radius_um (20 um) would be 20000 px, over the limit of 1024 px"), "{e}");
+        let e = check_scale(1e-300, &p).unwrap_err();
+        assert!(e.contains("would be 2e301 px"), "{e}");
+        // Parameters scale the kernels as the pixel size does.
+        let big = Params { background_radius_um: 5000.0, ..Params::default() };
+        assert!(check_scale(1.0, &big).unwrap_err().contains("background_radius_um (5000 um)"));
+        let wide = Params { soma_radius_max_um: 900.0, background_radius_um: 10.0, ..Params::default() };
+        assert!(check_scale(0.5, &wide).unwrap_err().contains("soma_radius_max_um (900 um) would be 1800 px"));
+        assert!(check_scale(f64::NAN, &p).is_err());
+        assert!(check_scale(0.0, &p).is_err());
     }
 
     #[test]

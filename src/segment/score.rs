@@ -202,7 +202,7 @@ pub enum Truth {
     Synth(Box<crate::synth::Truth>),
     /// A soma instance-label image (0 background), its pixel size assumed
     /// equal to the segmented image's.
-    Labels { centroids_px: Vec<[f64; 2]> },
+    Labels { centroids_px: Vec<[f64; 2]>, size_px: [usize; 2] },
 }
 
 /// Scores of one segmentation.
@@ -217,6 +217,23 @@ pub struct Scores {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub alignment_error: Option<f64>,
 }
+
+/// What `segment --score` prints: the scores with the schema, the tool
+/// version, the seed (segmentation draws none: null) and the inputs.
+#[derive(Debug, Clone, Serialize)]
+pub struct ScoreReport<'a> {
+    /// `selfwire.segment-score/1`.
+    pub schema: &'static str,
+    pub version: &'static str,
+    pub seed: Option<u64>,
+    pub image: String,
+    pub truth: String,
+    #[serde(flatten)]
+    pub scores: &'a Scores,
+}
+
+/// Schema of [`ScoreReport`].
+pub const SCORE_SCHEMA: &str = "selfwire.segment-score/1";
 
 #[derive(Debug, Clone, Serialize)]
 pub struct StripeScore {
@@ -243,14 +260,33 @@ impl Truth {
             t.culture.validate(path)?;
             return Ok(Truth::Synth(Box::new(t)));
         }
-        let labels = super::load::decode_labels(path, &bytes)?;
-        Ok(Truth::Labels { centroids_px: label_centroids(&labels.0, labels.1) })
+        let (labels, w) = super::load::decode_labels(path, &bytes)?;
+        let h = if w == 0 { 0 } else { labels.len() / w };
+        Ok(Truth::Labels { centroids_px: label_centroids(&labels, w), size_px: [w, h] })
+    }
+
+    /// Refuse a label image that is not the size of the segmented image
+    /// (its pixels could not be the same field's); `path` is the truth file,
+    /// `image` the segmented one.
+    pub fn check_size(&self, path: &std::path::Path, image: &std::path::Path, w: usize, h: usize) -> crate::Result<()> {
+        match self {
+            Truth::Labels { size_px, .. } if *size_px != [w, h] => Err(crate::Error::Image {
+                path: path.to_path_buf(),
+                msg: format!(
+                    "the label image is {} x {} px but {} is {w} x {h} px; labels must be the segmented image's size",
+                    size_px[0],
+                    size_px[1],
+                    image.display()
+                ),
+            }),
+            _ => Ok(()),
+        }
     }
 
     pub fn score(&self, c: &crate::culture::Culture) -> Scores {
         let det: Vec<[f64; 2]> = c.somata.iter().map(|s| [s.x_um, s.y_um]).collect();
         match self {
-            Truth::Labels { centroids_px } => {
+            Truth::Labels { centroids_px, .. } => {
                 let um = c.provenance.as_ref().map_or(1.0, |p| p.um_per_px);
                 let t: Vec<[f64; 2]> = centroids_px.iter().map(|p| [p[0] * um, p[1] * um]).collect();
                 Scores { somata: match_points(&t, &det, MATCH_UM).0, connections: None, stripes: None, alignment_error: None }

@@ -527,7 +527,7 @@ pub fn local_threshold_rows(s: &Gray, win: usize, z: f32, sd_floor: f32, thr_max
     let (bw, bh) = (w.div_ceil(win), h.div_ceil(win));
     let step = if win >= 32 { 2 } else { 1 };
     let mut bt = vec![0f32; bw * bh];
-    let mut v = Vec::with_capacity(win * win);
+    let mut v = Vec::with_capacity(win.min(w) * win.min(h));
     for by in 0..bh {
         for bx in 0..bw {
             v.clear();
