@@ -11,10 +11,15 @@ use std::path::Path;
 /// A PNG whose (well-formed, correctly checksummed) header claims a `w` x
 /// `h` 8-bit grey image, with no pixel data.
 fn png_header(w: u32, h: u32) -> Vec<u8> {
+    png_header_bits(w, h, 8)
+}
+
+/// [`png_header`] with `bits` per sample.
+fn png_header_bits(w: u32, h: u32, bits: u8) -> Vec<u8> {
     let mut ihdr = b"IHDR".to_vec();
     ihdr.extend_from_slice(&w.to_be_bytes());
     ihdr.extend_from_slice(&h.to_be_bytes());
-    ihdr.extend_from_slice(&[8, 0, 0, 0, 0]);
+    ihdr.extend_from_slice(&[bits, 0, 0, 0, 0]);
     let mut b = b"\x89PNG\r\n\x1a\n".to_vec();
     b.extend_from_slice(&13u32.to_be_bytes());
     b.extend_from_slice(&ihdr);
@@ -27,6 +32,29 @@ fn png_header(w: u32, h: u32) -> Vec<u8> {
     b.extend_from_slice(b"IEND");
     b.extend_from_slice(&fuzz::crc32(b"IEND").to_be_bytes());
     b
+}
+
+/// A 64 x 64 8-bit grey TIFF whose resolution tags (unit centimetre) say
+/// `px_per_cm` pixels per cm as the rational `n / d`.
+fn tiff_with_resolution(n: u32, d: u32) -> Vec<u8> {
+    use tiff::encoder::{colortype, Rational, TiffEncoder};
+    use tiff::tags::ResolutionUnit;
+    let mut buf = std::io::Cursor::new(Vec::new());
+    {
+        let mut enc = TiffEncoder::new(&mut buf).unwrap();
+        let mut im = enc.new_image::<colortype::Gray8>(64, 64).unwrap();
+        im.resolution(ResolutionUnit::Centimeter, Rational { n, d });
+        im.write_data(&[40u8; 64 * 64]).unwrap();
+    }
+    buf.into_inner()
+}
+
+/// A `w` x `h` 8-bit grey PNG of one value.
+fn grey_png(w: u32, h: u32) -> Vec<u8> {
+    let img = image::GrayImage::from_pixel(w, h, image::Luma([30]));
+    let mut out = std::io::Cursor::new(Vec::new());
+    image::DynamicImage::ImageLuma8(img).write_to(&mut out, image::ImageFormat::Png).unwrap();
+    out.into_inner()
 }
 
 /// A sample re-encoded as JPEG.
@@ -70,6 +98,12 @@ fn write_inputs(dir: &Path) {
     w("jpeg.tif", &jpg);
     w("truncjpeg.tif", &jpg[..jpg.len() / 3]);
     w("text.tif", b"hello, this is not an image\n");
+    // 10^7 px/cm: 0.001 um/px; 10^-4 px/cm: 10^8 um/px.
+    w("tinyres.tif", &tiff_with_resolution(10_000_000, 1));
+    w("hugeres.tif", &tiff_with_resolution(1, 10_000));
+    w("bit1.png", &png_header_bits(64, 64, 1));
+    w("small.png", &grey_png(50, 50));
+    w("tinycal.toml", b"[microscope.m]\nobjective = \"o\"\ncamera = \"c\"\num_per_px = 1e-3\n");
 
     // Cultures.
     let c = |name: &str, from: &str, to: &str| {
@@ -91,6 +125,11 @@ fn write_inputs(dir: &Path) {
     c("unknownkey.json", r#""somata""#, r#""colour": 1, "somata""#);
     c("hugefield.json", "[600, 400]", "[100000, 100000]");
     c("bigfield.json", "[600, 400]", "[60000, 60000]");
+    c("bigradius.json", r#""radius_um": 6"#, r#""radius_um": 1e6"#);
+    c("hugeperiod.json", r#""period_um": 60"#, r#""period_um": 1e300"#);
+    c("hugeangle.json", r#""angle_deg": 0"#, r#""angle_deg": 1e300"#);
+    c("farx.json", r#""x_um": 420"#, r#""x_um": 1e308"#);
+    w("nosomata.json", br#"{"schema": "selfwire.culture/1", "size_um": [600, 400], "somata": []}"#);
     // 10^6 somata on a 50 x 50 mm field.
     let mut m = String::from(r#"{"schema":"selfwire.culture/1","size_um":[50000,50000],"somata":["#);
     for i in 0..1_000_000u32 {
@@ -115,6 +154,7 @@ fn write_inputs(dir: &Path) {
     w("seg-zero.json", br#"{"soma_radius_min_um": 0}"#);
     w("seg-neg.json", br#"{"background_radius_um": -20}"#);
     w("seg-unknown.json", br#"{"soma_radius_um": 5}"#);
+    w("seg-array.json", b"[1, 2]");
 
     // Validation manifests.
     w("nan-spacing.toml", b"[[culture]]\npath = \"seg.json\"\nspacing_um = nan\n[[culture]]\npath = \"seg.json\"\nspacing_um = 50\n");
@@ -169,6 +209,28 @@ fn bad_inputs_are_refused_cleanly() {
     // A valid observed culture and its simulation, for compare and validate.
     ok(dir, &format!("segment {sample} -o in/seg.json"));
     ok(dir, "simulate --culture in/seg.json -o in/net.json");
+    let png = root().join("samples/brightfield_plain.png");
+    let png = png.to_str().unwrap();
+    // Observations and networks with values out of range, made from those.
+    let edit = |from: &str, to: &str, f: &dyn Fn(&mut serde_json::Value)| {
+        let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("in").join(from)).unwrap()).unwrap();
+        f(&mut v);
+        std::fs::write(dir.join("in").join(to), serde_json::to_vec(&v).unwrap()).unwrap();
+    };
+    edit("seg.json", "seg-align7.json", &|v| v["observed"]["alignment"] = serde_json::json!({"order_parameter": 7.0, "fraction_within_10deg": 0.5}));
+    edit("net.json", "net-align5.json", &|v| v["replicates"][0]["alignment"] = serde_json::json!(5.0));
+    edit("net.json", "net-norep.json", &|v| v["replicates"] = serde_json::json!([]));
+    edit("net.json", "net-badfrom.json", &|v| {
+        let to = v["culture"]["somata"][0]["id"].clone();
+        let c = serde_json::json!({"from": 999999, "to": to, "contact": "soma", "t": 1.0, "length_um": 1.0, "walker": 0});
+        v["replicates"][0]["connections"].as_array_mut().unwrap().insert(0, c);
+    });
+    // The same field, but soma 0 moved 100 um: a simulation of another culture.
+    edit("net.json", "net-moved.json", &|v| {
+        let s = &mut v["culture"]["somata"][0];
+        let x = s["x_um"].as_f64().unwrap();
+        s["x_um"] = serde_json::json!(if x > 250.0 { x - 100.0 } else { x + 100.0 });
+    });
 
     #[rustfmt::skip]
     let table: Vec<(String, &str, &str)> = vec![
@@ -200,6 +262,21 @@ fn bad_inputs_are_refused_cleanly() {
         (format!("segment {sample} -o in/afile/c.json"), "in/afile/c.json", "Not a directory"),
         (format!("segment {sample} -o {{o}}/c.json --overlay in/afile/o.png"), "in/afile/o.png", "Not a directory"),
         (format!("segment {sample} -o {{o}}/c.json --swc in/afile/n.swc"), "in/afile/n.swc", "Not a directory"),
+        (format!("segment {sample} -o {{o}}/c.json --overlay {{o}}/c.json"), "c.json", "-o and --overlay name the same file"),
+        (format!("segment {sample} -o {{o}}/c.json --overlay in"), "in", "--overlay is a directory"),
+        // segment: pixel sizes under which a soma or a kernel would not fit, from every source.
+        (format!("segment {png} -o {{o}}/c.json --um-per-px 0.001"), "brightfield_plain.png", "pixel size 0.001 um/px (from --um-per-px) is too small: background_radius_um (20 um) would be 20000 px"),
+        (format!("segment {png} -o {{o}}/c.json --um-per-px 1e-300"), "brightfield_plain.png", "pixel size 1e-300 um/px (from --um-per-px) is too small"),
+        (format!("segment {png} -o {{o}}/c.json --um-per-px 0.019"), "brightfield_plain.png", "background_radius_um (20 um) would be 1053 px, over the limit of 1024 px"),
+        (format!("segment {png} -o {{o}}/c.json --microscope m --calibration in/tinycal.toml"), "brightfield_plain.png", "pixel size 0.001 um/px (from microscope m) is too small"),
+        ("segment in/tinyres.tif -o {o}/c.json".into(), "in/tinyres.tif", "pixel size 0.001 um/px (from the TIFF resolution tags) is too small"),
+        ("segment in/hugeres.tif -o {o}/c.json".into(), "in/hugeres.tif", "the pixel size the file states (1e8 um/px, from the TIFF resolution tags) is out of range"),
+        // segment: 1-bit PNGs are refused as 1-bit TIFFs are.
+        ("segment in/bit1.png -o {o}/c.json --um-per-px 1".into(), "in/bit1.png", "unsupported bit depth 1 (8 or 16 bits per sample expected)"),
+        (format!("segment {png} -o {{o}}/c.json --um-per-px 1 --pattern in/small.png"), "in/small.png", "the pattern image is 50 x 50 px but the culture image"),
+        (format!("segment {png} -o {{o}}/c.json --um-per-px 1 --score in/small.png"), "in/small.png", "the label image is 50 x 50 px but"),
+        (format!("segment {sample} -o {{o}}/c.json --params in/seg-array.json"), "in/seg-array.json", "expected a JSON object of segmentation parameters, found an array"),
+        (format!("segment {sample} -o {{o}}/c.json --params {{\"soma_radius_um\":5}}"), "--params", "unknown field `soma_radius_um`"),
         // simulate: culture JSON.
         ("simulate --culture in/empty.json -o {o}/n.json".into(), "in/empty.json", "EOF while parsing"),
         ("simulate --culture in/nan.json -o {o}/n.json".into(), "in/nan.json", "NaN is not a JSON number"),
@@ -214,6 +291,12 @@ fn bad_inputs_are_refused_cleanly() {
         ("simulate --culture in/period0.json -o {o}/n.json".into(), "in/period0.json", "stripes.period_um = 0: must be > 0"),
         ("simulate --culture in/unknownkey.json -o {o}/n.json".into(), "in/unknownkey.json", "unknown field `colour`"),
         ("simulate --culture in/million.json -o {o}/n.json".into(), "in/million.json", "somata = 1000000 entries: at most 200000 somata"),
+        ("simulate --culture in/nosomata.json -o {o}/n.json".into(), "in/nosomata.json", "somata = []: the culture has no somata to simulate"),
+        ("simulate --culture in/bigradius.json -o {o}/n.json".into(), "in/bigradius.json", "somata[0].radius_um = 1e6: larger than the field"),
+        ("simulate --culture in/hugeperiod.json -o {o}/n.json".into(), "in/hugeperiod.json", "stripes.period_um = 1e300: must be at most twice the field's diagonal"),
+        ("simulate --culture in/hugeangle.json -o {o}/n.json".into(), "in/hugeangle.json", "stripes.angle_deg = 1e300: must be in [-360, 360]"),
+        ("simulate --culture in/farx.json -o {o}/n.json".into(), "in/farx.json", "somata[1].x_um = 1e308: outside the field [0, 600]"),
+        ("simulate --culture in/good.json -o {o}/n.json --render {o}/n.json".into(), "n.json", "-o and --render name the same file"),
         ("simulate --culture in/hugefield.json -o {o}/n.json".into(), "in/hugefield.json", "lattice of 10000 x 10000 sites for a 100000 x 100000 um field: needs 100040004 sites, limit is 50000000 sites"),
         ("simulate --culture in/bigfield.json --max-memory-gb 1 -o {o}/n.json".into(), "in/bigfield.json", "(36024004 lattice sites): needs ~4.39 GB of memory, limit is 1.00 GB"),
         // simulate: parameter TOML.
@@ -235,6 +318,20 @@ fn bad_inputs_are_refused_cleanly() {
         ("compare in/seg.json in/net.json -o {o}/c.json --bin-um 0".into(), "--bin-um", "must be > 0"),
         ("compare in/seg.json in/net.json -o in/afile/c.json --plot {o}/h.png".into(), "in/afile/c.json", "Not a directory"),
         ("compare in/seg.json in/net.json -o {o}/c.json --plot in/afile/h.png".into(), "in/afile/h.png", "Not a directory"),
+        ("compare in/seg.json in/net.json -o {o}/c.json --resamples 100000000000".into(), "--resamples", "must be between 1 and 1000000"),
+        ("compare in/seg-align7.json in/net.json -o {o}/c.json".into(), "in/seg-align7.json", "observed.alignment.order_parameter = 7: must be in [-1, 1]"),
+        ("compare in/seg.json in/net-align5.json -o {o}/c.json".into(), "in/net-align5.json", "replicates[0].alignment = 5: must be in [-1, 1]"),
+        ("compare in/seg.json in/net-norep.json -o {o}/c.json".into(), "in/net-norep.json", "the network has no replicates"),
+        ("compare in/seg.json in/net-badfrom.json -o {o}/c.json".into(), "in/net-badfrom.json", "connections[0].from = 999999: no soma has this id"),
+        ("compare in/seg.json in/net-moved.json -o {o}/c.json".into(), "in/seg.json and in/net-moved.json", "not the same culture"),
+        // synth: networks are checked as compare checks them.
+        ("synth --network in/net-align5.json -o {o}/s.tif --truth {o}/s.json".into(), "in/net-align5.json", "replicates[0].alignment = 5: must be in [-1, 1]"),
+        ("synth --network in/net-norep.json -o {o}/s.tif --truth {o}/s.json".into(), "in/net-norep.json", "the network has no replicates"),
+        ("synth --network in/net-badfrom.json -o {o}/s.tif --truth {o}/s.json".into(), "in/net-badfrom.json", "connections[0].from = 999999: no soma has this id"),
+        ("synth --culture in/bigradius.json -o {o}/s.tif --truth {o}/s.json".into(), "in/bigradius.json", "somata[0].radius_um = 1e6"),
+        ("synth --random 3 --size 100,100 -o {o}/s.tif --truth {o}/s.tif".into(), "s.tif", "-o and --truth name the same file"),
+        // bench.
+        ("bench segment --repeats 0".into(), "--repeats", "must be between 1 and 1000"),
         // plan.
         ("plan in/nan.json --spacings 5 --replicates 1 -o {o}/p.json".into(), "in/nan.json", "NaN is not a JSON number"),
         ("plan in/period0.json --spacings 5 --replicates 1 -o {o}/p.json".into(), "in/period0.json", "stripes.period_um = 0"),
@@ -274,6 +371,37 @@ fn bad_inputs_are_refused_cleanly() {
     }
     std::fs::set_permissions(&locked, std::fs::Permissions::from_mode(0o755)).unwrap();
     assert_eq!(std::fs::read_dir(&locked).unwrap().count(), 0, "files left in the locked directory");
+}
+
+/// A command whose extra output cannot be written (a directory in its way)
+/// leaves the existing main output as it was: every output is staged, and
+/// none is renamed into place unless all could be.
+#[test]
+fn a_failing_extra_output_leaves_existing_outputs_untouched() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    std::fs::create_dir(dir.join("somedir")).unwrap();
+    std::fs::write(dir.join("good.json"), TWO_CELLS).unwrap();
+    let png = root().join("samples/brightfield_plain.png");
+    let png = png.to_str().unwrap();
+    ok(dir, &format!("segment {png} --um-per-px 1 -o seg.json"));
+    ok(dir, "simulate --culture seg.json -o sim.json");
+    let cases = [
+        (format!("segment {png} --um-per-px 1 -o out.json --overlay somedir"), "out.json", "--overlay"),
+        ("simulate --culture good.json -o net.json --render somedir".to_string(), "net.json", "--render"),
+        ("compare seg.json sim.json -o cmp.json --plot somedir".to_string(), "cmp.json", "--plot"),
+        ("synth --random 3 --size 100,100 -o img.tif --truth somedir".to_string(), "img.tif", "--truth"),
+    ];
+    for (args, main, flag) in cases {
+        std::fs::write(dir.join(main), b"ORIGINAL\n").unwrap();
+        let argv: Vec<&str> = args.split_whitespace().collect();
+        let o = selfwire(dir, &argv);
+        crate::common::assert_bad_input(&o, &format!("somedir: {flag} is a directory"));
+        assert_eq!(std::fs::read(dir.join(main)).unwrap(), b"ORIGINAL\n", "`selfwire {args}` replaced {main}");
+        assert_eq!(std::fs::read_dir(dir.join("somedir")).unwrap().count(), 0, "`selfwire {args}` wrote into somedir");
+    }
+    let stray: Vec<_> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().to_string()).filter(|n| n.starts_with('.')).collect();
+    assert!(stray.is_empty(), "temporary files left: {stray:?}");
 }
 
 #[test]

@@ -36,16 +36,24 @@ pub fn run(a: Args) -> Result<i32> {
             anyhow::bail!("--bin-um = {b}: must be > 0");
         }
     }
-    if a.resamples == 0 {
-        anyhow::bail!("--resamples = 0: must be >= 1");
+    if a.resamples == 0 || a.resamples > compare::MAX_RESAMPLES {
+        return Err(selfwire::Error::invalid("", "--resamples", a.resamples, format!("must be between 1 and {}", compare::MAX_RESAMPLES)).into());
     }
+    let mut outputs: Vec<(&str, &std::path::Path)> = vec![("-o", &a.output)];
+    if let Some(p) = &a.plot {
+        outputs.push(("--plot", p));
+    }
+    if let Some(p) = &a.report {
+        outputs.push(("--report", p));
+    }
+    selfwire::io::check_outputs(&outputs)?;
     let opts = Options { bin_um: a.bin_um, resamples: a.resamples, seed: a.seed };
     let c = compare::compare_files(&a.observed, &a.simulated, &opts)?;
     // Everything is computed before anything is written.
     let hist = selfwire::report::histogram_png(&c)?;
     let html = match &a.report {
         Some(_) => {
-            let net: selfwire::Network = selfwire::io::read_json(&a.simulated)?;
+            let net = selfwire::Network::load(&a.simulated)?;
             let net_png = selfwire::report::network_png(&net, 0)?;
             Some(selfwire::report::report_html(&selfwire::report::ReportInput {
                 title: format!("selfwire: {} against {}", a.observed.display(), a.simulated.display()),

@@ -41,7 +41,18 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         Some(gb) => io::memory_limit_from_gb("--max-memory-gb", gb)?,
         None => io::default_memory_limit(),
     };
+    let mut outputs: Vec<(&str, &std::path::Path)> = vec![("-o", &a.output)];
+    if let Some(p) = &a.render {
+        outputs.push(("--render", p));
+    }
+    if let Some(p) = &a.swc {
+        outputs.push(("--swc", p));
+    }
+    io::check_outputs(&outputs)?;
     let culture = Culture::load(&a.culture)?;
+    if culture.somata.is_empty() {
+        return Err(selfwire::Error::invalid(&a.culture, "somata", "[]", "the culture has no somata to simulate").into());
+    }
     let params = match &a.params {
         Some(p) => Params::load(p)?,
         None => Params::default(),

@@ -30,10 +30,16 @@ pub struct Args {
     /// Stripes of a random culture: ANGLE,PERIOD,WIDTH[,PHASE] (deg, um).
     #[arg(long, value_delimiter = ',')]
     pub stripes: Option<Vec<f64>>,
+    /// Imaging look to render: phase contrast, digital holography (DHM),
+    /// fluorescence or brightfield.
     #[arg(long, value_enum, default_value = "phase")]
     pub look: LookArg,
+    /// Pixel size of the rendered image, um (0.01 to 100; written into the
+    /// TIFF's ImageJ calibration).
     #[arg(long = "um-per-px", default_value_t = 1.0)]
     pub um_per_px: f64,
+    /// Seed of the scene (ChaCha8 stream 0) and the noise (stream 1); the
+    /// same seed gives the same bytes. Recorded in the truth file.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Output image (.tif: 16-bit with ImageJ calibration; .png: 8 or 16-bit).
@@ -42,21 +48,32 @@ pub struct Args {
     /// Output truth JSON.
     #[arg(long)]
     pub truth: PathBuf,
+    /// Bits per sample of the output image: 8 or 16 (TIFF output is 16-bit).
     #[arg(long = "bit-depth", default_value_t = 16)]
     pub bit_depth: u8,
+    /// Debris particles per mm^2 of field, 0.6-2 um in radius (0 to 100000; default 120).
     #[arg(long = "debris-per-mm2")]
     pub debris_per_mm2: Option<f64>,
+    /// Fraction of somata given a touching partner (0 to 1).
     #[arg(long = "touching-fraction", default_value_t = 0.15)]
     pub touching_fraction: f64,
+    /// Expected photons per pixel at the background (at a soma's peak in
+    /// fluorescence), which sets the Poisson noise (1 to 1000000; fewer is
+    /// noisier; default 1000).
     #[arg(long)]
     pub photons: Option<f64>,
+    /// Peak-to-centre variation of the uneven illumination, a fraction (0 to
+    /// 0.9; default 0.25).
     #[arg(long)]
     pub illumination: Option<f64>,
+    /// Contrast of the stripes relative to a soma's amplitude (0 to 1;
+    /// default 0.04).
     #[arg(long = "stripe-contrast")]
     pub stripe_contrast: Option<f64>,
 }
 
 pub fn run(a: Args) -> anyhow::Result<i32> {
+    selfwire::io::check_outputs(&[("-o", &a.output), ("--truth", &a.truth)])?;
     let mut rp = RenderParams {
         look: match a.look {
             LookArg::Phase => Look::Phase,
@@ -81,19 +98,6 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         rp.stripe_contrast = v;
     }
     rp.validate()?;
-    let stripes = match &a.stripes {
-        Some(v) if !(3..=4).contains(&v.len()) => {
-            return Err(selfwire::Error::invalid("--stripes", "stripes", format!("{v:?}"), "expected ANGLE,PERIOD,WIDTH[,PHASE]").into());
-        }
-        Some(v) => {
-            let st = Stripes { angle_deg: v[0], period_um: v[1], width_um: v[2], phase_um: v.get(3).copied().unwrap_or(0.0) };
-            let mut c = selfwire::Culture::new(1.0, 1.0);
-            c.stripes = Some(st);
-            c.validate(std::path::Path::new("--stripes"))?;
-            Some(st)
-        }
-        None => None,
-    };
     if a.size.len() != 2 {
         return Err(selfwire::Error::invalid("--size", "size", format!("{:?}", a.size), "expected W,H in um").into());
     }
@@ -101,13 +105,28 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     if !(w.is_finite() && h.is_finite() && w >= 20.0 && h >= 20.0 && w <= 1.0e5 && h <= 1.0e5) {
         return Err(selfwire::Error::invalid("--size", "size", format!("{w},{h}"), "each edge must be in [20, 100000] um").into());
     }
+    let stripes = match &a.stripes {
+        Some(v) if !(3..=4).contains(&v.len()) => {
+            return Err(selfwire::Error::invalid("--stripes", "stripes", format!("{v:?}"), "expected ANGLE,PERIOD,WIDTH[,PHASE]").into());
+        }
+        Some(v) => {
+            let st = Stripes { angle_deg: v[0], period_um: v[1], width_um: v[2], phase_um: v.get(3).copied().unwrap_or(0.0) };
+            // Checked against the field they are drawn on (the period's bound
+            // is the field's).
+            let mut c = selfwire::Culture::new(w, h);
+            c.stripes = Some(st);
+            c.validate(std::path::Path::new("--stripes"))?;
+            Some(st)
+        }
+        None => None,
+    };
     if !(0.0..=1.0).contains(&a.touching_fraction) {
         return Err(selfwire::Error::invalid("--touching-fraction", "touching_fraction", a.touching_fraction, "must be in [0, 1]").into());
     }
     let spec = SceneSpec { somata: a.random.unwrap_or(0), size_um: [w, h], stripes, touching_fraction: a.touching_fraction, ..SceneSpec::default() };
     let (scene, source) = if let Some(p) = &a.network {
-        let n: selfwire::Network = selfwire::io::read_json(p)?;
-        n.culture.validate(p)?;
+        // The same check compare applies (one function for both).
+        let n = selfwire::Network::load(p)?;
         (synth::scene_from_network(&n), format!("network:{}", p.display()))
     } else if let Some(p) = &a.culture {
         let c = selfwire::Culture::load(p)?;
@@ -129,7 +148,9 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         "scene": spec,
     });
     let truth = synth::truth(&scene, a.seed, params);
-    selfwire::io::write_atomic(&a.output, &bytes)?;
-    selfwire::io::write_json(&a.truth, &truth)?;
+    // Both files are written together: one that cannot be written leaves
+    // neither, and an existing image is not replaced without its truth.
+    let truth_bytes = selfwire::io::json_bytes(&a.truth, &truth)?;
+    selfwire::io::write_files(&[(&a.output, &bytes), (&a.truth, &truth_bytes)])?;
     Ok(0)
 }
