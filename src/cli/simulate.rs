@@ -34,9 +34,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<i32> {
-    if a.replicates == 0 || a.replicates > 100_000 {
-        anyhow::bail!("--replicates = {}: must be between 1 and 100000", a.replicates);
-    }
+    selfwire::plan::check_replicates(std::path::Path::new(""), "--replicates", a.replicates)?;
     let max_memory = match a.max_memory_gb {
         Some(gb) => io::memory_limit_from_gb("--max-memory-gb", gb)?,
         None => io::default_memory_limit(),
