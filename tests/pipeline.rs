@@ -363,6 +363,15 @@ fn tree(d: &Path) -> Vec<String> {
     out
 }
 
+/// The inputs of the sweep-refusal tests: the hand culture as `c.json` and
+/// two observations of it, `obs.json` and `obs2.json`.
+fn sweep_inputs(p: &Path) {
+    let c = hand_culture();
+    write(p, "c.json", &c);
+    write(p, "obs.json", &observed_from(&hand_network(&c, 1, 3, 1), 0));
+    write(p, "obs2.json", &observed_from(&hand_network(&c, 2, 3, 1), 0));
+}
+
 /// Outputs that could not be written at the end (a directory where the file
 /// goes, a missing folder, the plot on the output's path) are refused before
 /// the journal exists or a unit runs: exit 2, one line, nothing created, no
@@ -371,10 +380,7 @@ fn tree(d: &Path) -> Vec<String> {
 fn sweeps_refuse_unwritable_outputs_before_creating_anything() {
     let d = tempfile::tempdir().unwrap();
     let p = d.path();
-    let c = hand_culture();
-    write(p, "c.json", &c);
-    write(p, "obs.json", &observed_from(&hand_network(&c, 1, 3, 1), 0));
-    write(p, "obs2.json", &observed_from(&hand_network(&c, 2, 3, 1), 0));
+    sweep_inputs(p);
     std::fs::write(p.join("m.toml"), "replicates = 1\n[[culture]]\npath = \"obs.json\"\n[[culture]]\npath = \"obs2.json\"\n").unwrap();
     std::fs::create_dir(p.join("outdir")).unwrap();
     let plan = ["plan", "c.json", "--spacings", "10", "--replicates", "1", "--quiet"];
@@ -412,10 +418,7 @@ fn sweeps_refuse_unwritable_outputs_before_creating_anything() {
 fn sweeps_refuse_values_out_of_range_duplicates_and_too_many_units() {
     let d = tempfile::tempdir().unwrap();
     let p = d.path();
-    let c = hand_culture();
-    write(p, "c.json", &c);
-    write(p, "obs.json", &observed_from(&hand_network(&c, 1, 3, 1), 0));
-    write(p, "obs2.json", &observed_from(&hand_network(&c, 2, 3, 1), 0));
+    sweep_inputs(p);
     let manifest = |head: &str, spacing: &str| {
         format!("{head}\n[[culture]]\npath = \"obs.json\"\n{spacing}\n[[culture]]\npath = \"obs2.json\"\n")
     };
