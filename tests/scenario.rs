@@ -63,7 +63,9 @@ fn two_cell_variance_needs_chemotaxis() {
 #[test]
 fn barrier_is_overcome_only_with_communication() {
     // Figure 10: without communication <= 10% connect; with it >= 50%.
-    let v = scenario("barrier", 16);
+    // At 16 seeds the communicating fraction ranged 0.50-0.66 over six
+    // disjoint seed sets (one on the bound); at 32 it is 0.53-0.57 over three.
+    let v = scenario("barrier", 32);
     assert!(f(&v, "no-communication", "connected_fraction") <= 0.1, "{v}");
     assert!(f(&v, "communication", "connected_fraction") >= 0.5, "{v}");
 }
