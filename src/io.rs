@@ -104,20 +104,45 @@ fn staging_path(path: &Path) -> Result<PathBuf> {
     Ok(dir.join(format!(".{}.{}.tmp", name.to_string_lossy(), std::process::id())))
 }
 
-/// Refuse output paths that cannot all be written: two outputs naming the
-/// same file (the second would overwrite the first), or an output that is an
-/// existing directory. `outputs` pairs each path with the flag that named it,
-/// so the error says which. Commands call this before any work, and
-/// [`write_files`] checks the same again before it stages anything.
+/// The folder `path` goes into (`.` for a bare file name).
+fn parent_of(path: &Path) -> PathBuf {
+    match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    }
+}
+
+/// Refuse `path` (given with `flag`) unless its parent folder exists:
+/// missing folders are never created.
+pub fn check_parent(flag: &str, path: &Path) -> Result<()> {
+    let parent = parent_of(path);
+    if !parent.is_dir() {
+        // The system's words too, as a failed write would report it.
+        let why = if parent.exists() { "is not a folder (Not a directory)" } else { "does not exist (No such file or directory); create it first" };
+        return Err(Error::Usage(format!("{}: {flag}: the folder {} {why}", path.display(), parent.display())));
+    }
+    Ok(())
+}
+
+/// Refuse output paths that cannot all be written: a path with no file
+/// name, one whose folder does not exist, an existing directory, or two
+/// outputs naming the same file (the second would overwrite the first).
+/// `outputs` pairs each path with the flag that named it, so the error says
+/// which. Commands call this before any work, and [`write_files`] checks the
+/// same again before it stages anything.
 pub fn check_outputs(outputs: &[(&str, &Path)]) -> Result<()> {
     let mut seen: Vec<(&str, PathBuf)> = Vec::with_capacity(outputs.len());
-    for (flag, path) in outputs {
+    for &(flag, path) in outputs {
+        if path.file_name().is_none() {
+            return Err(Error::Usage(format!("{}: {flag}: not a file path", path.display())));
+        }
+        check_parent(flag, path)?;
         if path.is_dir() {
-            return Err(Error::Usage(format!("{}: {flag} is a directory; give a file path", path.display())));
+            return Err(Error::Usage(format!("{}: {flag}: is a directory; give a file path", path.display())));
         }
         let key = same_file_key(path);
         if let Some((other, _)) = seen.iter().find(|(_, k)| *k == key) {
-            let who = if other == flag { "two outputs".to_string() } else { format!("{other} and {flag}") };
+            let who = if *other == flag { "two outputs".to_string() } else { format!("{other} and {flag}") };
             return Err(Error::Usage(format!("{}: {who} name the same file; give each output its own path", path.display())));
         }
         seen.push((flag, key));
@@ -125,13 +150,10 @@ pub fn check_outputs(outputs: &[(&str, &Path)]) -> Result<()> {
     Ok(())
 }
 
-/// A path's directory (resolved where it exists) joined with its file name,
-/// so `a.json` and `./a.json` compare equal.
+/// A path's folder (resolved where it exists: links, `.`, `..`) joined with
+/// its file name, so `a.json` and `./a.json` compare equal.
 fn same_file_key(path: &Path) -> PathBuf {
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
+    let dir = parent_of(path);
     let dir = std::fs::canonicalize(&dir).unwrap_or(dir);
     match path.file_name() {
         Some(n) => dir.join(n),

@@ -263,7 +263,7 @@ fn bad_inputs_are_refused_cleanly() {
         (format!("segment {sample} -o {{o}}/c.json --overlay in/afile/o.png"), "in/afile/o.png", "Not a directory"),
         (format!("segment {sample} -o {{o}}/c.json --swc in/afile/n.swc"), "in/afile/n.swc", "Not a directory"),
         (format!("segment {sample} -o {{o}}/c.json --overlay {{o}}/c.json"), "c.json", "-o and --overlay name the same file"),
-        (format!("segment {sample} -o {{o}}/c.json --overlay in"), "in", "--overlay is a directory"),
+        (format!("segment {sample} -o {{o}}/c.json --overlay in"), "in", "--overlay: is a directory"),
         // segment: pixel sizes under which a soma or a kernel would not fit, from every source.
         (format!("segment {png} -o {{o}}/c.json --um-per-px 0.001"), "brightfield_plain.png", "pixel size 0.001 um/px (from --um-per-px) is too small: background_radius_um (20 um) would be 20000 px"),
         (format!("segment {png} -o {{o}}/c.json --um-per-px 1e-300"), "brightfield_plain.png", "pixel size 1e-300 um/px (from --um-per-px) is too small"),
@@ -396,7 +396,7 @@ fn a_failing_extra_output_leaves_existing_outputs_untouched() {
         std::fs::write(dir.join(main), b"ORIGINAL\n").unwrap();
         let argv: Vec<&str> = args.split_whitespace().collect();
         let o = selfwire(dir, &argv);
-        crate::common::assert_bad_input(&o, &format!("somedir: {flag} is a directory"));
+        crate::common::assert_bad_input(&o, &format!("somedir: {flag}: is a directory"));
         assert_eq!(std::fs::read(dir.join(main)).unwrap(), b"ORIGINAL\n", "`selfwire {args}` replaced {main}");
         assert_eq!(std::fs::read_dir(dir.join("somedir")).unwrap().count(), 0, "`selfwire {args}` wrote into somedir");
     }

@@ -120,13 +120,13 @@ pub fn finish_sweep<T>(sj: &SweepJournal, r: selfwire::Result<T>, quiet: bool) -
 
 /// Refuse, before the journal exists or a unit runs, outputs that could not
 /// be written at the end: `-o` and an optional `--plot` (see
-/// [`selfwire::plan::outputs`]).
+/// [`selfwire::io::check_outputs`]).
 pub fn check_outputs(output: &Path, plot: Option<&Path>) -> Result<()> {
     let mut outs: Vec<(&str, &Path)> = vec![("--output", output)];
     if let Some(p) = plot {
         outs.push(("--plot", p));
     }
-    selfwire::plan::outputs::check_files(&outs)?;
+    selfwire::io::check_outputs(&outs)?;
     Ok(())
 }
 
