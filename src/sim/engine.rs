@@ -245,6 +245,11 @@ fn own_discount(own: &[(f64, f64)], t: f64, d: f64, lambda: f64, dx: f64, dy: f6
         // SAFETY: the CPU has AVX-512F (checked just above).
         return unsafe { own_discount_avx512(own, t, d, lambda, dx, dy) };
     }
+    #[cfg(target_arch = "x86_64")]
+    if expo::has_avx2_fma() {
+        // SAFETY: the CPU has AVX2 and FMA (checked just above).
+        return unsafe { own_discount_avx2(own, t, d, lambda, dx, dy) };
+    }
     own_discount_portable(own, t, d, lambda, dx, dy)
 }
 
@@ -284,6 +289,48 @@ fn own_discount_portable(own: &[(f64, f64)], t: f64, d: f64, lambda: f64, dx: f6
         }
     }
     (tree8(sa), [tree8(sx), tree8(sy)])
+}
+
+/// [`own_discount_portable`] with AVX2 and FMA, the same operations lane for
+/// lane: the eight sums of each term as two registers of four.
+///
+/// # Safety
+/// AVX2 and FMA must be present.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn own_discount_avx2(own: &[(f64, f64)], t: f64, d: f64, lambda: f64, dx: f64, dy: f64) -> (f64, [f64; 2]) {
+    use std::arch::x86_64::*;
+    let set = _mm256_set1_pd;
+    let r2 = dx * dx + dy * dy;
+    let zero = _mm256_setzero_pd();
+    let (mut sa, mut sx, mut sy) = ([zero; 2], [zero; 2], [zero; 2]);
+    for start in (0..own.len()).step_by(OWN_BATCH) {
+        let (tq, q) = own_batch(own, start, t);
+        for h in 0..2 {
+            // SAFETY: each array holds OWN_BATCH = 8 doubles; h * 4 + 4 <= 8.
+            let (tq, q) = unsafe { (_mm256_loadu_pd(tq.as_ptr().add(4 * h)), _mm256_loadu_pd(q.as_ptr().add(4 * h))) };
+            let tau = _mm256_sub_pd(set(t), tq);
+            let u = _mm256_div_pd(set(1.0), _mm256_mul_pd(set(4.0 * d), tau));
+            let e = _mm256_sub_pd(_mm256_mul_pd(set(-r2), u), _mm256_mul_pd(set(lambda), tau));
+            // SAFETY: AVX2 and FMA are present (this function's contract).
+            let c = _mm256_mul_pd(_mm256_mul_pd(_mm256_mul_pd(q, set(FRAC_1_PI)), u), unsafe { expo::exp4(e) });
+            // Lanes with tau <= 0 keep their sums, as the portable `if`.
+            let live = _mm256_cmp_pd::<_CMP_GT_OQ>(tau, zero);
+            sa[h] = _mm256_blendv_pd(sa[h], _mm256_add_pd(sa[h], c), live);
+            sx[h] = _mm256_blendv_pd(sx[h], _mm256_sub_pd(sx[h], _mm256_mul_pd(_mm256_mul_pd(c, set(2.0 * dx)), u)), live);
+            sy[h] = _mm256_blendv_pd(sy[h], _mm256_sub_pd(sy[h], _mm256_mul_pd(_mm256_mul_pd(c, set(2.0 * dy)), u)), live);
+        }
+    }
+    let lanes = |v: [__m256d; 2]| {
+        let mut o = [0.0f64; 8];
+        // SAFETY: o holds 8 doubles.
+        unsafe {
+            _mm256_storeu_pd(o.as_mut_ptr(), v[0]);
+            _mm256_storeu_pd(o.as_mut_ptr().add(4), v[1]);
+        }
+        o
+    };
+    (tree8(lanes(sa)), [tree8(lanes(sx)), tree8(lanes(sy))])
 }
 
 /// [`own_discount_portable`] with AVX-512, the same operations lane for lane.
@@ -1181,7 +1228,7 @@ mod tests {
 
     /// The batched own-A discount is `green` and its gradient summed over
     /// the quanta (up to the last bits of `exp`), skips quanta not yet
-    /// emitted, and its AVX-512 lanes give the portable lanes' bits.
+    /// emitted, and its AVX-512 and AVX2 lanes give the portable lanes' bits.
     #[test]
     fn own_discount_is_the_sum_of_green_terms() {
         let mut rng = ChaCha8Rng::seed_from_u64(8);
@@ -1214,6 +1261,13 @@ mod tests {
                 let fast = unsafe { own_discount_avx512(&own, t, d, lambda, dx, dy) };
                 let bits = |(a, g): (f64, [f64; 2])| [a, g[0], g[1]].map(f64::to_bits);
                 assert_eq!(bits(fast), bits(slow), "{n} quanta");
+            }
+            #[cfg(target_arch = "x86_64")]
+            if expo::has_avx2_fma() {
+                // SAFETY: AVX2 and FMA are present (checked).
+                let fast = unsafe { own_discount_avx2(&own, t, d, lambda, dx, dy) };
+                let bits = |(a, g): (f64, [f64; 2])| [a, g[0], g[1]].map(f64::to_bits);
+                assert_eq!(bits(fast), bits(slow), "{n} quanta, AVX2");
             }
         }
     }

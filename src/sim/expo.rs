@@ -8,7 +8,7 @@
 //! fused steps, the degree-13 Taylor polynomial of `exp` on
 //! `|r| <= ln 2 / 2` by Estrin's scheme in fused multiply-adds, scaling by
 //! `2^k` in two exact halves), and each operation rounds once wherever it
-//! runs, so the two give the same bits on any x86-64 (the scalar `mul_add`
+//! runs, so the paths (scalar, four lanes in AVX2, eight in AVX-512) give the same bits on any x86-64 (the scalar `mul_add`
 //! is correctly rounded with or without a hardware FMA).
 //!
 //! Accuracy: within 2 ulp of the true value for finite results (the
@@ -108,6 +108,49 @@ pub unsafe fn exp8(x: std::arch::x86_64::__m512d) -> std::arch::x86_64::__m512d 
     _mm512_mul_pd(_mm512_mul_pd(p, s1), s2)
 }
 
+/// [`exp`] of four lanes with AVX2 and FMA, bit for bit (the CPUs without
+/// AVX-512: there the scalar `mul_add` and `round_ties_even` would be calls
+/// into software routines, 38% of a stripes-80 run on an AMD EPYC).
+///
+/// # Safety
+/// AVX2 and FMA must be present.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn exp4(x: std::arch::x86_64::__m256d) -> std::arch::x86_64::__m256d {
+    use std::arch::x86_64::*;
+    // max(x, LO) returns LO for a NaN x (maxpd gives its second operand
+    // when either is NaN), as f64::max does.
+    let x = _mm256_min_pd(_mm256_max_pd(x, _mm256_set1_pd(LO)), _mm256_set1_pd(HI));
+    let k = _mm256_round_pd::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(_mm256_mul_pd(x, _mm256_set1_pd(std::f64::consts::LOG2_E)));
+    let r = _mm256_fnmadd_pd(k, _mm256_set1_pd(LN2_HI), x);
+    let r = _mm256_fnmadd_pd(k, _mm256_set1_pd(LN2_LO), r);
+    let c = &INV_FACT;
+    let f = |a: __m256d, x: __m256d, b: __m256d| _mm256_fmadd_pd(a, x, b);
+    let r2 = _mm256_mul_pd(r, r);
+    let r4 = _mm256_mul_pd(r2, r2);
+    let r8 = _mm256_mul_pd(r4, r4);
+    let p: [__m256d; 7] = std::array::from_fn(|m| f(_mm256_set1_pd(c[2 * m + 1]), r, _mm256_set1_pd(c[2 * m])));
+    let q = [f(p[1], r2, p[0]), f(p[3], r2, p[2]), f(p[5], r2, p[4])];
+    let s = [f(q[1], r4, q[0]), f(p[6], r4, q[2])];
+    let p = f(s[1], r8, s[0]);
+    // k is an integer in -1076 ..= 1024: exact in 32 bits; the halves as in
+    // `exp` (an arithmetic shift is the scalar `>>`).
+    let k = _mm256_cvtpd_epi32(k);
+    let k1 = _mm_srai_epi32::<1>(k);
+    let k2 = _mm_sub_epi32(k, k1);
+    let bias = _mm_set1_epi32(1023);
+    let s1 = _mm256_castsi256_pd(_mm256_slli_epi64::<52>(_mm256_cvtepi32_epi64(_mm_add_epi32(k1, bias))));
+    let s2 = _mm256_castsi256_pd(_mm256_slli_epi64::<52>(_mm256_cvtepi32_epi64(_mm_add_epi32(k2, bias))));
+    _mm256_mul_pd(_mm256_mul_pd(p, s1), s2)
+}
+
+/// Whether the CPU runs [`exp4`] and the other AVX2 + FMA lanes.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+pub fn has_avx2_fma() -> bool {
+    std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -146,14 +189,9 @@ mod tests {
         assert!(ulps(exp(1.0), std::f64::consts::E) <= 1);
     }
 
-    #[test]
-    #[cfg(target_arch = "x86_64")]
-    fn exp8_matches_exp_bit_for_bit() {
-        use std::arch::x86_64::*;
-        if !std::arch::is_x86_feature_detected!("avx512f") {
-            return;
-        }
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+    /// The special values and random arguments of both vector tests.
+    fn lanes_to_check(seed: u64) -> Vec<f64> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let special = [0.0, -0.0, 1.0, -1.0, -745.5, -746.0, -800.0, 709.9, 710.0, 800.0, f64::NAN, f64::NEG_INFINITY, f64::INFINITY, -708.4, -708.3];
         let mut xs: Vec<f64> = special.to_vec();
         xs.extend((0..80_000).map(|q| match q % 3 {
@@ -162,7 +200,34 @@ mod tests {
             _ => -rng.random_range(0.0..60.0f64),
         }));
         xs.resize(xs.len().div_ceil(8) * 8, 0.5);
-        for x in xs.chunks(8) {
+        xs
+    }
+
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn exp4_matches_exp_bit_for_bit() {
+        use std::arch::x86_64::*;
+        if !has_avx2_fma() {
+            return;
+        }
+        for x in lanes_to_check(5).chunks(4) {
+            let mut out = [0.0f64; 4];
+            // SAFETY: AVX2 and FMA are present (checked); both arrays hold 4.
+            unsafe { _mm256_storeu_pd(out.as_mut_ptr(), exp4(_mm256_loadu_pd(x.as_ptr()))) };
+            for (o, &v) in out.iter().zip(x) {
+                assert_eq!(o.to_bits(), exp(v).to_bits(), "exp({v})");
+            }
+        }
+    }
+
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn exp8_matches_exp_bit_for_bit() {
+        use std::arch::x86_64::*;
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            return;
+        }
+        for x in lanes_to_check(4).chunks(8) {
             let mut out = [0.0f64; 8];
             // SAFETY: AVX-512F is present (checked); both arrays hold 8.
             unsafe { _mm512_storeu_pd(out.as_mut_ptr(), exp8(_mm512_loadu_pd(x.as_ptr()))) };

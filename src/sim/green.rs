@@ -331,6 +331,11 @@ fn gaussians(pref: f64, inv4dt: f64, r2: &[f64], out: &mut [f64]) {
         // SAFETY: the CPU has AVX-512F (checked just above).
         return unsafe { gaussians_avx512(pref, inv4dt, r2, out) };
     }
+    #[cfg(target_arch = "x86_64")]
+    if expo::has_avx2_fma() {
+        // SAFETY: the CPU has AVX2 and FMA (checked just above).
+        return unsafe { gaussians_avx2(pref, inv4dt, r2, out) };
+    }
     gaussians_portable(pref, inv4dt, r2, out)
 }
 
@@ -363,6 +368,35 @@ unsafe fn gaussians_avx512(pref: f64, inv4dt: f64, r2: &[f64], out: &mut [f64]) 
             _mm512_mask_storeu_pd(out.as_mut_ptr().add(k), m, _mm512_mul_pd(pref, expo::exp8(e)));
         }
         k += 8;
+    }
+}
+
+/// [`gaussians_portable`] four at a time with AVX2 and FMA, lane for lane
+/// the same operations ([`expo::exp4`] is [`expo::exp`] bit for bit).
+///
+/// # Safety
+/// AVX2 and FMA must be present.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn gaussians_avx2(pref: f64, inv4dt: f64, r2: &[f64], out: &mut [f64]) {
+    use std::arch::x86_64::*;
+    let n = out.len().min(r2.len());
+    let (pref, u, sign) = (_mm256_set1_pd(pref), _mm256_set1_pd(inv4dt), _mm256_set1_pd(-0.0));
+    // -d2 by its sign bit, as the portable negation.
+    let term = |d2: __m256d| _mm256_mul_pd(pref, expo::exp4(_mm256_mul_pd(_mm256_xor_pd(d2, sign), u)));
+    let mut k = 0;
+    while k + 4 <= n {
+        // SAFETY: lanes k .. k + 4 lie below n, in both slices.
+        unsafe { _mm256_storeu_pd(out.as_mut_ptr().add(k), term(_mm256_loadu_pd(r2.as_ptr().add(k)))) };
+        k += 4;
+    }
+    if k < n {
+        let mut d2 = [0.0f64; 4];
+        d2[..n - k].copy_from_slice(&r2[k..n]);
+        let mut o = [0.0f64; 4];
+        // SAFETY: both arrays hold 4 doubles.
+        unsafe { _mm256_storeu_pd(o.as_mut_ptr(), term(_mm256_loadu_pd(d2.as_ptr()))) };
+        out[k..n].copy_from_slice(&o[..n - k]);
     }
 }
 
@@ -566,7 +600,15 @@ mod tests {
             let (mut a, mut b) = (vec![0.5; len], vec![0.5; len]);
             gaussians_portable(3.7, 1.0 / 2088.0, &r2[..len], &mut a);
             gaussians(3.7, 1.0 / 2088.0, &r2[..len], &mut b);
-            assert_eq!(a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), b.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+            let bits = |v: &[f64]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&a), bits(&b));
+            #[cfg(target_arch = "x86_64")]
+            if expo::has_avx2_fma() {
+                let mut c = vec![0.5; len];
+                // SAFETY: AVX2 and FMA are present (checked).
+                unsafe { gaussians_avx2(3.7, 1.0 / 2088.0, &r2[..len], &mut c) };
+                assert_eq!(bits(&a), bits(&c), "AVX2 lanes, {len} terms");
+            }
             assert!(a.iter().all(|&v| v > 0.0 && v <= 3.7));
         }
     }
