@@ -269,6 +269,12 @@ fn bad_inputs_are_refused_cleanly() {
         (format!("segment {png} -o {{o}}/c.json --um-per-px 1e-300"), "brightfield_plain.png", "pixel size 1e-300 um/px (from --um-per-px) is too small"),
         (format!("segment {png} -o {{o}}/c.json --um-per-px 0.019"), "brightfield_plain.png", "background_radius_um (20 um) would be 1053 px, over the limit of 1024 px"),
         (format!("segment {png} -o {{o}}/c.json --microscope m --calibration in/tinycal.toml"), "brightfield_plain.png", "pixel size 0.001 um/px (from microscope m) is too small"),
+        // A calibration file named with --calibration must exist, even when it is
+        // the default path: only the default, when none is named, falls back to
+        // the built-in copy (the working directory here has no calibration/).
+        (format!("segment {png} -o {{o}}/c.json --microscope nikon-ti2-10x-orca-flash4 --calibration calibration/microscopes.toml"), "calibration/microscopes.toml", "No such file"),
+        (format!("run {png} -o {{o}}/job --microscope nikon-ti2-10x-orca-flash4 --calibration calibration/microscopes.toml"), "calibration/microscopes.toml", "No such file"),
+        (format!("segment {png} -o {{o}}/c.json --um-per-px 1 --calibration in/broken.toml"), "in/broken.toml", "invalid TOML"),
         ("segment in/tinyres.tif -o {o}/c.json".into(), "in/tinyres.tif", "pixel size 0.001 um/px (from the TIFF resolution tags) is too small"),
         ("segment in/hugeres.tif -o {o}/c.json".into(), "in/hugeres.tif", "the pixel size the file states (1e8 um/px, from the TIFF resolution tags) is out of range"),
         // segment: 1-bit PNGs are refused as 1-bit TIFFs are.

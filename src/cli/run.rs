@@ -26,9 +26,11 @@ pub struct Args {
     /// Microscope name from the calibration file (pixel size).
     #[arg(long, conflicts_with = "um_per_px")]
     pub microscope: Option<String>,
-    /// Microscope calibration file.
-    #[arg(long, default_value = "calibration/microscopes.toml")]
-    pub calibration: PathBuf,
+    /// Microscope calibration file [default: calibration/microscopes.toml,
+    /// or the copy built into the binary when that is absent from the
+    /// working directory; a file named here must exist].
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
     /// Separately imaged stripe pattern of the same field (one image only).
     #[arg(long)]
     pub pattern: Option<PathBuf>,
@@ -59,10 +61,11 @@ pub fn run(a: Args) -> Result<i32> {
         (None, Some(v)) => anyhow::bail!("--um-per-px = {v}: must be in (0, 1000)"),
         (None, None) => PixelSizeArg::None,
     };
+    let calibration = segment::calibration_path(a.calibration.as_deref())?;
     let file_job = |img: &Path| FileJob {
         image: img.to_path_buf(),
         pixel_size: pixel_size.clone(),
-        calibration: a.calibration.clone(),
+        calibration: calibration.clone(),
         modality: Modality::Auto,
         channel: Channel::Mean,
         page: 0,
@@ -74,7 +77,7 @@ pub fn run(a: Args) -> Result<i32> {
         if a.pattern.is_some() {
             anyhow::bail!("--pattern images the stripes of one field; it cannot apply to a batch of images");
         }
-        return run_batch(&a, &j, &file_job);
+        return run_batch(&a, &j, &calibration, &file_job);
     }
     job::check_start(&a.output, a.resume)?;
     let (culture, path, overlay) = match (&a.culture, a.image.as_slice()) {
@@ -102,7 +105,7 @@ pub fn run(a: Args) -> Result<i32> {
 }
 
 /// Batch mode: every image into its own folder, a summary, exit 1 on any failure.
-fn run_batch(a: &Args, j: &Job, file_job: &dyn Fn(&Path) -> FileJob) -> Result<i32> {
+fn run_batch(a: &Args, j: &Job, calibration: &Path, file_job: &dyn Fn(&Path) -> FileJob) -> Result<i32> {
     let images = batch::expand_inputs(&a.image)?;
     let n = images.len();
     let pb = super::plan::progress_bar(n as u64 * a.replicates, a.quiet, "batch");
@@ -122,7 +125,7 @@ fn run_batch(a: &Args, j: &Job, file_job: &dyn Fn(&Path) -> FileJob) -> Result<i
         "cli" => a.um_per_px == Some(p.um_per_px) && a.microscope.is_none(),
         s if s.starts_with("microscope:") => {
             a.microscope.as_deref() == s.strip_prefix("microscope:")
-                && a.microscope.as_ref().and_then(|m| segment::microscope(&a.calibration, m).ok()).is_some_and(|m| m.um_per_px == p.um_per_px)
+                && a.microscope.as_ref().and_then(|m| segment::microscope(calibration, m).ok()).is_some_and(|m| m.um_per_px == p.um_per_px)
         }
         _ => true,
     };

@@ -34,10 +34,11 @@ pub struct Args {
     /// Pixel size in um (used when the file states none).
     #[arg(long = "um-per-px")]
     pub um_per_px: Option<f64>,
-    /// Microscope calibration file (when the default is absent from the
-    /// working directory, the copy built into the binary is used).
-    #[arg(long, default_value = "calibration/microscopes.toml")]
-    pub calibration: PathBuf,
+    /// Microscope calibration file [default: calibration/microscopes.toml,
+    /// or the copy built into the binary when that is absent from the
+    /// working directory; a file named here must exist].
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
     /// Imaging modality (auto: detected from the image).
     #[arg(long, value_enum, default_value = "auto")]
     pub modality: ModalityArg,
@@ -120,6 +121,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         }
         (None, None) => PixelSizeArg::None,
     };
+    let calibration = segment::calibration_path(a.calibration.as_deref())?;
     let mut outputs: Vec<(&str, &std::path::Path)> = vec![("-o", &a.output)];
     if let Some(p) = &a.overlay {
         outputs.push(("--overlay", p));
@@ -136,7 +138,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     let job = FileJob {
         image: a.image.clone(),
         pixel_size,
-        calibration: a.calibration.clone(),
+        calibration,
         modality: match a.modality {
             ModalityArg::Phase => Modality::Phase,
             ModalityArg::Dhm => Modality::Dhm,

@@ -29,7 +29,7 @@ use crate::culture::{Alignment, Contacts, Culture, Histogram, Observed, Observed
 use crate::error::{Error, Result};
 use load::Gray;
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Imaging modality; decides inversion, flat-field and denoising.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -493,9 +493,9 @@ struct MicroscopeFile {
 /// The default calibration file, relative to the working directory.
 pub const DEFAULT_CALIBRATION: &str = "calibration/microscopes.toml";
 
-/// `calibration/microscopes.toml` as compiled into the binary: used when the
-/// default file is asked for and the working directory has none (selfwire
-/// run outside its source tree).
+/// `calibration/microscopes.toml` as compiled into the binary: used when no
+/// calibration file is named and the working directory has no default one
+/// (selfwire run outside its source tree).
 pub const BUILTIN_CALIBRATION: &str = include_str!("../../calibration/microscopes.toml");
 
 /// Which calibration a lookup of `file` reads: the file itself, or the
@@ -506,6 +506,22 @@ pub fn calibration_used(file: &Path) -> String {
         format!("built-in {DEFAULT_CALIBRATION}")
     } else {
         file.display().to_string()
+    }
+}
+
+/// The calibration file a job looks microscopes up in: the one named with
+/// `--calibration` (`given`), refused before any work when it cannot be read
+/// as one (absent, unreadable, not TOML of microscopes), else the default
+/// path. Only the default, when no file was named, falls back to the
+/// built-in copy; a file named is never replaced by it, even when it is the
+/// default path.
+pub fn calibration_path(given: Option<&Path>) -> Result<PathBuf> {
+    match given {
+        Some(p) => {
+            crate::io::read_toml::<MicroscopeFile>(p)?;
+            Ok(p.to_path_buf())
+        }
+        None => Ok(PathBuf::from(DEFAULT_CALIBRATION)),
     }
 }
 
