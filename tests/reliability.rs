@@ -336,6 +336,11 @@ fn bad_inputs_are_refused_cleanly() {
         ("synth --network in/net-badfrom.json -o {o}/s.tif --truth {o}/s.json".into(), "in/net-badfrom.json", "connections[0].from = 999999: no soma has this id"),
         ("synth --culture in/bigradius.json -o {o}/s.tif --truth {o}/s.json".into(), "in/bigradius.json", "somata[0].radius_um = 1e6"),
         ("synth --random 3 --size 100,100 -o {o}/s.tif --truth {o}/s.tif".into(), "s.tif", "-o and --truth name the same file"),
+        // synth: --stripes are checked against the field they are drawn on, a
+        // culture's as --size's (a 600 x 400 um field allows periods up to 1442 um).
+        ("synth --random 3 --size 600,400 --stripes 0,1500,20 -o {o}/s.tif --truth {o}/s.json".into(), "--stripes", "stripes.period_um = 1500: must be at most twice the field's diagonal"),
+        ("synth --culture in/good.json --stripes 0,1500,20 -o {o}/s.tif --truth {o}/s.json".into(), "in/good.json", "stripes.period_um = 1500: must be at most twice the field's diagonal"),
+        ("synth --network in/net.json --stripes 0,60,20 -o {o}/s.tif --truth {o}/s.json".into(), "--network", "cannot be used with"),
         // bench.
         ("bench segment --repeats 0".into(), "--repeats", "must be between 1 and 1000"),
         // plan.
@@ -408,6 +413,20 @@ fn a_failing_extra_output_leaves_existing_outputs_untouched() {
     }
     let stray: Vec<_> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().to_string()).filter(|n| n.starts_with('.')).collect();
     assert!(stray.is_empty(), "temporary files left: {stray:?}");
+}
+
+/// `synth --culture C --stripes ...` draws the culture on the stripes given
+/// (they replace its own), not on its own with the flag silently dropped.
+#[test]
+fn synth_stripes_replace_a_given_cultures_own() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    std::fs::write(dir.join("good.json"), TWO_CELLS).unwrap();
+    ok(dir, "synth --culture good.json --stripes 30,80,25,5 -o s.tif --truth s.json");
+    let t: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("s.json")).unwrap()).unwrap();
+    let st = &t["culture"]["stripes"];
+    assert_eq!((st["angle_deg"].as_f64(), st["period_um"].as_f64(), st["width_um"].as_f64(), st["phase_um"].as_f64()), (Some(30.0), Some(80.0), Some(25.0), Some(5.0)), "{st}");
+    assert_eq!(t["culture"]["size_um"], serde_json::json!([600.0, 400.0]));
 }
 
 #[test]

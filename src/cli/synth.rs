@@ -3,7 +3,7 @@
 
 use selfwire::culture::Stripes;
 use selfwire::synth::{self, Look, RenderParams, SceneSpec};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(Clone, Copy, clap::ValueEnum)]
 pub enum LookArg {
@@ -27,8 +27,9 @@ pub struct Args {
     /// Field size of a random culture, um: W,H.
     #[arg(long, default_value = "600,600", value_delimiter = ',')]
     pub size: Vec<f64>,
-    /// Stripes of a random culture: ANGLE,PERIOD,WIDTH[,PHASE] (deg, um).
-    #[arg(long, value_delimiter = ',')]
+    /// Stripes of the field: ANGLE,PERIOD,WIDTH[,PHASE] (deg, um); with
+    /// --culture they replace the culture's own.
+    #[arg(long, value_delimiter = ',', conflicts_with = "network")]
     pub stripes: Option<Vec<f64>>,
     /// Imaging look to render: phase contrast, digital holography (DHM),
     /// fluorescence or brightfield.
@@ -109,19 +110,14 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         Some(v) if !(3..=4).contains(&v.len()) => {
             return Err(selfwire::Error::invalid("--stripes", "stripes", format!("{v:?}"), "expected ANGLE,PERIOD,WIDTH[,PHASE]").into());
         }
-        Some(v) => {
-            let st = Stripes { angle_deg: v[0], period_um: v[1], width_um: v[2], phase_um: v.get(3).copied().unwrap_or(0.0) };
-            // Checked against the field they are drawn on (the period's bound
-            // is the field's).
-            let mut c = selfwire::Culture::new(w, h);
-            c.stripes = Some(st);
-            c.validate(std::path::Path::new("--stripes"))?;
-            Some(st)
-        }
+        Some(v) => Some(Stripes { angle_deg: v[0], period_um: v[1], width_um: v[2], phase_um: v.get(3).copied().unwrap_or(0.0) }),
         None => None,
     };
     if !(0.0..=1.0).contains(&a.touching_fraction) {
         return Err(selfwire::Error::invalid("--touching-fraction", "touching_fraction", a.touching_fraction, "must be in [0, 1]").into());
+    }
+    if a.culture.is_none() {
+        check_stripes(stripes, [w, h], Path::new("--stripes"))?;
     }
     let spec = SceneSpec { somata: a.random.unwrap_or(0), size_um: [w, h], stripes, touching_fraction: a.touching_fraction, ..SceneSpec::default() };
     let (scene, source) = if let Some(p) = &a.network {
@@ -129,7 +125,11 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         let n = selfwire::Network::load(p)?;
         (synth::scene_from_network(&n), format!("network:{}", p.display()))
     } else if let Some(p) = &a.culture {
-        let c = selfwire::Culture::load(p)?;
+        let mut c = selfwire::Culture::load(p)?;
+        if stripes.is_some() {
+            check_stripes(stripes, c.size_um, Path::new(&format!("--stripes (on the field of {})", p.display())))?;
+            c.stripes = stripes;
+        }
         (synth::scene_from_culture(c, &spec, a.seed), format!("culture:{}", p.display()))
     } else if let Some(n) = a.random {
         if n > 100_000 {
@@ -153,4 +153,12 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     let truth_bytes = selfwire::io::json_bytes(&a.truth, &truth)?;
     selfwire::io::write_files(&[(&a.output, &bytes), (&a.truth, &truth_bytes)])?;
     Ok(0)
+}
+
+/// Check stripes against the field they are drawn on (the period's bound is
+/// the field's), as a culture's own are checked; `name` is what errors name.
+fn check_stripes(stripes: Option<Stripes>, [w, h]: [f64; 2], name: &Path) -> selfwire::Result<()> {
+    let mut c = selfwire::Culture::new(w, h);
+    c.stripes = stripes;
+    c.validate(name)
 }
