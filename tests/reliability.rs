@@ -209,6 +209,9 @@ fn bad_inputs_are_refused_cleanly() {
     // A valid observed culture and its simulation, for compare and validate.
     ok(dir, &format!("segment {sample} -o in/seg.json"));
     ok(dir, "simulate --culture in/seg.json -o in/net.json");
+    // Synthetic images with their truth, of two fields.
+    ok(dir, "synth --random 4 --size 300,200 -o in/syn-300x200.tif --truth in/syn-300x200.json");
+    ok(dir, "synth --random 4 --size 200,200 -o in/syn-200x200.tif --truth in/syn-200x200.json");
     let png = root().join("samples/brightfield_plain.png");
     let png = png.to_str().unwrap();
     // Observations and networks with values out of range, made from those.
@@ -281,6 +284,7 @@ fn bad_inputs_are_refused_cleanly() {
         ("segment in/bit1.png -o {o}/c.json --um-per-px 1".into(), "in/bit1.png", "unsupported bit depth 1 (8 or 16 bits per sample expected)"),
         (format!("segment {png} -o {{o}}/c.json --um-per-px 1 --pattern in/small.png"), "in/small.png", "the pattern image is 50 x 50 px but the culture image"),
         (format!("segment {png} -o {{o}}/c.json --um-per-px 1 --score in/small.png"), "in/small.png", "the label image is 50 x 50 px but"),
+        ("segment in/syn-200x200.tif -o {o}/c.json --score in/syn-300x200.json".into(), "in/syn-300x200.json", "the truth's field is 300 x 200 um (300 x 200 px at 1 um/px) but in/syn-200x200.tif is 200 x 200 px"),
         (format!("segment {sample} -o {{o}}/c.json --params in/seg-array.json"), "in/seg-array.json", "expected a JSON object of segmentation parameters, found an array"),
         (format!("segment {sample} -o {{o}}/c.json --params {{\"soma_radius_um\":5}}"), "--params", "unknown field `soma_radius_um`"),
         // simulate: culture JSON.

@@ -164,7 +164,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     };
     let seg = segment::segment_file(&job)?;
     if let (Some(t), Some(p)) = (&truth, &a.score) {
-        t.check_size(p, &a.image, seg.w, seg.h)?;
+        t.check_size(p, &a.image, seg.w, seg.h, seg.um_per_px)?;
     }
     // Outputs are rendered in memory first, then written.
     let overlay = match &a.overlay {

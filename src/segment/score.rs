@@ -265,22 +265,40 @@ impl Truth {
         Ok(Truth::Labels { centroids_px: label_centroids(&labels, w), size_px: [w, h] })
     }
 
-    /// Refuse a label image that is not the size of the segmented image
-    /// (its pixels could not be the same field's); `path` is the truth file,
-    /// `image` the segmented one.
-    pub fn check_size(&self, path: &std::path::Path, image: &std::path::Path, w: usize, h: usize) -> crate::Result<()> {
-        match self {
-            Truth::Labels { size_px, .. } if *size_px != [w, h] => Err(crate::Error::Image {
-                path: path.to_path_buf(),
-                msg: format!(
-                    "the label image is {} x {} px but {} is {w} x {h} px; labels must be the segmented image's size",
-                    size_px[0],
-                    size_px[1],
+    /// Refuse a truth that is not of the segmented image's field: a label
+    /// image of another size in pixels, or a synth truth whose field, at the
+    /// segmentation's `um_per_px`, is more than a pixel off the image's
+    /// `w` x `h` (synth renders round(field / pixel size) pixels per edge).
+    /// Scores against another field's truth would only measure the mismatch.
+    /// `path` is the truth file, `image` the segmented one.
+    pub fn check_size(&self, path: &std::path::Path, image: &std::path::Path, w: usize, h: usize, um_per_px: f64) -> crate::Result<()> {
+        let msg = match self {
+            Truth::Labels { size_px, .. } if *size_px != [w, h] => format!(
+                "the label image is {} x {} px but {} is {w} x {h} px; labels must be the segmented image's size",
+                size_px[0],
+                size_px[1],
+                image.display()
+            ),
+            Truth::Synth(t) => {
+                let [fw, fh] = t.culture.size_um;
+                let off = |field: f64, px: usize| (field / um_per_px - px as f64).abs() > 1.0;
+                if !(off(fw, w) || off(fh, h)) {
+                    return Ok(());
+                }
+                let num = crate::io::num;
+                format!(
+                    "the truth's field is {} x {} um ({} x {} px at {} um/px) but {} is {w} x {h} px; the truth must be of the segmented image's field",
+                    num(fw),
+                    num(fh),
+                    (fw / um_per_px).round(),
+                    (fh / um_per_px).round(),
+                    num(um_per_px),
                     image.display()
-                ),
-            }),
-            _ => Ok(()),
-        }
+                )
+            }
+            Truth::Labels { .. } => return Ok(()),
+        };
+        Err(crate::Error::Image { path: path.to_path_buf(), msg })
     }
 
     pub fn score(&self, c: &crate::culture::Culture) -> Scores {
@@ -329,6 +347,27 @@ impl Truth {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_synth_truth_of_another_field_is_refused() {
+        let t = Truth::Synth(Box::new(crate::synth::Truth {
+            schema: crate::synth::TRUTH_SCHEMA.into(),
+            version: String::new(),
+            seed: 1,
+            params: serde_json::Value::Null,
+            culture: crate::culture::Culture::new(300.0, 200.0),
+            neurites_um: vec![],
+        }));
+        let (p, img) = (std::path::Path::new("t.json"), std::path::Path::new("i.tif"));
+        t.check_size(p, img, 300, 200, 1.0).unwrap();
+        t.check_size(p, img, 600, 400, 0.5).unwrap();
+        // Within a pixel: the render rounds the field to whole pixels.
+        t.check_size(p, img, 461, 308, 0.65).unwrap();
+        for (w, h, um) in [(200, 200, 1.0), (300, 200, 2.0), (300, 199, 0.99)] {
+            let e = t.check_size(p, img, w, h, um).unwrap_err().to_string();
+            assert!(e.starts_with("t.json: the truth's field is 300 x 200 um") && e.contains("i.tif"), "{e}");
+        }
+    }
 
     #[test]
     fn neurite_contacts_count_only_against_a_segmentation_that_reports_them() {
