@@ -433,6 +433,37 @@ fn synth_stripes_replace_a_given_cultures_own() {
     assert_eq!(t["culture"]["size_um"], serde_json::json!([600.0, 400.0]));
 }
 
+/// `scenario run -o DIR` treats DIR as `run -o DIR` does: new or empty, and
+/// written whole; one holding other files (an earlier run's variants) is
+/// refused before any work and left as it was, never mixed with new files.
+#[test]
+fn scenario_run_refuses_a_non_empty_output_dir() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let listing = |d: &str| -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(dir.join(d)).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().to_string()).collect();
+        v.sort();
+        v
+    };
+    std::fs::create_dir(dir.join("old")).unwrap();
+    std::fs::write(dir.join("old/stale.net.json"), b"OLD\n").unwrap();
+    let o = selfwire(dir, &["scenario", "run", "two-cell", "--seeds", "1", "-o", "old"]);
+    crate::common::assert_bad_input(&o, "old: exists and is not empty; choose a new output directory");
+    assert_eq!(listing("old"), ["stale.net.json"]);
+    assert_eq!(std::fs::read(dir.join("old/stale.net.json")).unwrap(), b"OLD\n");
+    // An empty DIR and a new one are written whole.
+    std::fs::create_dir(dir.join("empty")).unwrap();
+    ok(dir, "scenario run two-cell --seeds 1 -o empty");
+    ok(dir, "scenario run two-cell --seeds 1 -o new");
+    assert_eq!(listing("empty"), ["default.net.json", "summary.json"]);
+    assert_eq!(listing("new"), listing("empty"));
+    // Running again into a finished DIR is refused as well.
+    let o = selfwire(dir, &["scenario", "run", "two-cell", "--seeds", "1", "-o", "new"]);
+    crate::common::assert_bad_input(&o, "new: exists and is not empty");
+    // No staging folder is left beside them.
+    assert_eq!(listing("."), ["empty", "new", "old"]);
+}
+
 #[test]
 fn a_jpeg_named_tif_is_read_by_its_content() {
     // The format comes from the file's first bytes, not its name: a JPEG

@@ -63,39 +63,60 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             if seeds == 0 || seeds > 10_000 {
                 anyhow::bail!("--seeds = {seeds}: must be between 1 and 10000");
             }
-            // DIR may be new, but its parent must exist (never created).
+            // DIR may be new (its parent must exist: it is never created) or
+            // empty, as for `run -o DIR`: a DIR holding other files, say an
+            // earlier run's variants, is refused before any work, so it
+            // never ends up a mix of two runs.
             selfwire::plan::outputs::check_dir("--output", &output)?;
+            selfwire::report::job::check_output_dir(&output)?;
             let sc = scenario::find(&name)?;
             let base = match &params {
                 Some(p) => Params::load(p)?,
                 None => Params::default(),
             };
-            selfwire::plan::outputs::create_dir("--output", &output)?;
-            let mut variants = serde_json::Map::new();
-            for v in sc.variants {
-                let (culture, p) = scenario::setup(&name, v, seed, &base)?;
-                let net = sim::simulate(&culture, &p, seed, seeds)?;
-                io::write_json(&output.join(format!("{v}.net.json")), &net)?;
-                let mut summary = scenario::summarize(&name, &net);
-                // The parameters this variant ran with (the base plus the
-                // scenario's own settings), as in its net.json.
-                summary["params"] = p.to_json();
-                variants.insert(v.to_string(), summary);
-            }
-            let summary = serde_json::json!({
-                "schema": "selfwire.scenario-summary/3",
-                "version": selfwire::VERSION,
-                "scenario": name,
-                "figure": sc.figure,
-                "seed": seed,
-                "seeds": seeds,
-                // `params`, as in every other output: the parameters the
-                // scenario started from (the defaults or --params); each
-                // variant's net.json and entry below hold its own.
-                "params": base.to_json(),
-                "variants": variants,
-            });
-            io::write_json(&output.join("summary.json"), &summary)?;
+            // The files are written into a folder beside DIR and renamed to
+            // it once all are there: DIR appears whole or not at all, and a
+            // variant that fails leaves nothing behind.
+            let dir_name = output.file_name().ok_or_else(|| selfwire::Error::Usage(format!("{}: not a directory path", output.display())))?;
+            let staging = output.with_file_name(format!(".{}.tmp-{}", dir_name.to_string_lossy(), std::process::id()));
+            let _ = std::fs::remove_dir_all(&staging);
+            selfwire::plan::outputs::create_dir("--output", &staging)?;
+            let written = (|| -> anyhow::Result<serde_json::Map<String, serde_json::Value>> {
+                let mut variants = serde_json::Map::new();
+                for v in sc.variants {
+                    let (culture, p) = scenario::setup(&name, v, seed, &base)?;
+                    let net = sim::simulate(&culture, &p, seed, seeds)?;
+                    io::write_json(&staging.join(format!("{v}.net.json")), &net)?;
+                    let mut summary = scenario::summarize(&name, &net);
+                    // The parameters this variant ran with (the base plus the
+                    // scenario's own settings), as in its net.json.
+                    summary["params"] = p.to_json();
+                    variants.insert(v.to_string(), summary);
+                }
+                let summary = serde_json::json!({
+                    "schema": "selfwire.scenario-summary/3",
+                    "version": selfwire::VERSION,
+                    "scenario": name,
+                    "figure": sc.figure,
+                    "seed": seed,
+                    "seeds": seeds,
+                    // `params`, as in every other output: the parameters the
+                    // scenario started from (the defaults or --params); each
+                    // variant's net.json and entry below hold its own.
+                    "params": base.to_json(),
+                    "variants": variants,
+                });
+                io::write_json(&staging.join("summary.json"), &summary)?;
+                // An empty DIR (checked above) gives way to the staged one.
+                if output.is_dir() {
+                    std::fs::remove_dir(&output).map_err(|source| selfwire::Error::Io { path: output.clone(), source })?;
+                }
+                std::fs::rename(&staging, &output).map_err(|source| selfwire::Error::Io { path: output.clone(), source })?;
+                Ok(variants)
+            })();
+            let variants = written.inspect_err(|_| {
+                let _ = std::fs::remove_dir_all(&staging);
+            })?;
             let metrics: serde_json::Map<String, serde_json::Value> = variants
                 .iter()
                 .map(|(k, v)| {
