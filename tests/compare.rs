@@ -450,9 +450,13 @@ fn calibrate_recovers_the_stripe_anisotropy_of_a_simulated_culture() {
 /// stays near 20 % and the neurite length is 19 % short, so a direct fit
 /// lands far below the truth. Through segmentation one such image gives
 /// 86 um (95 % interval 60-125 um) and another 117 um (80-156 um): about
-/// +-20 % each, hence three images. Measured here: 102.9 um (83-127 um); three
-/// other sets of three cultures gave 116 um (96-137 um), 104 um (86-125 um)
-/// and 98 um (78-130 um).
+/// +-20 % each, hence three images, and six replicates per grid point: with
+/// three, the grid means and covariances were noisy enough to pull the fit
+/// up (sixteenth session, walkers primed for 75,000 s: 120, 91, 117 and
+/// 122 um on four sets of three cultures, three intervals missing the
+/// truth). With six: 106.6 um here (95 % interval 93-122 um); the other
+/// sets (culture and observation seeds moved by 100, 200, 300, 400) 94
+/// (77-114), 117 (102-132), 116 (98-137) and 91 um (74-111).
 #[test]
 fn calibrate_recovers_lc_through_synth_and_segmentation() {
     let d = tempfile::tempdir().unwrap();
@@ -472,7 +476,7 @@ fn calibrate_recovers_lc_through_synth_and_segmentation() {
         names.push(cul);
     }
     let mut args: Vec<&str> = names.iter().map(|s| s.as_str()).collect();
-    args.extend_from_slice(&["--through-segmentation", "--lc-grid", "50:200:4", "--replicates", "3", "--seed", "1"]);
+    args.extend_from_slice(&["--through-segmentation", "--lc-grid", "50:200:4", "--replicates", "6", "--seed", "1"]);
     let v = calibrate(d.path(), &args, "through synth and segmentation");
     assert_eq!(v["observed"].as_array().unwrap().len(), 3);
     assert_recovers(&v, truth, 0.25);

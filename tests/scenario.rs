@@ -54,10 +54,10 @@ fn two_cell_wires_efficiently() {
 #[test]
 fn two_cell_variance_needs_chemotaxis() {
     // Figure 9: >= 70% connect; random walkers at most half of that.
-    // 64 seeds (256 walkers): the fraction is 0.773 here and 0.715 and 0.727
-    // at base seeds 1001 and 2001, so the model sits near the bound; at 16
-    // seeds two of seven disjoint sets fell below it (0.69, 0.66).
-    let v = scenario("two-cell-variance", 64);
+    // 16 seeds (64 walkers): 0.86-0.92 over eight disjoint seed sets (base
+    // seeds 1, 17, ..., 113); the walkers' primed reach (energy.prime_s)
+    // lets those that first grew away come back.
+    let v = scenario("two-cell-variance", 16);
     let chemo = f(&v, "chemotaxis", "connected_fraction");
     assert!(chemo >= 0.7, "{v}");
     assert!(f(&v, "random-walk", "connected_fraction") <= chemo / 2.0, "{v}");
