@@ -396,26 +396,31 @@ fn page_selects_an_image_of_a_multi_page_tiff() {
     assert!(!d.join("c2.json").exists());
 }
 
-/// A palette (indexed-colour) TIFF: the tiff crate cannot read its pixels
-/// out, so the answer is a clear one-line error, exit 2, nothing written.
-#[test]
-fn palette_tiff_is_refused_clearly() {
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
-    // A complete 4 x 2 uncompressed 8-bit palette image with a grey colour map.
-    let (w, h) = (4u32, 2u32);
-    let pixels: Vec<u8> = (0..w * h).map(|i| (i * 30) as u8).collect();
-    let cmap: Vec<u16> = (0..3).flat_map(|_| (0..256u32).map(|v| (v * 257) as u16)).collect();
+/// A complete uncompressed little-endian palette TIFF of `w` x `h` indices
+/// (`bits` per index) with colour map `cmap` (all reds, then greens, then
+/// blues), ImageJ-style: one strip, no resolution tags.
+fn palette_tiff(w: u32, h: u32, bits: u16, indices: &[u16], cmap: &[u16]) -> Vec<u8> {
+    let data: Vec<u8> = match bits {
+        8 => indices.iter().map(|&i| i as u8).collect(),
+        16 => indices.iter().flat_map(|&i| i.to_le_bytes()).collect(),
+        // Two 4-bit indices a byte (rows padded to a byte).
+        _ => (0..h as usize)
+            .flat_map(|y| {
+                let row = &indices[y * w as usize..(y + 1) * w as usize];
+                row.chunks(2).map(|p| (p[0] as u8) << 4 | p.get(1).map_or(0, |&v| v as u8)).collect::<Vec<u8>>()
+            })
+            .collect(),
+    };
     let tags: Vec<(u16, u16, u32, u32)> = vec![
         (256, 4, 1, w),
         (257, 4, 1, h),
-        (258, 3, 1, 8),
+        (258, 3, 1, bits as u32),
         (259, 3, 1, 1),
         (262, 3, 1, 3),
         (273, 4, 1, 0), // strip offset, filled in below
         (277, 3, 1, 1),
         (278, 4, 1, h),
-        (279, 4, 1, w * h),
+        (279, 4, 1, data.len() as u32),
         (320, 3, cmap.len() as u32, 0), // colour map offset, filled in below
     ];
     let ifd_len = 2 + 12 * tags.len() + 4;
@@ -442,12 +447,74 @@ fn palette_tiff_is_refused_clearly() {
     }
     b.extend_from_slice(&0u32.to_le_bytes());
     cmap.iter().for_each(|v| b.extend_from_slice(&v.to_le_bytes()));
-    b.extend_from_slice(&pixels);
-    std::fs::write(d.join("palette.tif"), &b).unwrap();
-    let o = selfwire(d, &["segment", "palette.tif", "-o", "c.json", "--um-per-px", "1"]);
-    assert_bad_input(&o, "palette");
-    assert!(String::from_utf8_lossy(&o.stderr).contains("grayscale"));
-    assert!(!d.join("c.json").exists());
+    b.extend_from_slice(&data);
+    b
+}
+
+/// Palette (indexed-colour) TIFFs, as ImageJ saves 8-bit images with a LUT:
+/// a ramp LUT (grey or one colour) keeps the indices as intensities, an
+/// inverting LUT inverts them, a colour table is mapped to RGB and reduced
+/// like RGB; other index depths and a colour map of the wrong length are
+/// refused with one line, exit 2, nothing written.
+#[test]
+fn palette_tiffs_decode_through_their_colour_map() {
+    use selfwire::segment::load::{decode, Channel};
+    let (w, h) = (4u32, 2u32);
+    let idx: Vec<u16> = (0..w * h).map(|i| (i * 30) as u16).collect();
+    let ramp: Vec<u16> = (0..256u32).map(|v| (v * 257) as u16).collect();
+    let zeros = vec![0u16; 256];
+    let decoded = |b: &[u8], ch: Channel| decode(Path::new("p.tif"), b, ch, 0).unwrap();
+    // Grey ramp and a green-only ramp (ImageJ's "Green"): the indices.
+    for cmap in [[ramp.clone(), ramp.clone(), ramp.clone()].concat(), [zeros.clone(), ramp.clone(), zeros.clone()].concat()] {
+        let l = decoded(&palette_tiff(w, h, 8, &idx, &cmap), Channel::Mean);
+        assert_eq!((l.image.w, l.image.h, l.bit_depth), (4, 2, 8));
+        let want: Vec<f32> = idx.iter().map(|&i| i as f32 / 255.0).collect();
+        assert_eq!(l.image.data, want);
+    }
+    // An inverting LUT: index 0 shows white.
+    let inv: Vec<u16> = ramp.iter().rev().cloned().collect();
+    let l = decoded(&palette_tiff(w, h, 8, &idx, &[inv.clone(), inv.clone(), inv].concat()), Channel::Mean);
+    assert_eq!(l.image.data, idx.iter().map(|&i| 1.0 - i as f32 / 255.0).collect::<Vec<f32>>());
+    // A colour table (luminance not monotone over the indices in use): RGB.
+    let mut r = vec![0u16; 256];
+    let mut g = vec![0u16; 256];
+    let b = vec![0u16; 256];
+    for (k, &i) in idx.iter().enumerate() {
+        (r[i as usize], g[i as usize]) = (if k % 2 == 0 { 65535 } else { 0 }, if k % 2 == 0 { 0 } else { 13107 });
+    }
+    let file = palette_tiff(w, h, 8, &idx, &[r, g, b].concat());
+    let mean = decoded(&file, Channel::Mean);
+    let red = decoded(&file, Channel::R);
+    for k in 0..8 {
+        let (want_mean, want_red) = if k % 2 == 0 { (1.0 / 3.0, 1.0) } else { (0.2 / 3.0, 0.0) };
+        assert!((mean.image.data[k] - want_mean).abs() < 1e-6 && red.image.data[k] == want_red, "pixel {k}");
+    }
+    // 16-bit indices with a 65,536-entry grey map.
+    let big: Vec<u16> = (0..65536u32).map(|v| v as u16).collect();
+    let idx16: Vec<u16> = (0..w * h).map(|i| (i * 9000) as u16).collect();
+    let l = decoded(&palette_tiff(w, h, 16, &idx16, &[big.clone(), big.clone(), big].concat()), Channel::Mean);
+    assert_eq!(l.bit_depth, 16);
+    assert_eq!(l.image.data, idx16.iter().map(|&i| i as f32 / 65535.0).collect::<Vec<f32>>());
+
+    // Through the command line, the refusals.
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let small: Vec<u16> = (0..16u32).map(|v| (v * 4369) as u16).collect();
+    let cases: [(&str, Vec<u8>, &str); 2] = [
+        ("p4.tif", palette_tiff(w, h, 4, &idx.iter().map(|i| i % 16).collect::<Vec<_>>(), &[small.clone(), small.clone(), small].concat()), "4-bit indices"),
+        ("short.tif", palette_tiff(w, h, 8, &idx, &ramp), "ColorMap has 256 values"),
+    ];
+    for (name, bytes, needle) in cases {
+        std::fs::write(d.join(name), &bytes).unwrap();
+        let o = selfwire(d, &["segment", name, "-o", "c.json", "--um-per-px", "1"]);
+        assert_bad_input(&o, needle);
+        assert!(String::from_utf8_lossy(&o.stderr).contains(name));
+        assert!(!d.join("c.json").exists());
+    }
+    // A good one segments.
+    std::fs::write(d.join("ok.tif"), palette_tiff(w, h, 8, &idx, &[ramp.clone(), ramp.clone(), ramp].concat())).unwrap();
+    let o = selfwire(d, &["segment", "ok.tif", "-o", "c.json", "--um-per-px", "1"]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
 #[test]

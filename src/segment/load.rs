@@ -184,10 +184,8 @@ fn decode_tiff(path: &Path, bytes: &[u8], channel: Channel, page: usize) -> Resu
     }
     let (w, h) = d.dimensions().map_err(|e| tiff_err(path, e))?;
     check_dims(path, w, h)?;
-    // The tiff crate (0.11) cannot read out palette images, so say what to do
-    // instead of passing on its decoder error.
     if matches!(d.find_tag_unsigned::<u16>(Tag::PhotometricInterpretation), Ok(Some(3))) {
-        return Err(img_err(path, "palette (indexed-colour) TIFFs are not supported; save the image as 8- or 16-bit grayscale or RGB"));
+        return decode_palette_tiff(path, bytes, channel, page, d, w, h);
     }
     let ct = d.colortype().map_err(|e| tiff_err(path, e))?;
     let (bits, nch) = match ct {
@@ -226,6 +224,123 @@ fn decode_tiff(path: &Path, bytes: &[u8], channel: Channel, page: usize) -> Resu
         g.data.iter_mut().for_each(|v| *v = 1.0 - *v);
     }
     Ok(Loaded { image: g, bit_depth: bits, pixel_size })
+}
+
+/// A palette (indexed-colour) TIFF, as ImageJ writes 8-bit images with a
+/// lookup table (LUT). The tiff crate (0.11) refuses to read palette pixels,
+/// so the indices are read from a copy of the file whose photometric tag says
+/// BlackIsZero, and the colour map is applied here:
+/// - a LUT whose luminance rises with the index over the indices in use (a
+///   grey, green or "fire" ramp: a display choice) keeps the indices as the
+///   intensities, as ImageJ measures them;
+/// - one whose luminance falls (an inverting LUT) gives the inverted
+///   indices, as PhotometricInterpretation 0 (WhiteIsZero) does;
+/// - any other (a colour-quantised picture, where the colours are the
+///   content) is mapped to RGB and reduced like an RGB image (`--channel`).
+fn decode_palette_tiff(
+    path: &Path,
+    bytes: &[u8],
+    channel: Channel,
+    page: usize,
+    mut d: tiff::decoder::Decoder<Cursor<&[u8]>>,
+    w: u32,
+    h: u32,
+) -> Result<Loaded> {
+    use tiff::decoder::{Decoder, DecodingResult};
+    use tiff::tags::Tag;
+    let samples = d.find_tag_unsigned::<u16>(Tag::SamplesPerPixel).ok().flatten().unwrap_or(1);
+    let bits = d.find_tag_unsigned::<u16>(Tag::BitsPerSample).ok().flatten().unwrap_or(1);
+    if samples != 1 {
+        return Err(img_err(path, format!("palette TIFF with {samples} samples per pixel (1 expected)")));
+    }
+    if bits != 8 && bits != 16 {
+        return Err(img_err(path, format!("palette TIFF with {bits}-bit indices is not supported (8 or 16 bits expected)")));
+    }
+    let map = d.get_tag_u16_vec(Tag::ColorMap).map_err(|_| img_err(path, "palette TIFF without a readable ColorMap tag"))?;
+    let entries = 1usize << bits;
+    if map.len() != 3 * entries {
+        return Err(img_err(path, format!("palette TIFF's ColorMap has {} values; {}-bit indices need 3 x {entries}", map.len(), bits)));
+    }
+    check_memory(path, w, h, 3, bytes.len())?;
+    let desc = d.get_tag_ascii_string(Tag::ImageDescription).ok();
+    let pixel_size = tiff_pixel_size(&mut d, desc.as_deref());
+    let gray = black_is_zero_copy(bytes, page).ok_or_else(|| img_err(path, "cannot decode TIFF: malformed image directory"))?;
+    let mut d = Decoder::new(Cursor::new(&gray[..])).map_err(|e| tiff_err(path, e))?;
+    if page > 0 {
+        d.seek_to_image(page).map_err(|e| tiff_err(path, e))?;
+    }
+    let cap = usize::try_from(limits().max_memory_bytes).unwrap_or(usize::MAX);
+    let mut tl = tiff::decoder::Limits::default();
+    tl.decoding_buffer_size = cap;
+    tl.intermediate_buffer_size = cap;
+    let mut d = d.with_limits(tl);
+    let idx: Vec<usize> = match d.read_image().map_err(|e| tiff_err(path, e))? {
+        DecodingResult::U8(v) => v.into_iter().map(usize::from).collect(),
+        DecodingResult::U16(v) => v.into_iter().map(usize::from).collect(),
+        _ => return Err(img_err(path, "palette TIFF with non-integer indices")),
+    };
+    let n = (w as usize) * (h as usize);
+    if idx.len() < n {
+        return Err(img_err(path, "truncated TIFF: fewer samples than the header declares"));
+    }
+    let idx = &idx[..n];
+    let (r, g, b) = (&map[..entries], &map[entries..2 * entries], &map[2 * entries..]);
+    let luma = |i: usize| 0.299 * r[i] as f64 + 0.587 * g[i] as f64 + 0.114 * b[i] as f64;
+    let mut used = vec![false; entries];
+    idx.iter().for_each(|&i| used[i] = true);
+    let used: Vec<usize> = (0..entries).filter(|&i| used[i]).collect();
+    let (rising, falling) = used.windows(2).fold((true, true), |(up, down), p| (up && luma(p[1]) >= luma(p[0]), down && luma(p[1]) <= luma(p[0])));
+    let max = (entries - 1) as f32;
+    let image = if rising || falling {
+        let mut gray = Gray::new(w as usize, h as usize);
+        for (o, &i) in gray.data.iter_mut().zip(idx) {
+            let v = i as f32 / max;
+            *o = if rising { v } else { 1.0 - v };
+        }
+        gray
+    } else {
+        let raw: Vec<f32> = idx.iter().flat_map(|&i| [r[i], g[i], b[i]].map(f32::from)).collect();
+        reduce(&raw, w as usize, h as usize, 3, channel, 65535.0)
+    };
+    Ok(Loaded { image, bit_depth: bits as u8, pixel_size })
+}
+
+/// A copy of the TIFF `bytes` with page `page`'s PhotometricInterpretation
+/// set to BlackIsZero (1), so that the tiff crate reads a palette image's
+/// indices as grey samples; `None` when the directory cannot be walked.
+fn black_is_zero_copy(bytes: &[u8], page: usize) -> Option<Vec<u8>> {
+    let le = match bytes.get(..2)? {
+        b"II" => true,
+        b"MM" => false,
+        _ => return None,
+    };
+    let get = |at: u64, len: usize| -> Option<u64> {
+        let at = usize::try_from(at).ok()?;
+        let b = bytes.get(at..at.checked_add(len)?)?;
+        Some(if le { b.iter().rev().fold(0u64, |v, &x| v << 8 | x as u64) } else { b.iter().fold(0u64, |v, &x| v << 8 | x as u64) })
+    };
+    let big = get(2, 2)? == 43;
+    let (count_len, entry_len, next_len) = if big { (8usize, 20u64, 8usize) } else { (2, 12, 4) };
+    let mut ifd = if big { get(8, 8)? } else { get(4, 4)? };
+    for _ in 0..page {
+        let n = get(ifd, count_len)?;
+        ifd = get(ifd.checked_add(count_len as u64)?.checked_add(n.checked_mul(entry_len)?)?, next_len)?;
+    }
+    let n = get(ifd, count_len)?;
+    let first = ifd.checked_add(count_len as u64)?;
+    for k in 0..n {
+        let e = first.checked_add(k.checked_mul(entry_len)?)?;
+        // Tag 262, type SHORT, one value: the value sits at the start of the
+        // entry's value field (4 bytes in, past tag, type and count).
+        if get(e, 2)? == 262 && get(e + 2, 2)? == 3 && get(e + 4, if big { 8 } else { 4 })? == 1 {
+            let at = usize::try_from(e + if big { 12 } else { 8 }).ok()?;
+            let mut out = bytes.to_vec();
+            let one: [u8; 2] = if le { 1u16.to_le_bytes() } else { 1u16.to_be_bytes() };
+            out.get_mut(at..at + 2)?.copy_from_slice(&one);
+            return Some(out);
+        }
+    }
+    None
 }
 
 /// Reduce interleaved samples to one normalised plane. Alpha is ignored.
@@ -435,6 +550,61 @@ mod tests {
         assert!((px - 0.65).abs() < 1e-5, "{px}");
         assert_eq!(src, "tiff-imagej");
         assert!((l.image.at(3, 2) - 11000.0 / 65535.0).abs() < 1e-6);
+    }
+
+    /// The photometric patch finds tag 262 in classic TIFFs of both byte
+    /// orders and in BigTIFF, on the page asked for, and gives up on a
+    /// directory that runs past the file.
+    #[test]
+    fn black_is_zero_copy_patches_the_photometric_tag() {
+        // Classic: header (8), then IFDs of [other tag, 262] with a next pointer.
+        let classic = |le: bool| {
+            let (u16b, u32b): (fn(u16) -> [u8; 2], fn(u32) -> [u8; 4]) =
+                if le { (u16::to_le_bytes, u32::to_le_bytes) } else { (u16::to_be_bytes, u32::to_be_bytes) };
+            let mut b = if le { b"II".to_vec() } else { b"MM".to_vec() };
+            b.extend_from_slice(&u16b(42));
+            b.extend_from_slice(&u32b(8));
+            for page in 0..2u32 {
+                let next = if page == 0 { 8 + 30 } else { 0 };
+                b.extend_from_slice(&u16b(2));
+                for (tag, v) in [(256u16, 7u16), (262, 3)] {
+                    b.extend_from_slice(&u16b(tag));
+                    b.extend_from_slice(&u16b(3));
+                    b.extend_from_slice(&u32b(1));
+                    b.extend_from_slice(&u16b(v));
+                    b.extend_from_slice(&[0, 0]);
+                }
+                b.extend_from_slice(&u32b(next));
+            }
+            b
+        };
+        for le in [true, false] {
+            let b = classic(le);
+            for page in 0..2usize {
+                let out = black_is_zero_copy(&b, page).unwrap();
+                let at = 8 + 30 * page + 2 + 12 + 8;
+                let v = if le { u16::from_le_bytes([out[at], out[at + 1]]) } else { u16::from_be_bytes([out[at], out[at + 1]]) };
+                assert_eq!(v, 1, "page {page}, little-endian {le}");
+                let changed = b.iter().zip(&out).filter(|(x, y)| x != y).count();
+                assert_eq!(changed, 1);
+            }
+            assert!(black_is_zero_copy(&b, 2).is_none());
+            assert!(black_is_zero_copy(&b[..30], 0).is_none());
+        }
+        // BigTIFF: header 16 bytes, 8-byte counts, 20-byte entries.
+        let mut b = b"II".to_vec();
+        b.extend_from_slice(&43u16.to_le_bytes());
+        b.extend_from_slice(&8u16.to_le_bytes());
+        b.extend_from_slice(&0u16.to_le_bytes());
+        b.extend_from_slice(&16u64.to_le_bytes());
+        b.extend_from_slice(&1u64.to_le_bytes());
+        b.extend_from_slice(&262u16.to_le_bytes());
+        b.extend_from_slice(&3u16.to_le_bytes());
+        b.extend_from_slice(&1u64.to_le_bytes());
+        b.extend_from_slice(&3u64.to_le_bytes());
+        b.extend_from_slice(&0u64.to_le_bytes());
+        let out = black_is_zero_copy(&b, 0).unwrap();
+        assert_eq!(u16::from_le_bytes([out[16 + 8 + 12], out[16 + 8 + 13]]), 1);
     }
 
     #[test]
