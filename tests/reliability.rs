@@ -462,6 +462,20 @@ fn scenario_run_refuses_a_non_empty_output_dir() {
     crate::common::assert_bad_input(&o, "new: exists and is not empty");
     // No staging folder is left beside them.
     assert_eq!(listing("."), ["empty", "new", "old"]);
+    // A link to an empty folder: the folder is written, the link kept.
+    std::fs::create_dir(dir.join("target")).unwrap();
+    std::os::unix::fs::symlink("target", dir.join("link")).unwrap();
+    ok(dir, "scenario run two-cell --seeds 1 -o link");
+    assert!(std::fs::symlink_metadata(dir.join("link")).unwrap().file_type().is_symlink());
+    assert_eq!(listing("target"), listing("new"));
+    assert_eq!(listing("link"), listing("new"));
+    // `.` cannot be replaced by a finished folder: refused before any work,
+    // naming the flag.
+    std::fs::create_dir(dir.join("here")).unwrap();
+    let o = selfwire(&dir.join("here"), &["scenario", "run", "two-cell", "--seeds", "1", "-o", "."]);
+    crate::common::assert_bad_input(&o, "--output: name the directory");
+    assert_eq!(listing("here"), Vec::<String>::new());
+    assert_eq!(listing("."), ["empty", "here", "link", "new", "old", "target"]);
 }
 
 #[test]

@@ -70,6 +70,9 @@ fn barrier_is_overcome_only_with_communication() {
     // disjoint seed sets (one on the bound); at 32 it is 0.53-0.57 over three.
     let v = scenario("barrier", 32);
     assert!(f(&v, "no-communication", "connected_fraction") <= 0.1, "{v}");
+    // Without communication the walkers still call, but emit no T.
+    assert_eq!(f(&v, "no-communication", "t_quanta_per_walker"), 0.0, "{v}");
+    assert!(f(&v, "communication", "t_quanta_per_walker") > 1.0, "{v}");
     assert!(f(&v, "communication", "connected_fraction") >= 0.5, "{v}");
 }
 

@@ -74,14 +74,10 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
                 Some(p) => Params::load(p)?,
                 None => Params::default(),
             };
-            // The files are written into a folder beside DIR and renamed to
-            // it once all are there: DIR appears whole or not at all, and a
-            // variant that fails leaves nothing behind.
-            let dir_name = output.file_name().ok_or_else(|| selfwire::Error::Usage(format!("{}: not a directory path", output.display())))?;
-            let staging = output.with_file_name(format!(".{}.tmp-{}", dir_name.to_string_lossy(), std::process::id()));
-            let _ = std::fs::remove_dir_all(&staging);
-            selfwire::plan::outputs::create_dir("--output", &staging)?;
-            let written = (|| -> anyhow::Result<serde_json::Map<String, serde_json::Value>> {
+            // The files are written into a folder beside DIR that then takes
+            // its place: DIR appears whole or not at all, and a variant that
+            // fails leaves nothing behind.
+            let variants = selfwire::report::job::build_dir(&output, |staging| {
                 let mut variants = serde_json::Map::new();
                 for v in sc.variants {
                     let (culture, p) = scenario::setup(&name, v, seed, &base)?;
@@ -107,15 +103,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
                     "variants": variants,
                 });
                 io::write_json(&staging.join("summary.json"), &summary)?;
-                // An empty DIR (checked above) gives way to the staged one.
-                if output.is_dir() {
-                    std::fs::remove_dir(&output).map_err(|source| selfwire::Error::Io { path: output.clone(), source })?;
-                }
-                std::fs::rename(&staging, &output).map_err(|source| selfwire::Error::Io { path: output.clone(), source })?;
                 Ok(variants)
-            })();
-            let variants = written.inspect_err(|_| {
-                let _ = std::fs::remove_dir_all(&staging);
             })?;
             let metrics: serde_json::Map<String, serde_json::Value> = variants
                 .iter()

@@ -38,6 +38,11 @@ pub struct JobOutput {
 
 /// Refuse an output directory that exists and is not empty; say so before any work.
 pub fn check_output_dir(dir: &Path) -> Result<()> {
+    // The finished folder replaces DIR by its name, so `.` and `..` (and a
+    // path ending in them) cannot be one.
+    if dir.file_name().is_none() {
+        return Err(Error::Usage(format!("{}: --output: name the directory (the finished one takes its place), not . or ..", dir.display())));
+    }
     if dir.exists() {
         let empty = std::fs::read_dir(dir)
             .map_err(|source| Error::Io { path: dir.to_path_buf(), source })?
@@ -172,14 +177,8 @@ fn finish_job(
         comparison: &cmp,
         histogram_png: &hist,
     });
-    // Build beside the target, then rename: no half-written DIR.
-    let (parent, name) = split_dir(dir);
-    let name = name.ok_or_else(|| Error::Usage(format!("{}: not a directory path", dir.display())))?;
-    let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&tmp);
-    std::fs::create_dir(&tmp).map_err(|source| Error::Io { path: tmp.clone(), source })?;
     let mut files = Vec::new();
-    let result = (|| -> Result<()> {
+    build_dir(dir, |tmp| {
         let mut put = |f: &str, bytes: &[u8]| -> Result<()> {
             crate::io::write_atomic(&tmp.join(f), bytes)?;
             files.push(f.to_string());
@@ -193,18 +192,46 @@ fn finish_job(
         }
         put("network.png", &net_png)?;
         put("histogram.png", &hist)?;
-        put("report.html", html.as_bytes())?;
+        put("report.html", html.as_bytes())
+    })?;
+    Ok(JobOutput { dir: dir.to_path_buf(), files, reading: cmp.reading.clone(), resumed: jr.resumed() })
+}
+
+/// Write the folder `dir` whole or not at all: `fill` writes its files into
+/// a build folder `.NAME.tmp-PID` beside it, which then takes the place of
+/// `dir` (new or empty: see [`check_output_dir`]). On any error the build
+/// folder is removed and `dir` is left as it was. A `dir` that is a symbolic
+/// link to a folder is resolved first, so the link ends up pointing at the
+/// finished folder. A killed process leaves its build folder behind (`run
+/// --resume` removes those of its DIR).
+pub fn build_dir<T>(dir: &Path, fill: impl FnOnce(&Path) -> Result<T>) -> Result<T> {
+    check_output_dir(dir)?;
+    let resolved;
+    let dir = match std::fs::symlink_metadata(dir) {
+        Ok(m) if m.file_type().is_symlink() => {
+            resolved = std::fs::canonicalize(dir).map_err(|source| Error::Io { path: dir.to_path_buf(), source })?;
+            resolved.as_path()
+        }
+        _ => dir,
+    };
+    let (parent, name) = split_dir(dir);
+    let name = name.ok_or_else(|| Error::Usage(format!("{}: --output: not a directory path", dir.display())))?;
+    let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir(&tmp).map_err(|source| Error::Io { path: tmp.clone(), source })?;
+    let result = fill(&tmp).and_then(|v| {
         if dir.exists() {
-            // Checked empty above.
+            // Checked empty by the caller before its work, and again here.
+            check_output_dir(dir)?;
             std::fs::remove_dir(dir).map_err(|source| Error::Io { path: dir.to_path_buf(), source })?;
         }
-        std::fs::rename(&tmp, dir).map_err(|source| Error::Io { path: dir.to_path_buf(), source })
-    })();
-    if let Err(e) = result {
+        std::fs::rename(&tmp, dir).map_err(|source| Error::Io { path: dir.to_path_buf(), source })?;
+        Ok(v)
+    });
+    if result.is_err() {
         let _ = std::fs::remove_dir_all(&tmp);
-        return Err(e);
     }
-    Ok(JobOutput { dir: dir.to_path_buf(), files, reading: cmp.reading.clone(), resumed: jr.resumed() })
+    result
 }
 
 /// Pretty JSON with a trailing newline, as `io::write_json` writes it.

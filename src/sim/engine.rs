@@ -235,7 +235,8 @@ fn sense(prep: &Prepared, a_dyn: &Field, own: &[(f64, f64)], w: &Walker, t: f64,
 /// division, `u = 1 / (4 D tau)`, and [`expo::exp`] (the same to the last
 /// few bits). The quanta are taken eight at a time into eight running sums
 /// per term, added up in a fixed tree at the end: with AVX-512 one lane per
-/// sum, the same bits as the portable lanes. (A walker's soma has about 19
+/// sum (with AVX2 two registers of four), the same bits as the portable
+/// lanes. (A walker's soma has about 19
 /// recent quanta; summed one after the other, with libm's `exp` (8%) and
 /// four divisions each, they were about 12.7% of a stripes-80 run, now
 /// about 5%.)
@@ -1012,7 +1013,11 @@ pub fn run(prep: &Prepared, seed: u64, replicate: u64) -> Replicate {
                 w.triggered = true;
                 w.last_t = t;
                 w.heard = false;
-                w.t_quanta += 1;
+                // A call without communication (q_t = 0, figure 10's
+                // control) follows the same rule but emits nothing: no quantum.
+                if p.q_t > 0.0 {
+                    w.t_quanta += 1;
+                }
             }
             let (prob, total) = (d.prob, d.total);
             if total <= 0.0 {

@@ -1,9 +1,10 @@
-//! A reproducible `exp`, scalar and eight lanes at a time.
+//! A reproducible `exp`: scalar, four lanes at a time (AVX2 + FMA) and eight (AVX-512).
 //!
 //! The walkers' own-attractant discount (see `engine::sense`) takes an
 //! `exp` per recent quantum of the walker's soma, every tick: with libm's
 //! scalar `exp` that was 8% of a stripes-80 run. Eight lanes at a time in
-//! AVX-512 it is a few fused multiply-adds per quantum. Both paths do the
+//! AVX-512, or four in AVX2 + FMA, it is a few fused multiply-adds per
+//! quantum. All paths do the
 //! same operations in the same order (Cody-Waite reduction by ln 2 in two
 //! fused steps, the degree-13 Taylor polynomial of `exp` on
 //! `|r| <= ln 2 / 2` by Estrin's scheme in fused multiply-adds, scaling by
