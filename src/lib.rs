@@ -21,6 +21,7 @@
 //!   lattice, walkers off-lattice, scenarios of the paper's figures.
 //! - [`io`]: JSON/TOML reading with file-naming errors; atomic writes.
 //! - [`error`]: the library's one error type.
+//! - [`simd`]: which vector paths the hot loops may take (`SELFWIRE_SIMD`).
 //! - `src/cli/` (binary only): clap flags, turned into checked configs, dispatch.
 //!
 //! ## Invariants
@@ -42,6 +43,7 @@ pub mod compare;
 pub mod plan;
 pub mod render;
 pub mod report;
+pub mod simd;
 
 /// The tool's version, written into every output.
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");

@@ -127,6 +127,11 @@ fn main() {
         libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
         libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
     }
+    // A mistyped SELFWIRE_SIMD would silently run the default paths.
+    if let Err(v) = selfwire::simd::parse_cap(std::env::var(selfwire::simd::ENV).ok().as_deref()) {
+        eprintln!("selfwire: error: {}={v:?}: expected portable, avx2 or avx512", selfwire::simd::ENV);
+        std::process::exit(2);
+    }
     let code = match cli::run() {
         Ok(code) => code,
         Err(e) => {

@@ -52,6 +52,58 @@ fn same_seed_gives_identical_bytes_at_any_thread_count() {
     }
 }
 
+/// The vector paths (AVX-512, AVX2 + FMA) do the portable code's operations
+/// lane for lane, so every output is the same bytes on any x86-64 CPU:
+/// checked here by capping the paths (`SELFWIRE_SIMD`, see `selfwire::simd`)
+/// on scenarios that take every kind of field step (the per-tick propagator
+/// with stripes, the explicit steps and lattice T round a barrier, Green's
+/// function T) and on the segmentation of two samples.
+#[test]
+fn outputs_are_the_same_bytes_on_every_vector_path() {
+    let dir = tempfile::tempdir().unwrap();
+    let samples = crate::common::root().join("samples");
+    let run = |cap: &str| -> Vec<(String, Vec<u8>)> {
+        let out = dir.path().join(cap);
+        std::fs::create_dir(&out).unwrap();
+        let go = |args: &[&str]| {
+            let o = Command::new(crate::common::bin()).args(args).env("SELFWIRE_SIMD", cap).current_dir(&out).output().unwrap();
+            assert!(o.status.success(), "{cap} {args:?}: {}", String::from_utf8_lossy(&o.stderr));
+        };
+        for (sc, seeds) in [("stripes-two-cell", "2"), ("barrier", "1"), ("two-cell", "2")] {
+            go(&["scenario", "run", sc, "--seeds", seeds, "-o", sc]);
+        }
+        for img in ["phase_stripes.tif", "fluo_plain.tif"] {
+            go(&["segment", samples.join(img).to_str().unwrap(), "-o", &format!("{img}.json")]);
+        }
+        let mut files: Vec<(String, Vec<u8>)> = Vec::new();
+        let mut stack = vec![out.clone()];
+        while let Some(d) = stack.pop() {
+            for e in std::fs::read_dir(&d).unwrap() {
+                let p = e.unwrap().path();
+                if p.is_dir() {
+                    stack.push(p);
+                } else {
+                    files.push((p.strip_prefix(&out).unwrap().display().to_string(), std::fs::read(&p).unwrap()));
+                }
+            }
+        }
+        files.sort();
+        files
+    };
+    let widest = run("avx512");
+    assert_eq!(widest.len(), 3 + 3 + 2 + 2, "{:?}", widest.iter().map(|f| &f.0).collect::<Vec<_>>());
+    for cap in ["avx2", "portable"] {
+        let other = run(cap);
+        assert_eq!(other.len(), widest.len());
+        for ((name, a), (_, b)) in widest.iter().zip(&other) {
+            assert!(a == b, "{name} differs between the widest paths and {cap}");
+        }
+    }
+    // A mistyped cap is refused, not ignored.
+    let o = Command::new(crate::common::bin()).args(["scenario", "list"]).env("SELFWIRE_SIMD", "sse").output().unwrap();
+    assert_bad_input(&o, "SELFWIRE_SIMD");
+}
+
 #[test]
 fn lattice_mapping_is_reported_and_within_half_a_cell() {
     let dir = tempfile::tempdir().unwrap();

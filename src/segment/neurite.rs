@@ -68,11 +68,11 @@ pub fn hessian_max(g: &[f32], w: usize, h: usize, s2: f32, best: &mut [f32], row
     assert!(g.len() >= w * h && best.len() >= w * h && rows.smooth.len() >= w + 2);
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx512f") {
+        if crate::simd::avx512f() {
             // SAFETY: the CPU supports AVX-512F (checked); the body is safe code.
             return unsafe { hessian_max_avx512(g, w, h, s2, best, rows) };
         }
-        if std::arch::is_x86_feature_detected!("avx2") {
+        if crate::simd::avx2() {
             // SAFETY: the CPU supports AVX2 (checked); the body is safe code.
             return unsafe { hessian_max_avx2(g, w, h, s2, best, rows) };
         }

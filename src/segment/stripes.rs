@@ -261,13 +261,13 @@ fn dtft_argmax(g: &[f32], w: usize, h: usize, fxs: &[f64], fys: &[f64]) -> (f64,
 /// `rows[f * h + y]`.
 fn row_sums(g: &[f32], w: usize, h: usize, tables: &[f64], nf: usize, rows: &mut [(f64, f64)]) {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
+    if crate::simd::avx512f() {
         // SAFETY: the CPU supports AVX-512F (checked); the body is safe code.
         unsafe { row_sums_avx512(g, w, h, tables, nf, rows) };
         return;
     }
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
+    if crate::simd::avx2() {
         // SAFETY: the CPU supports AVX2 (checked); the body is safe code.
         unsafe { row_sums_avx2(g, w, h, tables, nf, rows) };
         return;
@@ -416,7 +416,7 @@ fn width_phase(flat: &Gray, exclude: Option<&[u8]>, um: f64, angle: f64, period:
     let step = if flat.w * flat.h > 1 << 20 { 2 } else { 1 };
     let fold = Fold { flat, exclude, um, n, period, step };
     #[cfg(target_arch = "x86_64")]
-    let done = if std::arch::is_x86_feature_detected!("fma") && std::arch::is_x86_feature_detected!("sse4.1") {
+    let done = if crate::simd::fma() && crate::simd::sse41() {
         // SAFETY: the CPU supports FMA and SSE4.1 (checked); the body is safe code.
         unsafe { fold_fma(&fold, &mut sum, &mut cnt) };
         true

@@ -242,7 +242,7 @@ fn sense(prep: &Prepared, a_dyn: &Field, own: &[(f64, f64)], w: &Walker, t: f64,
 /// about 5%.)
 fn own_discount(own: &[(f64, f64)], t: f64, d: f64, lambda: f64, dx: f64, dy: f64) -> (f64, [f64; 2]) {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
+    if crate::simd::avx512f() {
         // SAFETY: the CPU has AVX-512F (checked just above).
         return unsafe { own_discount_avx512(own, t, d, lambda, dx, dy) };
     }

@@ -149,7 +149,7 @@ pub unsafe fn exp4(x: std::arch::x86_64::__m256d) -> std::arch::x86_64::__m256d 
 #[cfg(target_arch = "x86_64")]
 #[inline]
 pub fn has_avx2_fma() -> bool {
-    std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    crate::simd::avx2() && crate::simd::fma()
 }
 
 #[cfg(test)]

@@ -1075,12 +1075,12 @@ fn row_kernel(up: &[f32], mid: &[f32], dn: &[f32], cc: &[f32], out: &mut [f32], 
     let (we, wc) = (r * W_EDGE, r * W_CORNER);
     #[cfg(target_arch = "x86_64")]
     {
-        let done = if std::arch::is_x86_feature_detected!("avx512f") {
+        let done = if crate::simd::avx512f() {
             // SAFETY: the CPU supports AVX-512F (checked above); the slice
             // lengths were checked above, and the kernel reads and writes only
             // within them.
             unsafe { simd::row_avx512(up, mid, dn, cc, out, we, wc, cutoff, above, count) }
-        } else if std::arch::is_x86_feature_detected!("avx2") {
+        } else if crate::simd::avx2() {
             // SAFETY: as above, for AVX2.
             unsafe { simd::row_avx2(up, mid, dn, cc, out, we, wc, cutoff, above, count) }
         } else {
@@ -1102,7 +1102,7 @@ fn row_pair_kernel(rows: [&[f32]; 4], cc: [&[f32]; 2], out: [&mut [f32]; 2], r: 
     {
         assert!(rows.iter().all(|q| q.len() == n + 2) && cc.iter().all(|q| q.len() == n) && out1.len() == n);
         assert!(!count || above.len() >= n.div_ceil(TILE));
-        if std::arch::is_x86_feature_detected!("avx512f") {
+        if crate::simd::avx512f() {
             // SAFETY: the CPU supports AVX-512F (checked above); the slice
             // lengths were checked above, and the kernel reads and writes only
             // within them.
@@ -1612,7 +1612,7 @@ impl<'a> Cg<'a> {
     /// [`Cg::direction_chunk`] in the widest instantiation the CPU runs.
     fn direction_chunk_best(&self, cj: usize, qc: &mut [f64], r: &[f64], p: &[f64], ecx: &[f64], beta: f64) -> f64 {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
+        if crate::simd::avx2() {
             // SAFETY: the CPU supports AVX2 (checked); the body is safe code.
             return unsafe { self.direction_chunk_avx2(cj, qc, r, p, ecx, beta) };
         }
@@ -1633,7 +1633,7 @@ impl<'a> Cg<'a> {
     /// [`Cg::update_chunk`] in the widest instantiation the CPU runs.
     fn update_chunk_best(&self, cj: usize, xc: &mut [f64], rc: &mut [f64], p: &[f64], alpha: f64) -> ([f64; 3], Vec<f64>) {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
+        if crate::simd::avx2() {
             // SAFETY: the CPU supports AVX2 (checked); the body is safe code.
             return unsafe { self.update_chunk_avx2(cj, xc, rc, p, alpha) };
         }
@@ -1947,7 +1947,7 @@ fn window_sums(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> 
     {
         let (len, chunks) = (g.len() + win.di, (g.len() + win.di).div_ceil(RL));
         let in_place = win.lo_i >= 0 && win.lo_i as usize + len <= win.nx && dom.idx(0, win.ny - 1) + win.lo_i as usize + chunks * RL <= c.len();
-        if in_place && chunks <= 4 && std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
+        if in_place && chunks <= 4 && crate::simd::avx512f() && crate::simd::fma() {
             // SAFETY: the CPU has AVX-512F and FMA, checked just above; every
             // row's span lies inside `c` (checked for the last row).
             return unsafe {
@@ -1959,7 +1959,7 @@ fn window_sums(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> 
                 }
             };
         }
-        if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
+        if crate::simd::avx512f() && crate::simd::fma() {
             // SAFETY: as above (the mirrored path checks its own span).
             if let Some(v) = unsafe { window_sums_mirrored_avx512(dom, c, win, g, gv) } {
                 return v;
@@ -1967,7 +1967,7 @@ fn window_sums(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> 
             // SAFETY: as above.
             return unsafe { window_sums_gathered_avx512(dom, c, win, g, gv) };
         }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        if crate::simd::avx2() && crate::simd::fma() {
             // SAFETY: the CPU has AVX2 and FMA, checked just above; for the
             // in-place path every row's span lies inside `c` (as above).
             return unsafe {

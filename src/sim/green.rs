@@ -327,7 +327,7 @@ const PARTS: usize = 4;
 /// `out[k] = pref exp(-r2[k] inv4dt)`.
 fn gaussians(pref: f64, inv4dt: f64, r2: &[f64], out: &mut [f64]) {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
+    if crate::simd::avx512f() {
         // SAFETY: the CPU has AVX-512F (checked just above).
         return unsafe { gaussians_avx512(pref, inv4dt, r2, out) };
     }

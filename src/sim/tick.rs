@@ -165,13 +165,13 @@ pub fn hpass(ext: &[f32], out: &mut [f32], g: &[f32]) {
     let h = g.len() - 1;
     assert_eq!(ext.len(), out.len() + 2 * h);
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
+    if crate::simd::avx512f() && crate::simd::fma() {
         // SAFETY: the CPU supports AVX-512F and FMA (checked); the body is safe code.
         unsafe { hpass_avx512(ext, out, g) };
         return;
     }
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+    if crate::simd::avx2() && crate::simd::fma() {
         // SAFETY: the CPU supports AVX2 and FMA (checked); the body is safe code.
         unsafe { hpass_avx2(ext, out, g) };
         return;
@@ -265,14 +265,14 @@ pub fn vpass(rows: &[&[f32]], out: &mut [f32], g: &[f32], colmax: Option<&mut [f
     assert!(rows.len() == 2 * h + 1 && rows.iter().all(|r| r.len() == out.len()));
     assert!(colmax.as_ref().is_none_or(|m| m.len() == out.len()));
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
+    if crate::simd::avx512f() && crate::simd::fma() {
         // SAFETY: the CPU supports AVX-512F and FMA (checked); the body is
         // safe code.
         unsafe { vpass_avx512(rows, out, g, colmax) };
         return;
     }
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+    if crate::simd::avx2() && crate::simd::fma() {
         // SAFETY: the CPU supports AVX2 and FMA (checked); the body is safe code.
         unsafe { vpass_avx2(rows, out, g, colmax) };
         return;
@@ -405,7 +405,7 @@ pub fn vpass4(src: &[f32], rows: Rows, n: usize, outs: [&mut [f32]; 4], g: &[f32
     assert!((0..2 * h + 4).all(|d| rows.at(d) + n <= src.len()));
     assert!(outs.iter().all(|o| o.len() == n) && colmax.as_ref().is_none_or(|m| m.len() == n));
     #[cfg(target_arch = "x86_64")]
-    if n >= 16 && std::arch::is_x86_feature_detected!("avx512f") {
+    if n >= 16 && crate::simd::avx512f() {
         // SAFETY: the CPU supports AVX-512F (checked); the rows and
         // outputs hold n >= 16 sites (asserted).
         unsafe { vpass4_avx512(src, rows, n, outs, g, colmax) };
@@ -413,8 +413,8 @@ pub fn vpass4(src: &[f32], rows: Rows, n: usize, outs: [&mut [f32]; 4], g: &[f32
     }
     #[cfg(target_arch = "x86_64")]
     if n >= 8
-        && std::arch::is_x86_feature_detected!("avx2")
-        && std::arch::is_x86_feature_detected!("fma")
+        && crate::simd::avx2()
+        && crate::simd::fma()
     {
         // SAFETY: the CPU supports AVX2 and FMA (checked); the rows and
         // outputs hold n >= 8 sites (asserted).
@@ -616,8 +616,8 @@ pub fn hpass8(rows: [&[f32]; 8], p: usize, outs: [&mut [f32]; 8], g: &[f32], scr
     assert!(rows.iter().all(|r| r.len() == nx) && outs.iter().all(|o| o.len() == n) && p + n <= nx);
     #[cfg(target_arch = "x86_64")]
     if n >= 8
-        && std::arch::is_x86_feature_detected!("avx2")
-        && std::arch::is_x86_feature_detected!("fma")
+        && crate::simd::avx2()
+        && crate::simd::fma()
     {
         // Every float of the scratch is written before it is read, so it
         // is only grown, never cleared (zeroing it was a memset a call).
@@ -630,7 +630,7 @@ pub fn hpass8(rows: [&[f32]; 8], p: usize, outs: [&mut [f32]; 8], g: &[f32], scr
         // path (checked); the lengths were checked above and the scratch
         // holds m + n columns of eight.
         unsafe {
-            if std::arch::is_x86_feature_detected!("avx512f") {
+            if crate::simd::avx512f() {
                 hpass8_avx512(rows, p, nx, h, outs, g, scratch)
             } else {
                 hpass8_avx2(rows, p, nx, h, outs, g, scratch)
@@ -657,9 +657,9 @@ pub fn hpass16(rows: [&[f32]; 16], p: usize, outs: [&mut [f32]; 16], g: &[f32], 
     assert!(rows.iter().all(|r| r.len() == nx) && outs.iter().all(|o| o.len() == n) && p + n <= nx);
     #[cfg(target_arch = "x86_64")]
     if n >= 8
-        && std::arch::is_x86_feature_detected!("avx512f")
-        && std::arch::is_x86_feature_detected!("avx2")
-        && std::arch::is_x86_feature_detected!("fma")
+        && crate::simd::avx512f()
+        && crate::simd::avx2()
+        && crate::simd::fma()
     {
         // Room for m + n columns of sixteen from a 64-byte boundary; only
         // grown (every float used is written before it is read).
