@@ -40,7 +40,7 @@ enum Cmd {
         /// Parameter overrides applied before the scenario's own settings.
         #[arg(long)]
         params: Option<PathBuf>,
-        /// Output directory: VARIANT.net.json per variant and summary.json.
+        /// Output directory, new or empty (its parent must exist): VARIANT.net.json per variant and summary.json, written whole or not at all.
         #[arg(short = 'o', long)]
         output: PathBuf,
     },
