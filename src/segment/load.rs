@@ -274,9 +274,9 @@ fn decode_palette_tiff(
     tl.decoding_buffer_size = cap;
     tl.intermediate_buffer_size = cap;
     let mut d = d.with_limits(tl);
-    let idx: Vec<usize> = match d.read_image().map_err(|e| tiff_err(path, e))? {
-        DecodingResult::U8(v) => v.into_iter().map(usize::from).collect(),
-        DecodingResult::U16(v) => v.into_iter().map(usize::from).collect(),
+    let idx: Vec<u16> = match d.read_image().map_err(|e| tiff_err(path, e))? {
+        DecodingResult::U8(v) => v.into_iter().map(u16::from).collect(),
+        DecodingResult::U16(v) => v,
         _ => return Err(img_err(path, "palette TIFF with non-integer indices")),
     };
     let n = (w as usize) * (h as usize);
@@ -287,19 +287,19 @@ fn decode_palette_tiff(
     let (r, g, b) = (&map[..entries], &map[entries..2 * entries], &map[2 * entries..]);
     let luma = |i: usize| 0.299 * r[i] as f64 + 0.587 * g[i] as f64 + 0.114 * b[i] as f64;
     let mut used = vec![false; entries];
-    idx.iter().for_each(|&i| used[i] = true);
+    idx.iter().for_each(|&i| used[i as usize] = true);
     let used: Vec<usize> = (0..entries).filter(|&i| used[i]).collect();
     let (rising, falling) = used.windows(2).fold((true, true), |(up, down), p| (up && luma(p[1]) >= luma(p[0]), down && luma(p[1]) <= luma(p[0])));
     let max = (entries - 1) as f32;
     let image = if rising || falling {
         let mut gray = Gray::new(w as usize, h as usize);
         for (o, &i) in gray.data.iter_mut().zip(idx) {
-            let v = i as f32 / max;
+            let v = f32::from(i) / max;
             *o = if rising { v } else { 1.0 - v };
         }
         gray
     } else {
-        let raw: Vec<f32> = idx.iter().flat_map(|&i| [r[i], g[i], b[i]].map(f32::from)).collect();
+        let raw: Vec<f32> = idx.iter().flat_map(|&i| [r[i as usize], g[i as usize], b[i as usize]].map(f32::from)).collect();
         reduce(&raw, w as usize, h as usize, 3, channel, 65535.0)
     };
     Ok(Loaded { image, bit_depth: bits as u8, pixel_size })
