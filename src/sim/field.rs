@@ -2598,9 +2598,15 @@ mod tests {
                 }
             }
             // Up to 16 ticks, the widest batch the parameters allow (its
-            // windows of 74 columns overran the mirrored path's four chunks).
-            for a in [1usize, 2, 3, 4, 6, 16] {
-                let k = TickKernel::new(a as f64 * 5.22, 0.97f64.powi(a as i32));
+            // windows of 74 columns overran the mirrored path's four chunks),
+            // and the two narrowest kernels served (a short tick or slow
+            // diffusion: per-tick variance 1 and 2 sites^2), whose windows
+            // take the fewest chunks.
+            let kernels: Vec<(f64, f64)> =
+                [tick::MIN_SIGMA2, 2.0].into_iter().map(|s2| (s2, 0.99)).chain([1usize, 2, 3, 4, 6, 16].into_iter().map(|a| (a as f64 * 5.22, 0.97f64.powi(a as i32)))).collect();
+            for (s2, decay) in kernels {
+                let a = s2 / 5.22;
+                let k = TickKernel::new(s2, decay);
                 let two = |g: &[f32]| (0..=2 * k.h).map(|m| g[m.abs_diff(k.h)]).collect::<Vec<f32>>();
                 let (g, gv) = (two(&k.gx), two(&k.gy));
                 for _ in 0..200 {
