@@ -79,6 +79,12 @@ feature!(/// Fused multiply-add instructions may be used.
 feature!(/// SSE4.1 may be used.
     sse41, "sse4.1", Cap::Avx2);
 
+/// AVX2 and FMA may both be used (what every AVX2 lane here needs).
+#[inline]
+pub fn avx2_fma() -> bool {
+    avx2() && fma()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -247,7 +247,7 @@ fn own_discount(own: &[(f64, f64)], t: f64, d: f64, lambda: f64, dx: f64, dy: f6
         return unsafe { own_discount_avx512(own, t, d, lambda, dx, dy) };
     }
     #[cfg(target_arch = "x86_64")]
-    if expo::has_avx2_fma() {
+    if crate::simd::avx2_fma() {
         // SAFETY: the CPU has AVX2 and FMA (checked just above).
         return unsafe { own_discount_avx2(own, t, d, lambda, dx, dy) };
     }
@@ -1268,7 +1268,7 @@ mod tests {
                 assert_eq!(bits(fast), bits(slow), "{n} quanta");
             }
             #[cfg(target_arch = "x86_64")]
-            if expo::has_avx2_fma() {
+            if crate::simd::avx2_fma() {
                 // SAFETY: AVX2 and FMA are present (checked).
                 let fast = unsafe { own_discount_avx2(&own, t, d, lambda, dx, dy) };
                 let bits = |(a, g): (f64, [f64; 2])| [a, g[0], g[1]].map(f64::to_bits);

@@ -145,13 +145,6 @@ pub unsafe fn exp4(x: std::arch::x86_64::__m256d) -> std::arch::x86_64::__m256d 
     _mm256_mul_pd(_mm256_mul_pd(p, s1), s2)
 }
 
-/// Whether the CPU runs [`exp4`] and the other AVX2 + FMA lanes.
-#[cfg(target_arch = "x86_64")]
-#[inline]
-pub fn has_avx2_fma() -> bool {
-    crate::simd::avx2() && crate::simd::fma()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -208,7 +201,7 @@ mod tests {
     #[cfg(target_arch = "x86_64")]
     fn exp4_matches_exp_bit_for_bit() {
         use std::arch::x86_64::*;
-        if !has_avx2_fma() {
+        if !crate::simd::avx2_fma() {
             return;
         }
         for x in lanes_to_check(5).chunks(4) {

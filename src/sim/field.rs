@@ -1967,7 +1967,7 @@ fn window_sums(dom: &Domain, c: &[f32], win: &Window, g: &[f32], gv: &[f32]) -> 
             // SAFETY: as above.
             return unsafe { window_sums_gathered_avx512(dom, c, win, g, gv) };
         }
-        if crate::simd::avx2() && crate::simd::fma() {
+        if crate::simd::avx2_fma() {
             // SAFETY: the CPU has AVX2 and FMA, checked just above; for the
             // in-place path every row's span lies inside `c` (as above).
             return unsafe {

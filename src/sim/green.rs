@@ -332,7 +332,7 @@ fn gaussians(pref: f64, inv4dt: f64, r2: &[f64], out: &mut [f64]) {
         return unsafe { gaussians_avx512(pref, inv4dt, r2, out) };
     }
     #[cfg(target_arch = "x86_64")]
-    if expo::has_avx2_fma() {
+    if crate::simd::avx2_fma() {
         // SAFETY: the CPU has AVX2 and FMA (checked just above).
         return unsafe { gaussians_avx2(pref, inv4dt, r2, out) };
     }
@@ -603,7 +603,7 @@ mod tests {
             let bits = |v: &[f64]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&a), bits(&b));
             #[cfg(target_arch = "x86_64")]
-            if expo::has_avx2_fma() {
+            if crate::simd::avx2_fma() {
                 let mut c = vec![0.5; len];
                 // SAFETY: AVX2 and FMA are present (checked).
                 unsafe { gaussians_avx2(3.7, 1.0 / 2088.0, &r2[..len], &mut c) };

@@ -171,7 +171,7 @@ pub fn hpass(ext: &[f32], out: &mut [f32], g: &[f32]) {
         return;
     }
     #[cfg(target_arch = "x86_64")]
-    if crate::simd::avx2() && crate::simd::fma() {
+    if crate::simd::avx2_fma() {
         // SAFETY: the CPU supports AVX2 and FMA (checked); the body is safe code.
         unsafe { hpass_avx2(ext, out, g) };
         return;
@@ -272,7 +272,7 @@ pub fn vpass(rows: &[&[f32]], out: &mut [f32], g: &[f32], colmax: Option<&mut [f
         return;
     }
     #[cfg(target_arch = "x86_64")]
-    if crate::simd::avx2() && crate::simd::fma() {
+    if crate::simd::avx2_fma() {
         // SAFETY: the CPU supports AVX2 and FMA (checked); the body is safe code.
         unsafe { vpass_avx2(rows, out, g, colmax) };
         return;
