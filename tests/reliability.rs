@@ -469,6 +469,11 @@ fn scenario_run_refuses_a_non_empty_output_dir() {
     assert!(std::fs::symlink_metadata(dir.join("link")).unwrap().file_type().is_symlink());
     assert_eq!(listing("target"), listing("new"));
     assert_eq!(listing("link"), listing("new"));
+    // A dangling link is refused before any work.
+    std::os::unix::fs::symlink("nowhere", dir.join("dangling")).unwrap();
+    let o = selfwire(dir, &["scenario", "run", "two-cell", "--seeds", "1", "-o", "dangling"]);
+    crate::common::assert_bad_input(&o, "dangling: --output: a symbolic link to no folder");
+    std::fs::remove_file(dir.join("dangling")).unwrap();
     // `.` cannot be replaced by a finished folder: refused before any work,
     // naming the flag.
     std::fs::create_dir(dir.join("here")).unwrap();

@@ -43,6 +43,10 @@ pub fn check_output_dir(dir: &Path) -> Result<()> {
     if dir.file_name().is_none() {
         return Err(Error::Usage(format!("{}: --output: name the directory (the finished one takes its place), not . or ..", dir.display())));
     }
+    // A link is followed to the folder it names (see `build_dir`), so it must name one.
+    if std::fs::symlink_metadata(dir).is_ok_and(|m| m.file_type().is_symlink()) && !dir.is_dir() {
+        return Err(Error::Usage(format!("{}: --output: a symbolic link to no folder", dir.display())));
+    }
     if dir.exists() {
         let empty = std::fs::read_dir(dir)
             .map_err(|source| Error::Io { path: dir.to_path_buf(), source })?
@@ -126,7 +130,8 @@ pub fn run_job(
 
 /// Remove `.DIR.tmp-*` build directories that a killed run left beside DIR.
 fn cleanup_stale_builds(dir: &Path) -> bool {
-    let (parent, name) = split_dir(dir);
+    let Ok(dir) = resolve_link(dir) else { return false };
+    let (parent, name) = split_dir(&dir);
     let Some(name) = name else { return true };
     let prefix = format!(".{name}.tmp-");
     let Ok(entries) = std::fs::read_dir(&parent) else { return true };
@@ -206,14 +211,8 @@ fn finish_job(
 /// --resume` removes those of its DIR).
 pub fn build_dir<T>(dir: &Path, fill: impl FnOnce(&Path) -> Result<T>) -> Result<T> {
     check_output_dir(dir)?;
-    let resolved;
-    let dir = match std::fs::symlink_metadata(dir) {
-        Ok(m) if m.file_type().is_symlink() => {
-            resolved = std::fs::canonicalize(dir).map_err(|source| Error::Io { path: dir.to_path_buf(), source })?;
-            resolved.as_path()
-        }
-        _ => dir,
-    };
+    let resolved = resolve_link(dir)?;
+    let dir = resolved.as_path();
     let (parent, name) = split_dir(dir);
     let name = name.ok_or_else(|| Error::Usage(format!("{}: --output: not a directory path", dir.display())))?;
     let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
@@ -232,6 +231,15 @@ pub fn build_dir<T>(dir: &Path, fill: impl FnOnce(&Path) -> Result<T>) -> Result
         let _ = std::fs::remove_dir_all(&tmp);
     }
     result
+}
+
+/// `dir`, or the folder it links to when it is a symbolic link: the build
+/// folder goes beside the real one, and replaces it.
+fn resolve_link(dir: &Path) -> Result<PathBuf> {
+    match std::fs::symlink_metadata(dir) {
+        Ok(m) if m.file_type().is_symlink() => std::fs::canonicalize(dir).map_err(|source| Error::Io { path: dir.to_path_buf(), source }),
+        _ => Ok(dir.to_path_buf()),
+    }
 }
 
 /// Pretty JSON with a trailing newline, as `io::write_json` writes it.
